@@ -1,0 +1,3 @@
+//! The deployed COP agent (work in progress: see issue 3).
+#![no_std]
+#![deny(missing_docs)]

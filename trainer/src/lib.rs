@@ -1,0 +1,2 @@
+//! The trainer (work in progress: see issue 4).
+#![deny(missing_docs)]
