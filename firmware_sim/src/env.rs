@@ -1,0 +1,1 @@
+//! Episode wrapper: world + laydown + seeded resets (in progress).

@@ -1,0 +1,1 @@
+//! Laydowns: initial-state distributions as data files (in progress).

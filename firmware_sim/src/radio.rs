@@ -1,0 +1,1 @@
+//! Radio-range emulator (in progress).
