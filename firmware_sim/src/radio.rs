@@ -1,1 +1,0 @@
-//! Radio-range emulator (in progress).
