@@ -1,5 +1,30 @@
-//! The deployed COP agent (work in progress: see issue 3).
+//! The deployed COP agent: `no_std`, no heap, fixed-size buffers.
+//!
+//! One [`Agent`](agent::Agent) per unit runs the COP pipeline of `docs/RUNTIME.md` every env
+//! step: LOP autoencoder, attention over teammates' messages, GRU tracking from the known
+//! initial state, state decoder, COP merge, Q head, outgoing message. Weights come from a model
+//! file ([`model`], byte layout in `docs/FORMAT.md`) validated once into a zero-copy view.
+//!
+//! Dependencies and what each is used for:
+//! - `heapless`: fixed-capacity vectors and strings in the [`spec::Spec`] (map name, clip
+//!   table, merge table), the inbox ([`agent::Inbox`]) and outgoing payloads.
+//! - `micromath`: `F32Ext::exp` (the base of sigmoid, tanh and softmax) and `sqrt`.
+//! - `postcard` (`heapless-v0_9`, no defaults): the spec section of the model file and COP
+//!   frames ([`agent::Cop::to_frame`]).
+//! - `nalgebra` (no defaults): the agent's GRU hidden state as a fixed-size `SVector`.
+//! - `serde` (no defaults, derive) and `thiserror` (no defaults): the spec's wire form and the
+//!   error enums (`Display` + `core::error::Error`).
+//!
+//! Features: `std` (nothing but `extern crate std`), `test-util` (host tooling in [`testing`]:
+//! random quantized models with their float weights).
 #![no_std]
 #![deny(missing_docs)]
 
+#[cfg(any(test, feature = "std"))]
+extern crate std;
+
 pub mod arch;
+pub mod codec;
+pub mod kernels;
+pub mod quant;
+pub mod spec;

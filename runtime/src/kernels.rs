@@ -1,0 +1,469 @@
+//! Compute kernels: int8 dense (integer requantized and dequantizing), the hybrid dense
+//! (f32 activations quantized per call, int8 weights), activations, attention, GRU, argmax.
+//!
+//! Every MAC of every dense layer goes through [`crate::arch::dot_i8`], so a DSP version of it
+//! speeds all of them up with identical results. Kernels never panic: mismatched lengths make
+//! them process the common prefix (the model loader guarantees the lengths match).
+
+use crate::arch::dot_i8;
+use crate::quant::{requantize, round_i32};
+
+/// Read access to a vector of numbers stored in some layout (a plain slice, or little-endian
+/// bytes inside a model file). Out-of-range reads give zero.
+pub trait Values<T> {
+    /// Element `i`, or zero when `i` is out of range.
+    fn at(&self, i: usize) -> T;
+}
+
+impl Values<i32> for &[i32] {
+    #[inline]
+    fn at(&self, i: usize) -> i32 {
+        self.get(i).copied().unwrap_or(0)
+    }
+}
+
+impl Values<f32> for &[f32] {
+    #[inline]
+    fn at(&self, i: usize) -> f32 {
+        self.get(i).copied().unwrap_or(0.0)
+    }
+}
+
+/// Little-endian `i32`s borrowed from bytes (a model file tensor).
+#[derive(Clone, Copy, Debug)]
+pub struct LeI32<'a>(pub &'a [u8]);
+
+/// Little-endian `f32`s borrowed from bytes (a model file tensor).
+#[derive(Clone, Copy, Debug)]
+pub struct LeF32<'a>(pub &'a [u8]);
+
+#[inline]
+fn le4(bytes: &[u8], i: usize) -> [u8; 4] {
+    let mut out = [0u8; 4];
+    if let Some(chunk) = bytes.get(i.saturating_mul(4)..i.saturating_mul(4).saturating_add(4)) {
+        out.copy_from_slice(chunk);
+    }
+    out
+}
+
+impl LeI32<'_> {
+    /// Number of elements.
+    pub fn len(&self) -> usize {
+        self.0.len() / 4
+    }
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+impl LeF32<'_> {
+    /// Number of elements.
+    pub fn len(&self) -> usize {
+        self.0.len() / 4
+    }
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+impl Values<i32> for LeI32<'_> {
+    #[inline]
+    fn at(&self, i: usize) -> i32 {
+        i32::from_le_bytes(le4(self.0, i))
+    }
+}
+
+impl Values<f32> for LeF32<'_> {
+    #[inline]
+    fn at(&self, i: usize) -> f32 {
+        f32::from_le_bytes(le4(self.0, i))
+    }
+}
+
+/// Integer dense layer, int8 in and out (TFLite Micro / CMSIS-NN fully-connected semantics):
+/// `out[c] = clamp(requantize(dot(w[c], x) + bias[c], mult[c], shift[c]) + out_zp, lo, 127)`
+/// with `lo = out_zp` when `relu` (ReLU in the quantized domain) else `-128`.
+///
+/// `w` is row-major `[out.len()][cols]`. The input zero point is folded into `bias` by the
+/// exporter (`bias[c] = round(b / (s_in s_w[c])) - zp_in * sum_j w[c][j]`).
+#[allow(clippy::too_many_arguments)]
+pub fn dense_requant(
+    w: &[i8],
+    cols: usize,
+    x: &[i8],
+    bias: impl Values<i32>,
+    mult: impl Values<i32>,
+    shift: impl Values<i32>,
+    out_zp: i32,
+    relu: bool,
+    out: &mut [i8],
+) {
+    if cols == 0 {
+        return;
+    }
+    let lo = if relu { out_zp.clamp(-128, 127) } else { -128 };
+    for (c, (row, o)) in w.chunks_exact(cols).zip(out.iter_mut()).enumerate() {
+        let acc = dot_i8(row, x).wrapping_add(bias.at(c));
+        let y = requantize(acc, mult.at(c), shift.at(c)).saturating_add(out_zp);
+        *o = y.clamp(lo, 127) as i8;
+    }
+}
+
+/// Integer dense layer, int8 in, f32 out: `out[c] = (dot(w[c], x) + bias[c]) * scale[c]`,
+/// where `scale[c] = s_in * s_w[c]` (the Q head's last layer: Q-values need no int8 output).
+pub fn dense_dequant(
+    w: &[i8],
+    cols: usize,
+    x: &[i8],
+    bias: impl Values<i32>,
+    scale: impl Values<f32>,
+    out: &mut [f32],
+) {
+    if cols == 0 {
+        return;
+    }
+    for (c, (row, o)) in w.chunks_exact(cols).zip(out.iter_mut()).enumerate() {
+        let acc = dot_i8(row, x).wrapping_add(bias.at(c));
+        *o = acc as f32 * scale.at(c);
+    }
+}
+
+/// Symmetric per-call int8 quantization of an f32 vector: returns the scale `max|x| / 127`
+/// (0 when `x` is all zero or not finite, then `xq` is all zero).
+pub fn quantize_dynamic(x: &[f32], xq: &mut [i8]) -> f32 {
+    let amax = x.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    if !(amax.is_finite() && amax > 0.0) {
+        xq.iter_mut().for_each(|q| *q = 0);
+        return 0.0;
+    }
+    let inv = 127.0 / amax;
+    for (q, v) in xq.iter_mut().zip(x) {
+        *q = round_i32(v * inv).clamp(-127, 127) as i8;
+    }
+    amax / 127.0
+}
+
+/// Hybrid dense layer (TFLite's "hybrid" kernels): f32 input quantized per call to int8
+/// (symmetric, one scale), int8 weights, f32 output:
+/// `out[c] = dot(w[c], xq) * (s_x * w_scale[c]) + bias[c]`. `xq` is scratch of at least
+/// `cols` bytes.
+pub fn dense_hybrid(
+    w: &[i8],
+    cols: usize,
+    x: &[f32],
+    w_scale: impl Values<f32>,
+    bias: Option<&dyn Values<f32>>,
+    xq: &mut [i8],
+    out: &mut [f32],
+) {
+    if cols == 0 {
+        return;
+    }
+    let n = cols.min(x.len()).min(xq.len());
+    let (xq, _) = xq.split_at_mut(n);
+    let (x, _) = x.split_at(n);
+    let s_x = quantize_dynamic(x, xq);
+    for (c, (row, o)) in w.chunks_exact(cols).zip(out.iter_mut()).enumerate() {
+        let acc = dot_i8(row, xq);
+        let b = bias.map_or(0.0, |b| b.at(c));
+        *o = acc as f32 * (s_x * w_scale.at(c)) + b;
+    }
+}
+
+/// In-place ReLU on f32.
+pub fn relu(x: &mut [f32]) {
+    x.iter_mut().for_each(|v| *v = v.max(0.0));
+}
+
+/// `e^x` by micromath (`F32Ext::exp`), the only transcendental the runtime uses. Its error on
+/// [-16, 16] is measured by the `exp_error_is_bounded` test (see `docs/RUNTIME.md`).
+#[inline]
+pub fn exp(x: f32) -> f32 {
+    micromath::F32Ext::exp(x)
+}
+
+/// Logistic sigmoid `1 / (1 + e^-x)`, input clamped to [-16, 16] (where it is within 1.2e-7
+/// of 0 or 1). Built from micromath's `exp`; measured error in `docs/RUNTIME.md`.
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    let x = if x.is_nan() {
+        0.0
+    } else {
+        x.clamp(-16.0, 16.0)
+    };
+    1.0 / (1.0 + exp(-x))
+}
+
+/// Hyperbolic tangent `sign(x) (1 - e^{-2|x|}) / (1 + e^{-2|x|})`, `|x|` clamped to 9 (where
+/// tanh is 1 to f32 precision). Built from micromath's `exp`; measured error in
+/// `docs/RUNTIME.md`.
+#[inline]
+pub fn tanh(x: f32) -> f32 {
+    if x.is_nan() {
+        return 0.0;
+    }
+    let a = x.abs().min(9.0);
+    let e = exp(-2.0 * a);
+    let t = (1.0 - e) / (1.0 + e);
+    if x < 0.0 {
+        -t
+    } else {
+        t
+    }
+}
+
+/// One PyTorch `GRUCell` update from precomputed gate pre-activations.
+///
+/// `gi = W_ih x + b_ih` and `gh = W_hh h + b_hh`, each `3H` in gate order r, z, n:
+/// `r = σ(gi_r + gh_r)`, `z = σ(gi_z + gh_z)`, `n = tanh(gi_n + r * gh_n)`,
+/// `h' = (1 - z) * n + z * h`. `h` (length H) is updated in place.
+pub fn gru_update(gi: &[f32], gh: &[f32], h: &mut [f32]) {
+    let hn = h.len();
+    if gi.len() < 3 * hn || gh.len() < 3 * hn {
+        return;
+    }
+    let (gi_r, rest) = gi.split_at(hn);
+    let (gi_z, gi_n) = rest.split_at(hn);
+    let (gh_r, rest) = gh.split_at(hn);
+    let (gh_z, gh_n) = rest.split_at(hn);
+    for (k, hk) in h.iter_mut().enumerate() {
+        let r = sigmoid(gi_r[k] + gh_r[k]);
+        let z = sigmoid(gi_z[k] + gh_z[k]);
+        let n = tanh(gi_n[k] + r * gh_n[k]);
+        *hk = (1.0 - z) * n + z * *hk;
+    }
+}
+
+/// Square root: micromath's fast estimate refined by three Newton steps (micromath's `sqrt`
+/// alone is a few percent off). Non-positive or non-finite input gives 0.
+pub fn sqrt(x: f32) -> f32 {
+    if !(x.is_finite() && x > 0.0) {
+        return 0.0;
+    }
+    let mut y = micromath::F32Ext::sqrt(x);
+    for _ in 0..3 {
+        y = 0.5 * (y + x / y);
+    }
+    y
+}
+
+/// Multi-head dot-product attention over a stream of (key, value) pairs with a streaming
+/// ("online") softmax, so no per-message storage is needed: per head
+/// `alpha_j = softmax_j(q . k_j / sqrt(Dh))`, output `sum_j alpha_j v_j`. Only pushed pairs
+/// take part (absent senders are masked by not being pushed); with none, the output is zero.
+#[derive(Clone, Debug)]
+pub struct OnlineAttention {
+    heads: usize,
+    head_dim: usize,
+    inv_sqrt_dh: f32,
+    max: [f32; crate::spec::MAX_HEADS],
+    sum: [f32; crate::spec::MAX_HEADS],
+    acc: [f32; crate::spec::MAX_COP_DIM],
+    count: usize,
+}
+
+impl OnlineAttention {
+    /// Starts an empty attention with `heads` x `head_dim` (clamped to the capacities).
+    pub fn new(heads: usize, head_dim: usize) -> Self {
+        let heads = heads.clamp(1, crate::spec::MAX_HEADS);
+        let head_dim = head_dim.clamp(1, crate::spec::MAX_HEAD_DIM);
+        OnlineAttention {
+            heads,
+            head_dim,
+            inv_sqrt_dh: 1.0 / sqrt(head_dim as f32),
+            max: [f32::NEG_INFINITY; crate::spec::MAX_HEADS],
+            sum: [0.0; crate::spec::MAX_HEADS],
+            acc: [0.0; crate::spec::MAX_COP_DIM],
+            count: 0,
+        }
+    }
+
+    /// Adds one present sender's key and value (each `heads * head_dim`), scored against `q`.
+    pub fn push(&mut self, q: &[f32], k: &[f32], v: &[f32]) {
+        let dh = self.head_dim;
+        for h in 0..self.heads {
+            let lo = h * dh;
+            let (Some(qh), Some(kh), Some(vh)) =
+                (q.get(lo..lo + dh), k.get(lo..lo + dh), v.get(lo..lo + dh))
+            else {
+                return;
+            };
+            let score = qh.iter().zip(kh).map(|(a, b)| a * b).sum::<f32>() * self.inv_sqrt_dh;
+            let score = if score.is_finite() { score } else { 0.0 };
+            let acc = &mut self.acc[lo..lo + dh];
+            let weight = if score > self.max[h] {
+                // Rescale what was accumulated under the old maximum.
+                let r = if self.max[h] == f32::NEG_INFINITY {
+                    0.0
+                } else {
+                    exp(self.max[h] - score)
+                };
+                self.sum[h] *= r;
+                acc.iter_mut().for_each(|a| *a *= r);
+                self.max[h] = score;
+                1.0
+            } else {
+                exp(score - self.max[h])
+            };
+            self.sum[h] += weight;
+            acc.iter_mut().zip(vh).for_each(|(a, x)| *a += weight * x);
+        }
+        self.count += 1;
+    }
+
+    /// Number of pairs pushed.
+    pub fn count(&self) -> usize {
+        self.count
+    }
+
+    /// Writes the `heads * head_dim` output (zero when nothing was pushed).
+    pub fn finish(&self, out: &mut [f32]) {
+        let dh = self.head_dim;
+        for (i, o) in out.iter_mut().enumerate().take(self.heads * dh) {
+            let s = self.sum[i / dh];
+            *o = if self.count == 0 || s <= 0.0 {
+                0.0
+            } else {
+                self.acc[i] / s
+            };
+        }
+    }
+}
+
+/// Index of the largest `q[i]` with `avail[i]`, lowest index on ties; `None` when no action is
+/// available. NaN Q-values never win over a number.
+pub fn argmax_available(q: &[f32], avail: &[bool]) -> Option<usize> {
+    let mut best: Option<(usize, f32)> = None;
+    for (i, (&v, &ok)) in q.iter().zip(avail).enumerate() {
+        if !ok {
+            continue;
+        }
+        match best {
+            None => best = Some((i, v)),
+            Some((_, b)) if v > b || (b.is_nan() && !v.is_nan()) => best = Some((i, v)),
+            _ => {}
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn argmax_lowest_index_wins_ties_and_respects_mask() {
+        assert_eq!(
+            argmax_available(&[1.0, 3.0, 3.0], &[true, true, true]),
+            Some(1)
+        );
+        assert_eq!(
+            argmax_available(&[1.0, 3.0, 3.0], &[true, false, true]),
+            Some(2)
+        );
+        assert_eq!(argmax_available(&[1.0, 3.0], &[false, false]), None);
+        assert_eq!(argmax_available(&[f32::NAN, -5.0], &[true, true]), Some(1));
+    }
+
+    #[test]
+    fn dense_requant_relu_clamps_at_zero_point() {
+        // 2x2 weights, x = [10, -10], bias 0, multiplier 0.5.
+        let w = [1i8, 0, 0, 1];
+        let (m, s) = crate::quant::quantize_multiplier(0.5);
+        let mut out = [0i8; 2];
+        let b: &[i32] = &[0, 0];
+        let mm: &[i32] = &[m, m];
+        let ss: &[i32] = &[s, s];
+        dense_requant(&w, 2, &[10, -10], b, mm, ss, 3, true, &mut out);
+        assert_eq!(out, [8, 3]);
+        dense_requant(&w, 2, &[10, -10], b, mm, ss, 3, false, &mut out);
+        assert_eq!(out, [8, -2]);
+    }
+
+    #[test]
+    fn le_views_read_little_endian_and_zero_past_the_end() {
+        let bytes = [1u8, 0, 0, 0, 0xff, 0xff, 0xff, 0xff];
+        assert_eq!(LeI32(&bytes).at(0), 1);
+        assert_eq!(LeI32(&bytes).at(1), -1);
+        assert_eq!(LeI32(&bytes).at(2), 0);
+        assert_eq!(LeF32(&1.5f32.to_le_bytes()).at(0), 1.5);
+    }
+
+    #[test]
+    fn exp_error_is_bounded() {
+        // The number in docs/RUNTIME.md comes from this measurement.
+        let mut worst = 0.0f64;
+        let mut x = -16.0f64;
+        while x <= 16.0 {
+            let got = exp(x as f32) as f64;
+            let want = x.exp();
+            worst = worst.max(((got - want) / want).abs());
+            x += 1e-3;
+        }
+        std::println!("measured exp max rel error on [-16, 16]: {worst:.3e}");
+        assert!(worst < 4e-3, "exp max rel error {worst}");
+    }
+
+    #[test]
+    fn sigmoid_and_tanh_errors_are_bounded() {
+        let (mut ws, mut wt) = (0.0f64, 0.0f64);
+        let mut x = -20.0f64;
+        while x <= 20.0 {
+            ws = ws.max((sigmoid(x as f32) as f64 - 1.0 / (1.0 + (-x).exp())).abs());
+            wt = wt.max((tanh(x as f32) as f64 - x.tanh()).abs());
+            x += 1e-3;
+        }
+        std::println!("measured max abs error: sigmoid {ws:.3e}, tanh {wt:.3e}");
+        assert!(ws < 1e-3, "sigmoid {ws}");
+        assert!(wt < 2e-3, "tanh {wt}");
+        assert_eq!(tanh(0.0), 0.0);
+        assert_eq!(tanh(f32::NAN), 0.0);
+    }
+
+    #[test]
+    fn online_attention_matches_two_pass_softmax() {
+        let q = [0.5f32, -1.0, 2.0, 0.25];
+        let keys = [
+            [1.0f32, 0.0, 0.5, -2.0],
+            [0.0, 1.0, 3.0, 1.0],
+            [-1.0, 2.0, 0.0, 0.5],
+        ];
+        let vals = [
+            [1.0f32, 2.0, 3.0, 4.0],
+            [-1.0, 0.0, 1.0, 2.0],
+            [0.5, 0.5, -0.5, 9.0],
+        ];
+        let mut att = OnlineAttention::new(2, 2);
+        for (k, v) in keys.iter().zip(&vals) {
+            att.push(&q, k, v);
+        }
+        let mut out = [0.0f32; 4];
+        att.finish(&mut out);
+        for h in 0..2 {
+            let s: std::vec::Vec<f64> = keys
+                .iter()
+                .map(|k| (q[2 * h] * k[2 * h] + q[2 * h + 1] * k[2 * h + 1]) as f64 / 2f64.sqrt())
+                .collect();
+            let mx = s.iter().cloned().fold(f64::MIN, f64::max);
+            let e: std::vec::Vec<f64> = s.iter().map(|v| (v - mx).exp()).collect();
+            let z: f64 = e.iter().sum();
+            for d in 0..2 {
+                let want: f64 = e
+                    .iter()
+                    .zip(&vals)
+                    .map(|(a, v)| a / z * v[2 * h + d] as f64)
+                    .sum();
+                assert!(
+                    (out[2 * h + d] as f64 - want).abs() < 5e-3,
+                    "{h} {d} {out:?} {want}"
+                );
+            }
+        }
+        let empty = OnlineAttention::new(1, 4);
+        let mut z = [1.0f32; 4];
+        empty.finish(&mut z);
+        assert_eq!(z, [0.0; 4]);
+    }
+}

@@ -1,0 +1,611 @@
+//! The model spec: every dimension of the COP agent architecture, shared by the runtime (which
+//! checks a loaded model against it) and the trainer (which builds and exports from it).
+//!
+//! A [`Spec`] is plain data (`Clone`, `PartialEq`, serde `Serialize`/`Deserialize`), usable from
+//! `std` code as is. [`Spec::validate`] checks every run-time dimension against the compile-time
+//! capacities below once, at load; after that every buffer index in the runtime is in range.
+
+use heapless::{String, Vec};
+use serde::{Deserialize, Serialize};
+
+/// Most agents (allies) a model may describe.
+pub const MAX_AGENTS: usize = 16;
+/// Most enemies a model may describe.
+pub const MAX_ENEMIES: usize = 16;
+/// Most unit slots in the egocentric state (allies + enemies).
+pub const MAX_UNITS: usize = MAX_AGENTS + MAX_ENEMIES;
+/// Largest observation vector.
+pub const MAX_OBS: usize = 128;
+/// Largest egocentric state vector (the COP).
+pub const MAX_EGO: usize = 128;
+/// Largest number of actions.
+pub const MAX_ACTIONS: usize = 32;
+/// GRU hidden size capacity (the architecture uses exactly 64).
+pub const MAX_HIDDEN: usize = 64;
+/// LOP autoencoder hidden width capacity (the architecture uses 64).
+pub const MAX_LOP_HIDDEN: usize = 64;
+/// LOP latent (`z_lop`) capacity (the architecture uses 32).
+pub const MAX_Z_LOP: usize = 32;
+/// Q head hidden width capacity (the architecture uses 64).
+pub const MAX_Q_HIDDEN: usize = 64;
+/// Largest message payload in bytes.
+pub const MAX_MSG_BYTES: usize = 32;
+/// Most message elements (32 bytes at 4 bits).
+pub const MAX_MSG_ELEMS: usize = MAX_MSG_BYTES * 2;
+/// Most attention heads.
+pub const MAX_HEADS: usize = 4;
+/// Largest attention head dimension.
+pub const MAX_HEAD_DIM: usize = 32;
+/// Largest attention output (`z_cop`) dimension, heads x head dim.
+pub const MAX_COP_DIM: usize = MAX_HEADS * MAX_HEAD_DIM;
+/// Largest GRU input `[z_lop, z_cop, onehot(a)]`.
+pub const MAX_GRU_IN: usize = MAX_Z_LOP + MAX_COP_DIM + MAX_ACTIONS;
+/// Largest Q head input `[cop, h]`.
+pub const MAX_Q_IN: usize = MAX_EGO + MAX_HIDDEN;
+/// Largest input of any dense layer (also the hybrid kernel's input scratch size).
+pub const MAX_LAYER_IN: usize = MAX_Q_IN;
+/// Most messages one agent can hold in its inbox (one per teammate).
+pub const MAX_INBOX: usize = MAX_AGENTS - 1;
+/// Longest map name in bytes.
+pub const MAX_MAP_NAME: usize = 32;
+/// Marker for "this ego dimension has no observation source".
+pub const NO_OBS: u16 = u16::MAX;
+
+/// Bits per message element.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum MsgBits {
+    /// One element per byte.
+    Eight,
+    /// Two elements per byte: element `2i` in the low nibble of byte `i`, `2i + 1` in the high.
+    Four,
+}
+
+impl MsgBits {
+    /// The bit width (8 or 4).
+    pub const fn bits(self) -> u32 {
+        match self {
+            MsgBits::Eight => 8,
+            MsgBits::Four => 4,
+        }
+    }
+    /// The widest code, `2^bits - 1` (255 or 15).
+    pub const fn max_code(self) -> u32 {
+        (1 << self.bits()) - 1
+    }
+    /// From a bit count (8 or 4).
+    pub const fn from_bits(bits: u32) -> Option<Self> {
+        match bits {
+            8 => Some(MsgBits::Eight),
+            4 => Some(MsgBits::Four),
+            _ => None,
+        }
+    }
+}
+
+/// The quantization scheme of a model file. One per format revision; each layer's path is fixed
+/// by the scheme (see `docs/RUNTIME.md`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum QuantScheme {
+    /// int8 symmetric per-output-channel weights everywhere. Integer path (int8 activations with
+    /// per-tensor scale and zero point, Q31 requantization): LOP encoder and decoder, Q head
+    /// (its last layer dequantizes the int32 accumulators to f32 Q-values). Hybrid path (f32
+    /// activations, quantized to int8 on the fly per call, int8 weights): attention q/k/v, GRU,
+    /// initial-state encoder, state decoder, message encoder.
+    Int8V1,
+}
+
+/// Where a unit's observation block lives, in SMAC's layout (enemies, other allies, own).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ObsLayout {
+    /// First index of enemy 0's block.
+    pub enemy_start: u16,
+    /// Width of one enemy block.
+    pub enemy_block: u16,
+    /// First index of the first other ally's block.
+    pub ally_start: u16,
+    /// Width of one other-ally block.
+    pub ally_block: u16,
+    /// First index of the agent's own block.
+    pub own_start: u16,
+    /// Width of the own block.
+    pub own_block: u16,
+}
+
+/// One egocentric state dimension of the COP merge table.
+///
+/// Unit slots are allies `0..n_agents` then enemies. For agent `i` and ally slot `j != i` the
+/// obs block is other-ally block `j` (if `j < i`) or `j - 1`; for `j == i` the own block; for
+/// enemy `e` enemy block `e`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MergeEntry {
+    /// The unit slot this dimension belongs to.
+    pub unit: u8,
+    /// Offset inside an enemy or other-ally block, or [`NO_OBS`].
+    pub other_offset: u16,
+    /// Offset inside the own block, or [`NO_OBS`].
+    pub own_offset: u16,
+    /// `cop[k] = scale * obs_hat[block + offset]` when the unit is visible.
+    pub scale: f32,
+}
+
+/// Every dimension of one COP model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Spec {
+    /// Map name (for humans and for refusing the wrong model).
+    pub map: String<MAX_MAP_NAME>,
+    /// Allies (agents) N.
+    pub n_agents: u8,
+    /// Enemies.
+    pub n_enemies: u8,
+    /// Observation size O.
+    pub obs_dim: u16,
+    /// Egocentric state size S (= COP size).
+    pub ego_dim: u16,
+    /// Actions A.
+    pub n_actions: u8,
+    /// LOP encoder/decoder hidden width (64).
+    pub lop_hidden: u16,
+    /// LOP latent L (32).
+    pub z_lop: u16,
+    /// GRU hidden H (64).
+    pub hidden: u16,
+    /// Attention heads K.
+    pub heads: u8,
+    /// Attention head dimension Dh.
+    pub head_dim: u16,
+    /// Q head hidden width (64).
+    pub q_hidden: u16,
+    /// Message payload bytes B (1..=32).
+    pub msg_bytes: u8,
+    /// Bits per message element.
+    pub msg_bits: MsgBits,
+    /// Quantization scheme.
+    pub quant: QuantScheme,
+    /// Clip range `c_k > 0` of each message element (length M).
+    pub msg_clip: Vec<f32, MAX_MSG_ELEMS>,
+    /// Where units sit in the observation.
+    pub obs_layout: ObsLayout,
+    /// The COP merge table, one entry per ego dimension (length S).
+    pub merge: Vec<MergeEntry, MAX_EGO>,
+}
+
+/// Why a spec is not acceptable. Each variant names the offending field.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum SpecError {
+    /// A dimension is zero or above its capacity.
+    #[error("spec field `{field}` = {value} is outside 1..={max}")]
+    Dim {
+        /// Field name.
+        field: &'static str,
+        /// Its value.
+        value: usize,
+        /// Its capacity.
+        max: usize,
+    },
+    /// Message bytes do not split into whole elements (`B * 8 / bits`).
+    #[error("message clip table has {got} entries, the payload holds {want} elements")]
+    ClipLen {
+        /// Entries present.
+        got: usize,
+        /// Entries the payload holds.
+        want: usize,
+    },
+    /// A clip range is not finite and positive.
+    #[error("message clip {index} is not finite and > 0")]
+    ClipValue {
+        /// Element index.
+        index: usize,
+    },
+    /// The merge table length differs from `ego_dim`.
+    #[error("merge table has {got} entries, ego_dim is {want}")]
+    MergeLen {
+        /// Entries present.
+        got: usize,
+        /// `ego_dim`.
+        want: usize,
+    },
+    /// A merge entry names a unit, offset or scale that does not fit.
+    #[error("merge entry {index} is inconsistent with the observation layout")]
+    MergeEntry {
+        /// Ego dimension.
+        index: usize,
+    },
+    /// An observation block runs past `obs_dim`.
+    #[error("observation layout runs past obs_dim")]
+    ObsLayout,
+}
+
+fn dim(field: &'static str, value: usize, max: usize) -> Result<(), SpecError> {
+    if value == 0 || value > max {
+        Err(SpecError::Dim { field, value, max })
+    } else {
+        Ok(())
+    }
+}
+
+/// Attention heads the architecture uses for a payload of `msg_bytes`: 1 up to 8 bytes, else 4.
+pub const fn heads_for(msg_bytes: u8) -> u8 {
+    if msg_bytes <= 8 {
+        1
+    } else {
+        4
+    }
+}
+
+impl Spec {
+    /// Message elements per payload, `M = B * 8 / bits`.
+    pub fn msg_elems(&self) -> usize {
+        self.msg_bytes as usize * 8 / self.msg_bits.bits() as usize
+    }
+    /// Attention output size `D = K * Dh`.
+    pub fn cop_dim(&self) -> usize {
+        self.heads as usize * self.head_dim as usize
+    }
+    /// GRU input size `L + D + A`.
+    pub fn gru_in(&self) -> usize {
+        self.z_lop as usize + self.cop_dim() + self.n_actions as usize
+    }
+    /// Unit slots in the egocentric state (allies + enemies).
+    pub fn n_units(&self) -> usize {
+        self.n_agents as usize + self.n_enemies as usize
+    }
+
+    /// Checks every dimension against the capacities and the tables against the dimensions.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        dim("n_agents", self.n_agents as usize, MAX_AGENTS)?;
+        if self.n_enemies as usize > MAX_ENEMIES {
+            return Err(SpecError::Dim {
+                field: "n_enemies",
+                value: self.n_enemies as usize,
+                max: MAX_ENEMIES,
+            });
+        }
+        dim("obs_dim", self.obs_dim as usize, MAX_OBS)?;
+        dim("ego_dim", self.ego_dim as usize, MAX_EGO)?;
+        dim("n_actions", self.n_actions as usize, MAX_ACTIONS)?;
+        dim("lop_hidden", self.lop_hidden as usize, MAX_LOP_HIDDEN)?;
+        dim("z_lop", self.z_lop as usize, MAX_Z_LOP)?;
+        dim("hidden", self.hidden as usize, MAX_HIDDEN)?;
+        dim("heads", self.heads as usize, MAX_HEADS)?;
+        dim("head_dim", self.head_dim as usize, MAX_HEAD_DIM)?;
+        dim("q_hidden", self.q_hidden as usize, MAX_Q_HIDDEN)?;
+        dim("msg_bytes", self.msg_bytes as usize, MAX_MSG_BYTES)?;
+        let m = self.msg_elems();
+        if self.msg_clip.len() != m {
+            return Err(SpecError::ClipLen {
+                got: self.msg_clip.len(),
+                want: m,
+            });
+        }
+        for (index, c) in self.msg_clip.iter().enumerate() {
+            if !(c.is_finite() && *c > 0.0) {
+                return Err(SpecError::ClipValue { index });
+            }
+        }
+        let l = &self.obs_layout;
+        let obs = self.obs_dim as usize;
+        let n_other = self.n_agents as usize - 1;
+        let end = |start: u16, block: u16, count: usize| start as usize + block as usize * count;
+        if end(l.enemy_start, l.enemy_block, self.n_enemies as usize) > obs
+            || end(l.ally_start, l.ally_block, n_other) > obs
+            || end(l.own_start, l.own_block, 1) > obs
+        {
+            return Err(SpecError::ObsLayout);
+        }
+        if self.merge.len() != self.ego_dim as usize {
+            return Err(SpecError::MergeLen {
+                got: self.merge.len(),
+                want: self.ego_dim as usize,
+            });
+        }
+        for (index, e) in self.merge.iter().enumerate() {
+            let u = e.unit as usize;
+            let bad = if u >= self.n_units() {
+                true
+            } else {
+                let other_block = if u < self.n_agents as usize {
+                    l.ally_block
+                } else {
+                    l.enemy_block
+                };
+                (e.other_offset != NO_OBS && e.other_offset >= other_block)
+                    || (e.own_offset != NO_OBS
+                        && (u >= self.n_agents as usize || e.own_offset >= l.own_block))
+                    || !e.scale.is_finite()
+            };
+            if bad {
+                return Err(SpecError::MergeEntry { index });
+            }
+        }
+        Ok(())
+    }
+
+    /// The dense layers of the architecture with their `(out, in)` shapes, in file order.
+    pub fn layers(&self) -> [(Layer, usize, usize); Layer::COUNT] {
+        let o = self.obs_dim as usize;
+        let e = self.lop_hidden as usize;
+        let l = self.z_lop as usize;
+        let h = self.hidden as usize;
+        let s = self.ego_dim as usize;
+        let d = self.cop_dim();
+        let m = self.msg_elems();
+        let a = self.n_actions as usize;
+        let qh = self.q_hidden as usize;
+        [
+            (Layer::LopEnc1, e, o),
+            (Layer::LopEnc2, l, e),
+            (Layer::LopDec1, e, l),
+            (Layer::LopDec2, o, e),
+            (Layer::Q1, qh, s + h),
+            (Layer::Q2, a, qh),
+            (Layer::AttQ, d, l + h),
+            (Layer::AttK, d, m),
+            (Layer::AttV, d, m),
+            (Layer::GruIh, 3 * h, self.gru_in()),
+            (Layer::GruHh, 3 * h, h),
+            (Layer::Init, h, s),
+            (Layer::StateDec, s, h),
+            (Layer::MsgEnc, m, l + h),
+        ]
+    }
+
+    /// int8 weight bytes of all layers (biases and scales not included).
+    pub fn weight_bytes(&self) -> usize {
+        self.layers().iter().map(|(_, o, i)| o * i).sum()
+    }
+
+    /// Multiply-accumulates of one step with a full inbox (`n_agents - 1` messages): every
+    /// dense layer except the once-per-episode initial-state encoder, plus attention scores and
+    /// weighted sums (`D` each per message).
+    pub fn macs_per_step(&self) -> usize {
+        self.macs_per_step_with(self.n_agents as usize - 1)
+    }
+
+    /// Multiply-accumulates of one step with `messages` messages in the inbox.
+    pub fn macs_per_step_with(&self, messages: usize) -> usize {
+        let d = self.cop_dim();
+        self.layers()
+            .iter()
+            .map(|&(layer, o, i)| match layer {
+                Layer::Init => 0,
+                Layer::AttK | Layer::AttV => o * i * messages,
+                _ => o * i,
+            })
+            .sum::<usize>()
+            + 2 * d * messages
+    }
+
+    /// Multiply-accumulates of the once-per-episode initial-state encoder.
+    pub fn macs_init(&self) -> usize {
+        self.hidden as usize * self.ego_dim as usize
+    }
+}
+
+/// The dense layers of the architecture. The discriminant is the layer's code in the model file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Layer {
+    /// LOP encoder 1: `obs -> lop_hidden`, ReLU. Integer path.
+    LopEnc1 = 0,
+    /// LOP encoder 2: `lop_hidden -> z_lop`, linear. Integer path.
+    LopEnc2 = 1,
+    /// LOP decoder 1: `z_lop -> lop_hidden`, ReLU. Integer path.
+    LopDec1 = 2,
+    /// LOP decoder 2: `lop_hidden -> obs`, linear. Integer path.
+    LopDec2 = 3,
+    /// Q head 1: `[cop, h] -> q_hidden`, ReLU. Integer path.
+    Q1 = 4,
+    /// Q head 2: `q_hidden -> actions`, int32 accumulators dequantized to f32.
+    Q2 = 5,
+    /// Attention query `[z_lop, h_{t-1}] -> D`, no bias. Hybrid path.
+    AttQ = 6,
+    /// Attention key `m -> D`, no bias. Hybrid path.
+    AttK = 7,
+    /// Attention value `m -> D`, no bias. Hybrid path.
+    AttV = 8,
+    /// GRU input weights `x -> 3H` (gates r, z, n). Hybrid path.
+    GruIh = 9,
+    /// GRU hidden weights `h -> 3H` (gates r, z, n). Hybrid path.
+    GruHh = 10,
+    /// Initial-state encoder `s0 -> H`, tanh. Hybrid path.
+    Init = 11,
+    /// State decoder `h -> S`, linear. Hybrid path.
+    StateDec = 12,
+    /// Message encoder `[z_lop, h] -> M`, linear. Hybrid path.
+    MsgEnc = 13,
+}
+
+/// How a layer's numbers are computed (fixed per layer by [`QuantScheme::Int8V1`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LayerPath {
+    /// int8 in, int8 out: tensors weight, bias (i32), multiplier, shift.
+    Requant,
+    /// int8 in, f32 out: tensors weight, bias (i32), output scale (f32).
+    Dequant,
+    /// f32 in, f32 out via on-the-fly int8 input: tensors weight, weight scale, bias (f32).
+    Hybrid,
+    /// Like `Hybrid` with no bias tensor.
+    HybridNoBias,
+}
+
+impl Layer {
+    /// Number of layers.
+    pub const COUNT: usize = 14;
+    /// All layers in file order.
+    pub const ALL: [Layer; Layer::COUNT] = [
+        Layer::LopEnc1,
+        Layer::LopEnc2,
+        Layer::LopDec1,
+        Layer::LopDec2,
+        Layer::Q1,
+        Layer::Q2,
+        Layer::AttQ,
+        Layer::AttK,
+        Layer::AttV,
+        Layer::GruIh,
+        Layer::GruHh,
+        Layer::Init,
+        Layer::StateDec,
+        Layer::MsgEnc,
+    ];
+    /// The layer with file code `code`.
+    pub fn from_code(code: u8) -> Option<Layer> {
+        Layer::ALL.get(code as usize).copied()
+    }
+    /// The numeric path of this layer.
+    pub const fn path(self) -> LayerPath {
+        match self {
+            Layer::LopEnc1 | Layer::LopEnc2 | Layer::LopDec1 | Layer::LopDec2 | Layer::Q1 => {
+                LayerPath::Requant
+            }
+            Layer::Q2 => LayerPath::Dequant,
+            Layer::AttQ | Layer::AttK | Layer::AttV => LayerPath::HybridNoBias,
+            _ => LayerPath::Hybrid,
+        }
+    }
+}
+
+/// Activation quantization points of the integer path (rows of the `act` tensor).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ActPoint {
+    /// The observation, input of LOP encoder 1.
+    Obs = 0,
+    /// Output of LOP encoder 1 (after ReLU).
+    LopEnc1 = 1,
+    /// `z_lop`, output of LOP encoder 2.
+    ZLop = 2,
+    /// Output of LOP decoder 1 (after ReLU).
+    LopDec1 = 3,
+    /// `o'`, output of LOP decoder 2.
+    ObsHat = 4,
+    /// Q head input `[cop, h]`.
+    QIn = 5,
+    /// Output of Q head 1 (after ReLU).
+    Q1 = 6,
+}
+
+impl ActPoint {
+    /// Number of activation points.
+    pub const COUNT: usize = 7;
+}
+
+/// The 1o_10b_vs_1r (SMAC-like) spec of `docs/RUNTIME.md`, with message clips all `clip`:
+/// obs 84, 11 agents, 1 enemy, 7 actions, ego 71, `msg_bytes` bytes at `bits`.
+///
+/// This is a convenience for sizing and tests; the trainer builds the real merge table from
+/// the world's layout.
+pub fn spec_1o_10b(msg_bytes: u8, bits: MsgBits, clip: f32) -> Spec {
+    // Obs: move 4 | enemy (attackable, dist, dx, dy, health, type2) = 7 | 10 other allies x
+    // (visible, dist, dx, dy, health, type2) = 7 | own (health, type2) = 3 -> 4 + 7 + 70 + 3 = 84.
+    // Ego: 11 allies x (health, cd, x, y, type2) = 66 + 1 enemy x (health, x, y, type2) = 5.
+    let obs_layout = ObsLayout {
+        enemy_start: 4,
+        enemy_block: 7,
+        ally_start: 11,
+        ally_block: 7,
+        own_start: 81,
+        own_block: 3,
+    };
+    let sight_over_32 = 9.0 / 32.0;
+    let mut merge = Vec::new();
+    for u in 0..11u8 {
+        let dims = [
+            (4, 0, 1.0),                // health
+            (NO_OBS, NO_OBS, 1.0),      // cooldown
+            (2, NO_OBS, sight_over_32), // x
+            (3, NO_OBS, sight_over_32), // y
+            (5, 1, 1.0),                // type bit 0
+            (6, 2, 1.0),                // type bit 1
+        ];
+        for (other_offset, own_offset, scale) in dims {
+            let _ = merge.push(MergeEntry {
+                unit: u,
+                other_offset,
+                own_offset,
+                scale,
+            });
+        }
+    }
+    for (other_offset, scale) in [
+        (4, 1.0),
+        (2, sight_over_32),
+        (3, sight_over_32),
+        (5, 1.0),
+        (6, 1.0),
+    ] {
+        let _ = merge.push(MergeEntry {
+            unit: 11,
+            other_offset,
+            own_offset: NO_OBS,
+            scale,
+        });
+    }
+    let mut spec = Spec {
+        map: String::new(),
+        n_agents: 11,
+        n_enemies: 1,
+        obs_dim: 84,
+        ego_dim: 71,
+        n_actions: 7,
+        lop_hidden: 64,
+        z_lop: 32,
+        hidden: 64,
+        heads: heads_for(msg_bytes),
+        head_dim: 32,
+        q_hidden: 64,
+        msg_bytes,
+        msg_bits: bits,
+        quant: QuantScheme::Int8V1,
+        msg_clip: Vec::new(),
+        obs_layout,
+        merge,
+    };
+    let _ = spec.map.push_str("1o_10b_vs_1r");
+    let m = spec.msg_elems().min(MAX_MSG_ELEMS);
+    for _ in 0..m {
+        let _ = spec.msg_clip.push(clip);
+    }
+    spec
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spec_1o_10b_is_valid_and_sized_as_the_architecture_says() {
+        let s = spec_1o_10b(8, MsgBits::Eight, 1.0);
+        s.validate().unwrap();
+        assert_eq!(s.msg_elems(), 8);
+        assert_eq!(s.cop_dim(), 32);
+        assert_eq!(s.weight_bytes(), 63_296);
+        // 63,296 weights minus init (4,544) plus 10 messages x (k, v 256 each) minus the single
+        // k/v counted in weight_bytes, plus scores and weighted sums 2 x 32 x 10.
+        assert_eq!(s.macs_per_step(), 63_296 - 4_544 + 9 * 512 + 640);
+        assert_eq!(s.macs_init(), 4_544);
+    }
+
+    #[test]
+    fn bad_dims_are_rejected() {
+        let mut s = spec_1o_10b(8, MsgBits::Eight, 1.0);
+        s.obs_dim = 200;
+        assert!(matches!(
+            s.validate(),
+            Err(SpecError::Dim {
+                field: "obs_dim",
+                ..
+            })
+        ));
+        let mut s = spec_1o_10b(8, MsgBits::Four, 1.0);
+        s.msg_clip.pop();
+        assert!(matches!(
+            s.validate(),
+            Err(SpecError::ClipLen { got: 15, want: 16 })
+        ));
+        let mut s = spec_1o_10b(8, MsgBits::Eight, 1.0);
+        s.merge[3].unit = 40;
+        assert_eq!(s.validate(), Err(SpecError::MergeEntry { index: 3 }));
+    }
+}
