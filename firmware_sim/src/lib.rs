@@ -1,9 +1,14 @@
 //! Host-side world for the COP toolkit: a deterministic SMAC-like combat simulator of the
-//! paper's three maps (`world`), laydowns as data (`laydown`), an episode wrapper (`env`),
-//! and the radio-range emulator (`radio`).
+//! paper's three maps (`world`), laydowns as data (`laydown`), an episode wrapper with seeded
+//! resets (`env`), scripted reference policies (`scripted`), a PNG renderer (`render`), a world
+//! benchmark (`bench`), and the radio-range emulator (`radio`). The `cop-sim` binary wraps
+//! them in a command line.
 #![deny(missing_docs)]
 
+pub mod bench;
 pub mod env;
 pub mod laydown;
 pub mod radio;
+pub mod render;
+pub mod scripted;
 pub mod world;

@@ -1,0 +1,339 @@
+//! `cop-sim`: the world's command line (benchmarks, pictures, scripted baselines).
+//!
+//! Each subcommand is an args struct plus a `run` function; to add one, add a variant to
+//! [`Command`] and a match arm in `main`.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use firmware_sim::bench::bench_world;
+use firmware_sim::env::{episode_seed, Env};
+use firmware_sim::laydown::Laydown;
+use firmware_sim::render::{render_grid, Panel, RenderUnit};
+use firmware_sim::scripted::{evaluate, summarize, Controller, Policy};
+use firmware_sim::world::{BaneDamage, MapId, WorldConfig};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Deterministic SMAC-like world of the COP paper's three maps: benchmark it, draw its
+/// states, and measure scripted baseline policies.
+#[derive(Parser, Debug)]
+#[command(name = "cop-sim", version, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Throughput benchmarks (build with --release for meaningful numbers).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Draw a world state (or a grid of sampled initial states) to a PNG.
+    Render(RenderArgs),
+    /// Win rate, return and timeout rate of a scripted ally policy over many episodes.
+    Scripted(ScriptedArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCommand {
+    /// Env steps per second with random valid actions, reading obs, state and action masks of
+    /// every agent each step; prints one JSON line with --json.
+    World(BenchWorldArgs),
+}
+
+/// World settings shared by every subcommand.
+#[derive(Args, Debug, Clone)]
+struct WorldArgs {
+    /// Map: 1o_10b_vs_1r, 1o_2r_vs_4r or 3s_vs_5z.
+    #[arg(long, value_parser = parse_map)]
+    map: MapId,
+    /// Baneling damage stats: 16 (SC2 4.10, as SMAC; default) or 20 (current game).
+    #[arg(long, default_value = "16", value_parser = parse_bane)]
+    bane_damage: BaneDamage,
+    /// Use the `hard` observation preset (sight 2, shoot range 2, no health of other units)
+    /// instead of SMAC's default (sight 9, shoot range 6).
+    #[arg(long)]
+    hard: bool,
+}
+
+impl WorldArgs {
+    fn config(&self) -> WorldConfig {
+        let mut cfg = if self.hard {
+            WorldConfig::hard(self.map)
+        } else {
+            WorldConfig::new(self.map)
+        };
+        cfg.bane_damage = self.bane_damage;
+        cfg
+    }
+}
+
+#[derive(Args, Debug)]
+struct BenchWorldArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    /// Laydown episodes start from: train, test1, test2, test3, or a laydown file.
+    #[arg(long, default_value = "train")]
+    laydown: String,
+    /// Total env steps over all threads.
+    #[arg(long, default_value_t = 200_000)]
+    steps: u64,
+    /// Worker threads, one env each.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Master seed of the episodes and of the random actions.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON line instead of a sentence.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args, Debug)]
+struct RenderArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    /// Laydown: train, test1, test2, test3, or a laydown file.
+    #[arg(long, default_value = "train")]
+    laydown: String,
+    /// Master seed: panel k shows the episode seeded `episode_seed(seed, laydown, 0, k)`,
+    /// the same episodes `scripted --seed` plays.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output PNG path.
+    #[arg(long)]
+    out: PathBuf,
+    /// Draw K sampled states side by side (episodes 0..K of the seed) to see the laydown's
+    /// distribution.
+    #[arg(long, default_value_t = 1)]
+    grid: usize,
+    /// Advance each episode this many env steps before drawing.
+    #[arg(long, default_value_t = 0)]
+    steps: u32,
+    /// Ally policy used for --steps (attack-nearest, stand, random, kite).
+    #[arg(long, default_value = "attack-nearest", value_parser = parse_policy)]
+    policy: Policy,
+    /// Pixels per map cell (default 20 for one panel, 10 for a grid).
+    #[arg(long)]
+    px: Option<u32>,
+}
+
+#[derive(Args, Debug)]
+struct ScriptedArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    /// Laydown: train, test1, test2, test3, or a laydown file.
+    #[arg(long, default_value = "train")]
+    laydown: String,
+    /// Ally policy: attack-nearest (armed allies attack the nearest attackable enemy, else
+    /// everyone moves toward the nearest enemy the team knows of), stand, random, or kite
+    /// (attack-nearest, but step away from the nearest enemy while the weapon cools down;
+    /// meant for the stalkers of 3s_vs_5z).
+    #[arg(long, value_parser = parse_policy)]
+    policy: Policy,
+    /// Number of episodes (episode k starts from `episode_seed(seed, laydown, 0, k)`).
+    #[arg(long, default_value_t = 1000)]
+    episodes: usize,
+    /// Master seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Worker threads (0: all cores). Results do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Print one JSON line instead of a sentence.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_map(s: &str) -> Result<MapId, String> {
+    MapId::from_name(s).ok_or_else(|| {
+        format!(
+            "unknown map {s:?}; expected one of: {}",
+            MapId::ALL.map(MapId::name).join(", ")
+        )
+    })
+}
+
+fn parse_bane(s: &str) -> Result<BaneDamage, String> {
+    match s {
+        "16" => Ok(BaneDamage::V16),
+        "20" => Ok(BaneDamage::V20),
+        _ => Err(format!("bane damage must be 16 or 20, not {s:?}")),
+    }
+}
+
+fn parse_policy(s: &str) -> Result<Policy, String> {
+    Policy::from_name(s).ok_or_else(|| {
+        format!(
+            "unknown policy {s:?}; expected one of: {}",
+            Policy::ALL.map(Policy::name).join(", ")
+        )
+    })
+}
+
+fn bane_number(b: BaneDamage) -> u32 {
+    match b {
+        BaneDamage::V16 => 16,
+        BaneDamage::V20 => 20,
+    }
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Bench(BenchCommand::World(a)) => run_bench_world(a),
+        Command::Render(a) => run_render(a),
+        Command::Scripted(a) => run_scripted(a),
+    }
+}
+
+fn load_laydown(map: MapId, name: &str) -> Result<Laydown> {
+    Laydown::resolve(map, name).with_context(|| format!("loading laydown {name:?}"))
+}
+
+fn run_bench_world(a: BenchWorldArgs) -> Result<()> {
+    if a.threads == 0 || a.steps == 0 {
+        bail!("--threads and --steps must be at least 1");
+    }
+    let cfg = a.world.config();
+    let lay = load_laydown(cfg.map, &a.laydown)?;
+    let r = bench_world(&cfg, &lay, a.steps, a.threads, a.seed)?;
+    if cfg!(debug_assertions) {
+        eprintln!("warning: debug build; benchmark numbers need --release");
+    }
+    if a.json {
+        println!("{}", serde_json_line(&r)?);
+    } else {
+        println!(
+            "{} / {}: {} steps in {:.3} s = {:.0} steps/s ({:.0} per thread, {} threads), stats {}",
+            r.map,
+            r.laydown,
+            r.steps,
+            r.seconds,
+            r.steps_per_sec,
+            r.steps_per_sec_per_thread,
+            r.threads,
+            r.stats_version
+        );
+    }
+    Ok(())
+}
+
+/// One compact JSON line.
+fn serde_json_line<T: serde::Serialize>(v: &T) -> Result<String> {
+    serde_json::to_string(v).context("serializing the report")
+}
+
+fn run_render(a: RenderArgs) -> Result<()> {
+    if a.grid == 0 {
+        bail!("--grid must be at least 1");
+    }
+    let cfg = a.world.config();
+    let lay = load_laydown(cfg.map, &a.laydown)?;
+    let mut env = Env::new(cfg.clone(), lay)?;
+    let name = env.laydown().name().to_string();
+    let terrain = env.terrain().clone();
+    let mut panels = Vec::with_capacity(a.grid);
+    for k in 0..a.grid as u64 {
+        let seed = episode_seed(a.seed, &name, 0, k);
+        env.reset(seed)?;
+        let mut ctl = Controller::new(a.policy, &env, seed);
+        let mut actions = vec![0; env.n_agents()];
+        let mut taken = 0;
+        while taken < a.steps && !env.world().terminated() {
+            ctl.act(&env, &mut actions);
+            env.step(&actions);
+            taken += 1;
+        }
+        let mut title = format!("{} {} seed {} ep {k}", cfg.map.name(), name, a.seed);
+        if a.steps > 0 {
+            title.push_str(&format!(" step {taken}"));
+        }
+        panels.push(Panel {
+            terrain: &terrain,
+            units: env.units().map(RenderUnit::from).collect(),
+            sight: cfg.sight,
+            title,
+        });
+    }
+    let cols = (a.grid as f64).sqrt().ceil() as usize;
+    let px = a.px.unwrap_or(if a.grid == 1 { 20 } else { 10 });
+    if !(4..=64).contains(&px) {
+        bail!("--px must be between 4 and 64");
+    }
+    let img = render_grid(&panels, cols, px);
+    img.write_png(&a.out)?;
+    eprintln!(
+        "wrote {} ({} x {} px, {} panel(s))",
+        a.out.display(),
+        img.width,
+        img.height,
+        panels.len()
+    );
+    Ok(())
+}
+
+#[derive(serde::Serialize)]
+struct ScriptedReport<'a> {
+    map: &'static str,
+    laydown: &'a str,
+    policy: &'static str,
+    seed: u64,
+    #[serde(flatten)]
+    summary: firmware_sim::scripted::Summary,
+    stats_version: &'a str,
+    bane_damage: u32,
+    sight: f64,
+    threads: usize,
+    seconds: f64,
+}
+
+fn run_scripted(a: ScriptedArgs) -> Result<()> {
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let cfg = a.world.config();
+    let lay = load_laydown(cfg.map, &a.laydown)?;
+    let t0 = Instant::now();
+    let results = evaluate(&cfg, &lay, a.policy, a.seed, a.episodes, a.threads)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    let s = summarize(&results);
+    let threads = if a.threads == 0 {
+        rayon::current_num_threads()
+    } else {
+        a.threads
+    };
+    if a.json {
+        let r = ScriptedReport {
+            map: cfg.map.name(),
+            laydown: lay.name(),
+            policy: a.policy.name(),
+            seed: a.seed,
+            summary: s,
+            stats_version: &cfg.stats_version,
+            bane_damage: bane_number(cfg.bane_damage),
+            sight: cfg.sight as f64,
+            threads,
+            seconds,
+        };
+        println!("{}", serde_json_line(&r)?);
+    } else {
+        println!(
+            "{} / {} / {}: win rate {:.4} [{:.4}, {:.4}] over {} episodes, return {:.3} +- {:.3}, timeouts {:.4}, mean length {:.1} steps (stats {}, bane {})",
+            cfg.map.name(),
+            lay.name(),
+            a.policy.name(),
+            s.win_rate,
+            s.win_rate_lo,
+            s.win_rate_hi,
+            s.episodes,
+            s.mean_return,
+            s.std_return,
+            s.timeout_rate,
+            s.mean_steps,
+            cfg.stats_version,
+            bane_number(cfg.bane_damage)
+        );
+    }
+    Ok(())
+}

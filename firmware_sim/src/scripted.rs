@@ -1,0 +1,348 @@
+//! Scripted ally policies and a parallel evaluator: reference win rates of hand-written
+//! behaviours on every map and laydown (the floor a learned policy should beat).
+//!
+//! Policies see what a SMAC team could know: the initial state `s0` (the COP method assumes
+//! every agent knows it) plus what any alive ally currently sees (sight of the world config).
+//! They keep a team memory of each enemy's last seen position; an enemy is forgotten as a target
+//! once it is dead and an ally looks at the place it was last seen.
+
+use crate::env::{episode_seed, splitmix64, Env, EnvError};
+use crate::laydown::Laydown;
+use crate::world::units::LOOPS_PER_STEP;
+use crate::world::{BaneDamage, UnitView, WorldConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Salt mixed into the episode seed for a policy's own RNG (the `random` policy).
+pub const POLICY_SALT: u64 = 0x504F_4C49_4359_5F52; // "POLICY_R"
+
+/// A scripted ally policy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Policy {
+    /// Every armed ally attacks the nearest attackable enemy; otherwise it (and unarmed allies)
+    /// moves toward the nearest enemy the team knows of, or stops when there is none.
+    AttackNearest,
+    /// Every ally stops (does nothing) all episode.
+    Stand,
+    /// Uniform over the available actions (seeded per episode).
+    Random,
+    /// Like attack-nearest, but an ally whose weapon is cooling down (not ready within this
+    /// step) steps away from the nearest known enemy instead: stalker kiting on 3s_vs_5z.
+    Kite,
+}
+
+impl Policy {
+    /// All policies.
+    pub const ALL: [Policy; 4] = [
+        Policy::AttackNearest,
+        Policy::Stand,
+        Policy::Random,
+        Policy::Kite,
+    ];
+
+    /// Command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Policy::AttackNearest => "attack-nearest",
+            Policy::Stand => "stand",
+            Policy::Random => "random",
+            Policy::Kite => "kite",
+        }
+    }
+
+    /// Parse a command-line name.
+    pub fn from_name(s: &str) -> Option<Policy> {
+        Policy::ALL.into_iter().find(|p| p.name() == s)
+    }
+}
+
+/// Result of one episode.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct EpisodeResult {
+    /// The episode's seed.
+    pub seed: u64,
+    /// Won.
+    pub won: bool,
+    /// Ended at the step limit.
+    pub timeout: bool,
+    /// Sum of rewards.
+    pub ret: f64,
+    /// Env steps taken.
+    pub steps: u32,
+    /// Dead allies at the end.
+    pub dead_allies: usize,
+    /// Dead enemies at the end.
+    pub dead_enemies: usize,
+}
+
+/// Aggregate of many episodes.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Summary {
+    /// Number of episodes.
+    pub episodes: usize,
+    /// Number won.
+    pub wins: usize,
+    /// `wins / episodes`.
+    pub win_rate: f64,
+    /// 95% Wilson score interval of the win rate, lower bound.
+    pub win_rate_lo: f64,
+    /// 95% Wilson score interval of the win rate, upper bound.
+    pub win_rate_hi: f64,
+    /// Mean episode return.
+    pub mean_return: f64,
+    /// Standard deviation of the episode return (population).
+    pub std_return: f64,
+    /// Fraction of episodes that ended at the step limit.
+    pub timeout_rate: f64,
+    /// Mean episode length in steps.
+    pub mean_steps: f64,
+}
+
+/// 95% Wilson score interval (z = 1.96) of `wins` successes in `n` trials.
+pub fn wilson(wins: usize, n: usize) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let z = 1.959_963_984_540_054_f64;
+    let (nf, p) = (n as f64, wins as f64 / n as f64);
+    let denom = 1.0 + z * z / nf;
+    let center = (p + z * z / (2.0 * nf)) / denom;
+    let half = z * (p * (1.0 - p) / nf + z * z / (4.0 * nf * nf)).sqrt() / denom;
+    let lo = if wins == 0 { 0.0 } else { (center - half).max(0.0) };
+    let hi = if wins == n { 1.0 } else { (center + half).min(1.0) };
+    (lo, hi)
+}
+
+/// Summarize episodes, summing in their given order (so the result does not depend on how
+/// they were computed in parallel).
+pub fn summarize(results: &[EpisodeResult]) -> Summary {
+    let n = results.len();
+    let wins = results.iter().filter(|r| r.won).count();
+    let nf = n.max(1) as f64;
+    let mean = results.iter().map(|r| r.ret).sum::<f64>() / nf;
+    let var = results.iter().map(|r| (r.ret - mean).powi(2)).sum::<f64>() / nf;
+    let (lo, hi) = wilson(wins, n);
+    Summary {
+        episodes: n,
+        wins,
+        win_rate: wins as f64 / nf,
+        win_rate_lo: lo,
+        win_rate_hi: hi,
+        mean_return: mean,
+        std_return: var.sqrt(),
+        timeout_rate: results.iter().filter(|r| r.timeout).count() as f64 / nf,
+        mean_steps: results.iter().map(|r| r.steps as f64).sum::<f64>() / nf,
+    }
+}
+
+/// A policy's per-episode state: the team's memory of enemies and its RNG.
+pub struct Controller {
+    policy: Policy,
+    rng: ChaCha8Rng,
+    /// Last known enemy position, `None` once known dead.
+    known: Vec<Option<(f32, f32)>>,
+    units: Vec<UnitView>,
+    mask: Vec<bool>,
+}
+
+/// Move action index for direction `d` (0 N, 1 S, 2 E, 3 W) and its unit vector.
+const MOVES: [(usize, f32, f32); 4] =
+    [(2, 0.0, 1.0), (3, 0.0, -1.0), (4, 1.0, 0.0), (5, -1.0, 0.0)];
+
+fn dist(a: (f32, f32), b: (f32, f32)) -> f32 {
+    ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt()
+}
+
+impl Controller {
+    /// A controller for the episode just reset in `env` (reads the initial enemy positions).
+    pub fn new(policy: Policy, env: &Env, episode_seed: u64) -> Controller {
+        let n = env.n_agents();
+        let units: Vec<UnitView> = env.units().collect();
+        let known = units[n..]
+            .iter()
+            .map(|u| u.alive.then_some((u.x, u.y)))
+            .collect();
+        Controller {
+            policy,
+            rng: ChaCha8Rng::seed_from_u64(splitmix64(episode_seed ^ POLICY_SALT)),
+            known,
+            units,
+            mask: vec![false; env.n_actions()],
+        }
+    }
+
+    /// Choose every agent's action for the current state of `env` into `actions`.
+    pub fn act(&mut self, env: &Env, actions: &mut [usize]) {
+        let n = env.n_agents();
+        let sight = env.config().sight;
+        self.units.clear();
+        self.units.extend(env.units());
+        // Update the team memory from what alive allies see now.
+        for (e, k) in self.known.iter_mut().enumerate() {
+            let t = &self.units[n + e];
+            let seen_by = |p: (f32, f32)| {
+                self.units[..n]
+                    .iter()
+                    .any(|a| a.alive && dist((a.x, a.y), p) < sight)
+            };
+            if t.alive && seen_by((t.x, t.y)) {
+                *k = Some((t.x, t.y));
+            } else if !t.alive {
+                if let Some(p) = *k {
+                    if seen_by(p) {
+                        *k = None;
+                    }
+                }
+            }
+        }
+        for (a, act) in actions.iter_mut().enumerate().take(n) {
+            env.avail_actions_into(a, &mut self.mask);
+            *act = self.choose(a, n);
+        }
+    }
+
+    fn choose(&mut self, a: usize, n: usize) -> usize {
+        let u = self.units[a];
+        if !u.alive {
+            return 0;
+        }
+        let me = (u.x, u.y);
+        match self.policy {
+            Policy::Stand => 1,
+            Policy::Random => {
+                let k = self.mask.iter().filter(|m| **m).count();
+                let pick = self.rng.random_range(0..k);
+                self.mask
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, m)| **m)
+                    .nth(pick)
+                    .map(|(i, _)| i)
+                    .unwrap_or(1)
+            }
+            Policy::AttackNearest | Policy::Kite => {
+                let armed = u.kind.stats(BaneDamage::default()).weapon.is_some();
+                let target = if armed {
+                    (6..self.mask.len())
+                        .filter(|&act| self.mask[act])
+                        .map(|act| {
+                            let t = &self.units[n + act - 6];
+                            (act, dist(me, (t.x, t.y)))
+                        })
+                        .min_by(|x, y| x.1.total_cmp(&y.1))
+                } else {
+                    None
+                };
+                let nearest_known = self
+                    .known
+                    .iter()
+                    .flatten()
+                    .map(|&p| (p, dist(me, p)))
+                    .min_by(|x, y| x.1.total_cmp(&y.1));
+                let cooling = u.cooldown >= LOOPS_PER_STEP as f32;
+                if self.policy == Policy::Kite && armed && cooling {
+                    if let Some((p, _)) = nearest_known {
+                        if let Some(act) = self.step_dir(me, p, false) {
+                            return act;
+                        }
+                    }
+                }
+                if let Some((act, _)) = target {
+                    return act;
+                }
+                match nearest_known {
+                    Some((p, d)) if d > 0.5 => self.step_dir(me, p, true).unwrap_or(1),
+                    _ => 1,
+                }
+            }
+        }
+    }
+
+    /// The available move that best goes toward (`toward`) or away from `p`.
+    fn step_dir(&self, me: (f32, f32), p: (f32, f32), toward: bool) -> Option<usize> {
+        let (dx, dy) = (p.0 - me.0, p.1 - me.1);
+        let sign = if toward { 1.0 } else { -1.0 };
+        MOVES
+            .iter()
+            .filter(|(act, _, _)| self.mask[*act])
+            .map(|&(act, ux, uy)| (act, sign * (ux * dx + uy * dy)))
+            .filter(|&(_, gain)| gain > 0.0 || !toward)
+            .max_by(|x, y| x.1.total_cmp(&y.1).then(y.0.cmp(&x.0)))
+            .map(|(act, _)| act)
+    }
+}
+
+/// Play one episode of `policy` from `seed` in `env`.
+pub fn run_episode(env: &mut Env, policy: Policy, seed: u64) -> Result<EpisodeResult, EnvError> {
+    env.reset(seed)?;
+    let mut ctl = Controller::new(policy, env, seed);
+    let mut actions = vec![0usize; env.n_agents()];
+    let mut ret = 0.0f64;
+    let mut steps = 0u32;
+    loop {
+        ctl.act(env, &mut actions);
+        let out = env.step(&actions);
+        ret += out.reward as f64;
+        steps += 1;
+        if out.terminated {
+            return Ok(EpisodeResult {
+                seed,
+                won: out.info.won,
+                timeout: out.info.timeout,
+                ret,
+                steps,
+                dead_allies: out.info.dead_allies,
+                dead_enemies: out.info.dead_enemies,
+            });
+        }
+    }
+}
+
+/// Play `episodes` episodes of `policy` on `laydown` (episode `k` from
+/// `episode_seed(master_seed, laydown.name(), 0, k)`) on `threads` threads (0: all cores).
+/// The results, in episode order, do not depend on `threads`.
+pub fn evaluate(
+    cfg: &WorldConfig,
+    laydown: &Laydown,
+    policy: Policy,
+    master_seed: u64,
+    episodes: usize,
+    threads: usize,
+) -> Result<Vec<EpisodeResult>, EnvError> {
+    // Check the map once up front so workers cannot fail on it.
+    Env::new(cfg.clone(), laydown.clone())?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("building a rayon pool without a custom spawn handler cannot fail");
+    pool.install(|| {
+        (0..episodes as u64)
+            .into_par_iter()
+            .map_init(
+                || Env::new(cfg.clone(), laydown.clone()).expect("map checked above"),
+                |env, k| run_episode(env, policy, episode_seed(master_seed, laydown.name(), 0, k)),
+            )
+            .collect()
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_matches_known_values() {
+        // 50 / 100: 0.4038 .. 0.5962 (standard tables).
+        let (lo, hi) = wilson(50, 100);
+        assert!(
+            (lo - 0.4038).abs() < 1e-3 && (hi - 0.5962).abs() < 1e-3,
+            "{lo} {hi}"
+        );
+        let (lo, hi) = wilson(0, 20);
+        assert_eq!(lo, 0.0);
+        assert!((hi - 0.1611).abs() < 1e-3, "{hi}");
+    }
+}
