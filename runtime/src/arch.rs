@@ -41,57 +41,28 @@ mod dsp {
     //! SXTB16 + SMLAD kernel. Per 4 byte pairs: two word loads, four SXTB16 (bytes 0 and 2,
     //! then bytes 1 and 3 after a rotate by 8, sign-extended into two halfwords) and two SMLAD
     //! (two 16x16 products added to the accumulator). The main loop does 16 pairs per
-    //! iteration (34 instructions, 2.125 per MAC).
+    //! iteration (34 instructions, 2.125 per MAC), then one word per iteration, then at most
+    //! three scalar products.
 
     use core::arch::asm;
 
-    /// Adds the four byte products of the words `wa` and `wb` to `acc` (mod 2^32).
-    #[inline(always)]
-    fn smlad4(acc: i32, wa: u32, wb: u32) -> i32 {
-        let out: i32;
-        // SAFETY: register-only arithmetic (SXTB16, SMLAD are available on every target that
-        // gets `cfg(cop_arm_dsp)`); no memory access, no stack use. SMLAD may set the sticky Q
-        // flag on overflow, which nothing in this crate reads, so flags are not preserved.
-        unsafe {
-            asm!(
-                "sxtb16 {ta}, {wa}",
-                "sxtb16 {tb}, {wb}",
-                "smlad {acc}, {ta}, {tb}, {acc}",
-                "sxtb16 {ta}, {wa}, ror #8",
-                "sxtb16 {tb}, {wb}, ror #8",
-                "smlad {acc}, {ta}, {tb}, {acc}",
-                acc = inout(reg) acc => out,
-                wa = in(reg) wa,
-                wb = in(reg) wb,
-                ta = out(reg) _,
-                tb = out(reg) _,
-                options(pure, nomem, nostack),
-            );
-        }
-        out
-    }
-
-    /// Reads 4 bytes starting at `s[i]` as a little-endian word (`s.len() >= i + 4`).
-    #[inline(always)]
-    fn word(s: &[i8], i: usize) -> u32 {
-        u32::from_le_bytes([s[i] as u8, s[i + 1] as u8, s[i + 2] as u8, s[i + 3] as u8])
-    }
-
+    #[inline]
     pub(super) fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
         let n = a.len().min(b.len());
         let blocks = n / 16;
+        let words = (n / 4) % 4;
         let mut acc: i32 = 0;
-        if blocks > 0 {
-            let mut pa = a.as_ptr();
-            let mut pb = b.as_ptr();
-            let mut count = blocks;
-            // SAFETY: the loop reads exactly `16 * blocks <= n` bytes from each of `a` and `b`
-            // starting at their first element, so every load is inside both slices. The loads
-            // are word loads at any alignment: Armv7E-M and Armv8-M Mainline allow unaligned
-            // LDR to normal memory (CCR.UNALIGN_TRP is clear out of reset and never set here).
-            // The asm uses only the named registers and clobbers flags; no stack.
+        if n >= 4 {
+            // SAFETY: the asm reads exactly `16 * blocks + 4 * words = 4 * (n / 4) <= n` bytes
+            // from each of `a` and `b` starting at their first element, so every load is inside
+            // both slices. The loads are word loads at any alignment: Armv7E-M and Armv8-M
+            // Mainline allow unaligned LDR to normal memory (CCR.UNALIGN_TRP is clear out of
+            // reset and never set here). The asm uses only the named registers, clobbers the
+            // flags (SMLAD may set the sticky Q flag, which nothing reads) and no stack.
             unsafe {
                 asm!(
+                    "cmp {blocks}, #0",
+                    "beq 3f",
                     "2:",
                     "ldr {wa}, [{pa}], #4",
                     "ldr {wb}, [{pb}], #4",
@@ -125,11 +96,27 @@ mod dsp {
                     "sxtb16 {ta}, {wa}, ror #8",
                     "sxtb16 {tb}, {wb}, ror #8",
                     "smlad {acc}, {ta}, {tb}, {acc}",
-                    "subs {count}, {count}, #1",
+                    "subs {blocks}, {blocks}, #1",
                     "bne 2b",
-                    pa = inout(reg) pa,
-                    pb = inout(reg) pb,
-                    count = inout(reg) count,
+                    "3:",
+                    "cmp {words}, #0",
+                    "beq 5f",
+                    "4:",
+                    "ldr {wa}, [{pa}], #4",
+                    "ldr {wb}, [{pb}], #4",
+                    "sxtb16 {ta}, {wa}",
+                    "sxtb16 {tb}, {wb}",
+                    "smlad {acc}, {ta}, {tb}, {acc}",
+                    "sxtb16 {ta}, {wa}, ror #8",
+                    "sxtb16 {tb}, {wb}, ror #8",
+                    "smlad {acc}, {ta}, {tb}, {acc}",
+                    "subs {words}, {words}, #1",
+                    "bne 4b",
+                    "5:",
+                    pa = inout(reg) a.as_ptr() => _,
+                    pb = inout(reg) b.as_ptr() => _,
+                    blocks = inout(reg) blocks => _,
+                    words = inout(reg) words => _,
                     acc = inout(reg) acc,
                     wa = out(reg) _,
                     wb = out(reg) _,
@@ -138,16 +125,10 @@ mod dsp {
                     options(readonly, nostack),
                 );
             }
-            let _ = (pa, pb, count);
         }
-        let mut i = blocks * 16;
-        while i + 4 <= n {
-            acc = smlad4(acc, word(a, i), word(b, i));
-            i += 4;
-        }
-        while i < n {
-            acc = acc.wrapping_add(a[i] as i32 * b[i] as i32);
-            i += 1;
+        let done = n & !3;
+        for (&x, &y) in a[done..n].iter().zip(&b[done..n]) {
+            acc = acc.wrapping_add(x as i32 * y as i32);
         }
         acc
     }

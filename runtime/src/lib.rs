@@ -23,8 +23,10 @@
 #[cfg(any(test, feature = "std"))]
 extern crate std;
 
+pub mod agent;
 pub mod arch;
 pub mod codec;
 pub mod kernels;
+pub mod model;
 pub mod quant;
 pub mod spec;

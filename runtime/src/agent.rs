@@ -1,0 +1,608 @@
+//! One deployed agent: its whole state in one fixed-size struct, stepped once per env step.
+
+use heapless::Vec;
+use nalgebra::SVector;
+use serde::{Deserialize, Serialize};
+
+use crate::codec;
+use crate::kernels::{
+    argmax_available, dense_dequant, dense_hybrid, dense_requant, gru_update, tanh,
+    OnlineAttention, Values,
+};
+use crate::model::{DenseView, Model};
+use crate::quant::{dequantize_i8, quantize_i8};
+use crate::spec::{
+    ActPoint, Layer, MAX_ACTIONS, MAX_AGENTS, MAX_COP_DIM, MAX_EGO, MAX_GRU_IN, MAX_HIDDEN,
+    MAX_LAYER_IN, MAX_LOP_HIDDEN, MAX_MSG_BYTES, MAX_MSG_ELEMS, MAX_OBS, MAX_Q_HIDDEN, MAX_Q_IN,
+    MAX_UNITS, MAX_Z_LOP, NO_OBS,
+};
+
+/// One received message: sender agent id, age in steps (informational: the model has no age
+/// input), and the payload bytes as received.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Received {
+    /// Sender's agent index.
+    pub sender: u8,
+    /// Steps since it was sent (1 for a message sent at the previous step).
+    pub age: u8,
+    /// Payload bytes; the model's `msg_bytes` are expected, anything else is rejected.
+    pub payload: Vec<u8, MAX_MSG_BYTES>,
+}
+
+/// A full inbox: at most one message per agent (duplicates beyond that are the harness's to
+/// drop; the agent also rejects repeated senders).
+pub type Inbox = Vec<Received, MAX_AGENTS>;
+
+/// An outgoing payload.
+pub type Payload = Vec<u8, MAX_MSG_BYTES>;
+
+/// What happened to the inbox messages of one step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct InboxStats {
+    /// Messages that took part in attention.
+    pub accepted: u8,
+    /// Rejected: payload length differs from the model's `msg_bytes`.
+    pub wrong_len: u8,
+    /// Rejected: sender id is the agent itself or not below `n_agents`.
+    pub bad_sender: u8,
+    /// Rejected: a second message from a sender already accepted this step.
+    pub duplicate: u8,
+}
+
+/// Where a COP unit's entries came from this step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Provenance {
+    /// Visible this step: entries with an observation source are the decoded observation.
+    Seen,
+    /// Not visible: entries are the state decoder's estimate.
+    Tracked,
+}
+
+/// The Common Operating Picture of one agent: the egocentric state estimate and, per unit
+/// slot, whether it was seen or tracked.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Cop {
+    values: [f32; MAX_EGO],
+    len: usize,
+    units: [Provenance; MAX_UNITS],
+    n_units: usize,
+}
+
+/// A COP as a postcard frame (for telemetry or a human display).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CopFrame {
+    /// The agent that formed it.
+    pub agent: u8,
+    /// Egocentric state estimate (the spec's ego layout).
+    pub values: Vec<f32, MAX_EGO>,
+    /// Bit `u` set: unit slot `u` was seen this step.
+    pub seen: u32,
+}
+
+impl Cop {
+    fn empty(len: usize, n_units: usize) -> Self {
+        Cop {
+            values: [0.0; MAX_EGO],
+            len: len.min(MAX_EGO),
+            units: [Provenance::Tracked; MAX_UNITS],
+            n_units: n_units.min(MAX_UNITS),
+        }
+    }
+    /// The egocentric state estimate (length `ego_dim`).
+    pub fn values(&self) -> &[f32] {
+        &self.values[..self.len]
+    }
+    /// Per unit slot provenance (length `n_agents + n_enemies`).
+    pub fn units(&self) -> &[Provenance] {
+        &self.units[..self.n_units]
+    }
+    /// Provenance of unit slot `u`.
+    pub fn unit(&self, u: usize) -> Option<Provenance> {
+        self.units().get(u).copied()
+    }
+    /// The frame form of this COP.
+    pub fn frame(&self, agent: u8) -> CopFrame {
+        let mut values = Vec::new();
+        for &v in self.values() {
+            let _ = values.push(v);
+        }
+        let seen = self
+            .units()
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| **p == Provenance::Seen)
+            .fold(0u32, |m, (u, _)| m | (1 << u));
+        CopFrame {
+            agent,
+            values,
+            seen,
+        }
+    }
+    /// Serializes the frame with postcard into `buf`, returning the used prefix.
+    pub fn to_frame<'b>(&self, agent: u8, buf: &'b mut [u8]) -> Result<&'b mut [u8], AgentError> {
+        postcard::to_slice(&self.frame(agent), buf).map_err(|_| AgentError::FrameBuffer)
+    }
+}
+
+/// Why an agent could not be created or stepped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum AgentError {
+    /// Creation: the agent index is not below the model's `n_agents`.
+    #[error("agent index {index} is not below n_agents {n_agents}")]
+    AgentIndex {
+        /// Index given.
+        index: usize,
+        /// The model's agents.
+        n_agents: usize,
+    },
+    /// Creation: the initial egocentric state has the wrong length.
+    #[error("initial state has {got} values, the model's ego_dim is {want}")]
+    EgoLen {
+        /// Values given.
+        got: usize,
+        /// `ego_dim`.
+        want: usize,
+    },
+    /// Step: the observation has the wrong length.
+    #[error("observation has {got} values, the model's obs_dim is {want}")]
+    ObsLen {
+        /// Values given.
+        got: usize,
+        /// `obs_dim`.
+        want: usize,
+    },
+    /// Step: the available-action mask has the wrong length.
+    #[error("action mask has {got} entries, the model has {want} actions")]
+    AvailLen {
+        /// Entries given.
+        got: usize,
+        /// Actions.
+        want: usize,
+    },
+    /// Step: no action is available.
+    #[error("no action is available")]
+    NoAvailableAction,
+    /// Frame: the buffer is too small for the COP frame.
+    #[error("COP frame buffer too small")]
+    FrameBuffer,
+}
+
+/// The result of one step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepOutput {
+    /// The greedy available action.
+    pub action: u8,
+    /// The outgoing message, exactly `msg_bytes` bytes.
+    pub payload: Payload,
+    /// What happened to the inbox.
+    pub inbox: InboxStats,
+}
+
+#[derive(Clone, Debug)]
+struct Scratch {
+    xq: [i8; MAX_LAYER_IN],
+    obs_q: [i8; MAX_OBS],
+    e1: [i8; MAX_LOP_HIDDEN],
+    z_q: [i8; MAX_Z_LOP],
+    d1: [i8; MAX_LOP_HIDDEN],
+    ohat_q: [i8; MAX_OBS],
+    qin_q: [i8; MAX_Q_IN],
+    q1: [i8; MAX_Q_HIDDEN],
+    feat: [f32; MAX_Z_LOP + MAX_HIDDEN],
+    query: [f32; MAX_COP_DIM],
+    k: [f32; MAX_COP_DIM],
+    v: [f32; MAX_COP_DIM],
+    msg: [f32; MAX_MSG_ELEMS],
+    x: [f32; MAX_GRU_IN],
+    gi: [f32; 3 * MAX_HIDDEN],
+    gh: [f32; 3 * MAX_HIDDEN],
+}
+
+impl Scratch {
+    const fn new() -> Self {
+        Scratch {
+            xq: [0; MAX_LAYER_IN],
+            obs_q: [0; MAX_OBS],
+            e1: [0; MAX_LOP_HIDDEN],
+            z_q: [0; MAX_Z_LOP],
+            d1: [0; MAX_LOP_HIDDEN],
+            ohat_q: [0; MAX_OBS],
+            qin_q: [0; MAX_Q_IN],
+            q1: [0; MAX_Q_HIDDEN],
+            feat: [0.0; MAX_Z_LOP + MAX_HIDDEN],
+            query: [0.0; MAX_COP_DIM],
+            k: [0.0; MAX_COP_DIM],
+            v: [0.0; MAX_COP_DIM],
+            msg: [0.0; MAX_MSG_ELEMS],
+            x: [0.0; MAX_GRU_IN],
+            gi: [0.0; 3 * MAX_HIDDEN],
+            gh: [0.0; 3 * MAX_HIDDEN],
+        }
+    }
+}
+
+/// One agent's whole state: GRU hidden state, last action, COP, last Q-values and the scratch
+/// buffers of a step. Borrows the model; never allocates. `size_of::<Agent>()` is pinned by a
+/// test (see `docs/RUNTIME.md`).
+#[derive(Clone, Debug)]
+pub struct Agent<'m, 'a> {
+    model: &'m Model<'a>,
+    index: u8,
+    h: SVector<f32, MAX_HIDDEN>,
+    last_action: Option<u8>,
+    cop: Cop,
+    q: [f32; MAX_ACTIONS],
+    scratch: Scratch,
+}
+
+fn hybrid(view: &DenseView<'_>, x: &[f32], with_bias: bool, xq: &mut [i8], out: &mut [f32]) {
+    let bias = view.bias_f32();
+    let bias: Option<&dyn Values<f32>> = if with_bias { Some(&bias) } else { None };
+    let rows = view.rows.min(out.len());
+    dense_hybrid(
+        view.weight,
+        view.cols,
+        x,
+        view.scale(),
+        bias,
+        xq,
+        &mut out[..rows],
+    );
+}
+
+fn requant(view: &DenseView<'_>, x: &[i8], out_zp: i32, relu: bool, out: &mut [i8]) {
+    let rows = view.rows.min(out.len());
+    dense_requant(
+        view.weight,
+        view.cols,
+        x,
+        view.bias_i32(),
+        view.multiplier(),
+        view.shift(),
+        out_zp,
+        relu,
+        &mut out[..rows],
+    );
+}
+
+impl<'m, 'a> Agent<'m, 'a> {
+    /// A fresh agent for episode start: `h_0 = tanh(W_init s0 + b_init)` from the egocentric
+    /// initial state `ego_s0` (length `ego_dim`), no previous action.
+    pub fn new(
+        model: &'m Model<'a>,
+        agent_index: usize,
+        ego_s0: &[f32],
+    ) -> Result<Self, AgentError> {
+        let spec = model.spec();
+        if agent_index >= spec.n_agents as usize {
+            return Err(AgentError::AgentIndex {
+                index: agent_index,
+                n_agents: spec.n_agents as usize,
+            });
+        }
+        if ego_s0.len() != spec.ego_dim as usize {
+            return Err(AgentError::EgoLen {
+                got: ego_s0.len(),
+                want: spec.ego_dim as usize,
+            });
+        }
+        let mut agent = Agent {
+            model,
+            index: agent_index as u8,
+            h: SVector::zeros(),
+            last_action: None,
+            cop: Cop::empty(spec.ego_dim as usize, spec.n_units()),
+            q: [0.0; MAX_ACTIONS],
+            scratch: Scratch::new(),
+        };
+        agent.reset(ego_s0)?;
+        Ok(agent)
+    }
+
+    /// Restarts the episode from a new initial state (same as [`Agent::new`], in place).
+    pub fn reset(&mut self, ego_s0: &[f32]) -> Result<(), AgentError> {
+        let spec = self.model.spec();
+        if ego_s0.len() != spec.ego_dim as usize {
+            return Err(AgentError::EgoLen {
+                got: ego_s0.len(),
+                want: spec.ego_dim as usize,
+            });
+        }
+        let hn = spec.hidden as usize;
+        self.h = SVector::zeros();
+        let h = &mut self.h.as_mut_slice()[..hn];
+        hybrid(
+            self.model.layer(Layer::Init),
+            ego_s0,
+            true,
+            &mut self.scratch.xq,
+            h,
+        );
+        h.iter_mut().for_each(|v| *v = tanh(*v));
+        self.last_action = None;
+        self.cop = Cop::empty(spec.ego_dim as usize, spec.n_units());
+        self.q = [0.0; MAX_ACTIONS];
+        Ok(())
+    }
+
+    /// One env step: observation `obs` (length `obs_dim`), available actions `avail` (length
+    /// `n_actions`), the inbox. Returns the greedy action and the outgoing payload. Malformed
+    /// inbox messages are rejected and counted, never an error.
+    pub fn step(
+        &mut self,
+        obs: &[f32],
+        avail: &[bool],
+        inbox: &[Received],
+    ) -> Result<StepOutput, AgentError> {
+        let model = self.model;
+        let spec = model.spec();
+        let o = spec.obs_dim as usize;
+        let a = spec.n_actions as usize;
+        let hn = spec.hidden as usize;
+        let l = spec.z_lop as usize;
+        let d = spec.cop_dim();
+        let m = spec.msg_elems();
+        let s_dim = spec.ego_dim as usize;
+        if obs.len() != o {
+            return Err(AgentError::ObsLen {
+                got: obs.len(),
+                want: o,
+            });
+        }
+        if avail.len() != a {
+            return Err(AgentError::AvailLen {
+                got: avail.len(),
+                want: a,
+            });
+        }
+        if !avail.iter().any(|&x| x) {
+            return Err(AgentError::NoAvailableAction);
+        }
+        let sc = &mut self.scratch;
+
+        // 1. LOP autoencoder (integer path).
+        let aq = model.act(ActPoint::Obs);
+        for (q, &x) in sc.obs_q.iter_mut().zip(obs) {
+            *q = quantize_i8(x, aq.scale, aq.zero_point);
+        }
+        let zp = |p| model.act(p).zero_point;
+        requant(
+            model.layer(Layer::LopEnc1),
+            &sc.obs_q[..o],
+            zp(ActPoint::LopEnc1),
+            true,
+            &mut sc.e1,
+        );
+        let le = spec.lop_hidden as usize;
+        requant(
+            model.layer(Layer::LopEnc2),
+            &sc.e1[..le],
+            zp(ActPoint::ZLop),
+            false,
+            &mut sc.z_q,
+        );
+        requant(
+            model.layer(Layer::LopDec1),
+            &sc.z_q[..l],
+            zp(ActPoint::LopDec1),
+            true,
+            &mut sc.d1,
+        );
+        requant(
+            model.layer(Layer::LopDec2),
+            &sc.d1[..le],
+            zp(ActPoint::ObsHat),
+            false,
+            &mut sc.ohat_q,
+        );
+        let zq = model.act(ActPoint::ZLop);
+        for (f, &q) in sc.feat.iter_mut().zip(&sc.z_q[..l]) {
+            *f = dequantize_i8(q, zq.scale, zq.zero_point);
+        }
+
+        // 2. Attention over the inbox, query from [z_lop, h_{t-1}].
+        sc.feat[l..l + hn].copy_from_slice(&self.h.as_slice()[..hn]);
+        hybrid(
+            model.layer(Layer::AttQ),
+            &sc.feat[..l + hn],
+            false,
+            &mut sc.xq,
+            &mut sc.query,
+        );
+        let mut att = OnlineAttention::new(spec.heads as usize, spec.head_dim as usize);
+        let mut stats = InboxStats::default();
+        let mut senders = 0u32;
+        for msg in inbox {
+            let s = msg.sender as usize;
+            if s >= spec.n_agents as usize || s == self.index as usize {
+                stats.bad_sender = stats.bad_sender.saturating_add(1);
+                continue;
+            }
+            if senders & (1 << s) != 0 {
+                stats.duplicate = stats.duplicate.saturating_add(1);
+                continue;
+            }
+            if codec::decode(
+                &msg.payload,
+                &spec.msg_clip,
+                spec.msg_bits,
+                &mut sc.msg[..m],
+            )
+            .is_err()
+            {
+                stats.wrong_len = stats.wrong_len.saturating_add(1);
+                continue;
+            }
+            senders |= 1 << s;
+            stats.accepted = stats.accepted.saturating_add(1);
+            hybrid(
+                model.layer(Layer::AttK),
+                &sc.msg[..m],
+                false,
+                &mut sc.xq,
+                &mut sc.k,
+            );
+            hybrid(
+                model.layer(Layer::AttV),
+                &sc.msg[..m],
+                false,
+                &mut sc.xq,
+                &mut sc.v,
+            );
+            att.push(&sc.query[..d], &sc.k[..d], &sc.v[..d]);
+        }
+
+        // 3. GRU on [z_lop, z_cop, onehot(a_{t-1})].
+        sc.x[..l].copy_from_slice(&sc.feat[..l]);
+        att.finish(&mut sc.x[l..l + d]);
+        let onehot = &mut sc.x[l + d..l + d + a];
+        onehot.iter_mut().for_each(|v| *v = 0.0);
+        if let Some(prev) = self.last_action.and_then(|p| onehot.get_mut(p as usize)) {
+            *prev = 1.0;
+        }
+        let gin = spec.gru_in();
+        hybrid(
+            model.layer(Layer::GruIh),
+            &sc.x[..gin],
+            true,
+            &mut sc.xq,
+            &mut sc.gi,
+        );
+        let h = &mut self.h.as_mut_slice()[..hn];
+        hybrid(model.layer(Layer::GruHh), h, true, &mut sc.xq, &mut sc.gh);
+        gru_update(&sc.gi[..3 * hn], &sc.gh[..3 * hn], h);
+
+        // 4. State decoder into the COP, 5. merge with the decoded observation where visible.
+        let cop = &mut self.cop;
+        hybrid(
+            model.layer(Layer::StateDec),
+            h,
+            true,
+            &mut sc.xq,
+            &mut cop.values[..s_dim],
+        );
+        let lay = &spec.obs_layout;
+        let n_agents = spec.n_agents as usize;
+        let me = self.index as usize;
+        // (block start, block width, own?) of unit u in this agent's observation.
+        let block = |u: usize| -> (usize, usize, bool) {
+            if u == me {
+                (lay.own_start as usize, lay.own_block as usize, true)
+            } else if u < n_agents {
+                let slot = if u < me { u } else { u - 1 };
+                let w = lay.ally_block as usize;
+                (lay.ally_start as usize + slot * w, w, false)
+            } else {
+                let w = lay.enemy_block as usize;
+                (lay.enemy_start as usize + (u - n_agents) * w, w, false)
+            }
+        };
+        for u in 0..spec.n_units() {
+            let (start, w, own) = block(u);
+            let visible = own
+                || obs
+                    .get(start..start + w)
+                    .is_some_and(|b| b.iter().any(|&x| x != 0.0));
+            cop.units[u] = if visible {
+                Provenance::Seen
+            } else {
+                Provenance::Tracked
+            };
+        }
+        let oq = model.act(ActPoint::ObsHat);
+        for (k, e) in spec.merge.iter().enumerate() {
+            let u = e.unit as usize;
+            if cop.units.get(u) != Some(&Provenance::Seen) {
+                continue;
+            }
+            let (start, _, own) = block(u);
+            let off = if own { e.own_offset } else { e.other_offset };
+            if off == NO_OBS {
+                continue;
+            }
+            if let (Some(&q), Some(c)) =
+                (sc.ohat_q.get(start + off as usize), cop.values.get_mut(k))
+            {
+                *c = e.scale * dequantize_i8(q, oq.scale, oq.zero_point);
+            }
+        }
+
+        // 6. Q head on [cop, h_t] (integer path, f32 Q-values).
+        let qi = model.act(ActPoint::QIn);
+        let qin = cop.values[..s_dim].iter().chain(&h[..]);
+        for (q, &x) in sc.qin_q.iter_mut().zip(qin) {
+            *q = quantize_i8(x, qi.scale, qi.zero_point);
+        }
+        requant(
+            model.layer(Layer::Q1),
+            &sc.qin_q[..s_dim + hn],
+            zp(ActPoint::Q1),
+            true,
+            &mut sc.q1,
+        );
+        let q2 = model.layer(Layer::Q2);
+        let qh = spec.q_hidden as usize;
+        dense_dequant(
+            q2.weight,
+            q2.cols,
+            &sc.q1[..qh],
+            q2.bias_i32(),
+            q2.scale(),
+            &mut self.q[..a],
+        );
+        let action = argmax_available(&self.q[..a], avail).ok_or(AgentError::NoAvailableAction)?;
+
+        // 7. Outgoing message from [z_lop, h_t].
+        sc.feat[l..l + hn].copy_from_slice(h);
+        hybrid(
+            model.layer(Layer::MsgEnc),
+            &sc.feat[..l + hn],
+            true,
+            &mut sc.xq,
+            &mut sc.msg,
+        );
+        let mut payload = Payload::new();
+        let _ = payload.resize(spec.msg_bytes as usize, 0);
+        // Lengths come from the validated spec, so encoding cannot fail; keep zeros if it did.
+        let _ = codec::encode(&sc.msg[..m], &spec.msg_clip, spec.msg_bits, &mut payload);
+
+        self.last_action = Some(action as u8);
+        Ok(StepOutput {
+            action: action as u8,
+            payload,
+            inbox: stats,
+        })
+    }
+
+    /// The COP formed at the last step.
+    pub fn cop(&self) -> &Cop {
+        &self.cop
+    }
+
+    /// The GRU hidden state (length `hidden`).
+    pub fn hidden(&self) -> &[f32] {
+        let hn = self.model.spec().hidden as usize;
+        &self.h.as_slice()[..hn]
+    }
+
+    /// The Q-values of the last step (length `n_actions`).
+    pub fn q_values(&self) -> &[f32] {
+        &self.q[..self.model.spec().n_actions as usize]
+    }
+
+    /// The action taken at the last step (`None` before the first step).
+    pub fn last_action(&self) -> Option<u8> {
+        self.last_action
+    }
+
+    /// This agent's index.
+    pub fn index(&self) -> usize {
+        self.index as usize
+    }
+
+    /// The model it runs.
+    pub fn model(&self) -> &'m Model<'a> {
+        self.model
+    }
+}
