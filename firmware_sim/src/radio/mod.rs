@@ -180,10 +180,22 @@ struct Entry {
     len: u32,
 }
 
-#[derive(Clone, Debug, Default)]
+#[derive(Debug, Default)]
 struct RxQueue {
     entries: Vec<Entry>,
     bytes: Vec<u8>,
+}
+
+impl Clone for RxQueue {
+    /// Keeps the reserved capacity (a derived clone would not), so a cloned radio does not
+    /// allocate in its steady state either.
+    fn clone(&self) -> Self {
+        let mut entries = Vec::with_capacity(self.entries.capacity());
+        entries.extend_from_slice(&self.entries);
+        let mut bytes = Vec::with_capacity(self.bytes.capacity());
+        bytes.extend_from_slice(&self.bytes);
+        RxQueue { entries, bytes }
+    }
 }
 
 impl RxQueue {
@@ -253,7 +265,8 @@ impl Radio {
         // Per receiver and arrival step: on-time frames of one step plus late frames of the
         // step before, each possibly duplicated.
         let per_rx = 4 * (n - 1);
-        let queue = RxQueue {
+        // (Built one by one: cloning a `Vec` does not keep its spare capacity.)
+        let queue = || RxQueue {
             entries: Vec::with_capacity(per_rx),
             bytes: Vec::with_capacity(per_rx * payload_bytes),
         };
@@ -266,7 +279,9 @@ impl Radio {
             thr,
             links: Vec::with_capacity(n_links),
             seq: vec![0; n],
-            buckets: vec![vec![queue; n]; lat + 1],
+            buckets: (0..=lat)
+                .map(|_| (0..n).map(|_| queue()).collect())
+                .collect(),
             next_step: None,
             readable: None,
             scratch: vec![0; payload_bytes],
@@ -318,7 +333,9 @@ impl Radio {
         s.payload_bytes_on_air = 0;
         s.bytes_on_air = 0;
         s.total = LinkStats::default();
-        s.links.iter_mut().for_each(|r| r.stats = LinkStats::default());
+        s.links
+            .iter_mut()
+            .for_each(|r| r.stats = LinkStats::default());
     }
 
     /// The resolved config (with `range` filled in from the profile if it was unset).
@@ -529,7 +546,11 @@ impl Radio {
     /// # Panics
     /// If `receiver >= n_agents`.
     pub fn inbox(&self, receiver: usize) -> Inbox<'_> {
-        assert!(receiver < self.n, "receiver {receiver} >= {} agents", self.n);
+        assert!(
+            receiver < self.n,
+            "receiver {receiver} >= {} agents",
+            self.n
+        );
         let (queue, arrival) = match self.readable {
             Some(a) => (
                 Some(&self.buckets[(a % self.buckets.len() as u64) as usize][receiver]),

@@ -23,7 +23,12 @@ pub struct DropCounts {
 impl DropCounts {
     /// All drops, every cause.
     pub fn total(&self) -> u64 {
-        self.dead_sender + self.dead_receiver + self.out_of_range + self.loss + self.burst + self.crc
+        self.dead_sender
+            + self.dead_receiver
+            + self.out_of_range
+            + self.loss
+            + self.burst
+            + self.crc
     }
 
     fn add(&mut self, o: &DropCounts) {
