@@ -762,7 +762,7 @@ fn scenario(cfg: RadioConfig, n: usize, seed: u64, steps: u32) -> (Vec<(u32, Rec
         let out: Vec<Option<&[u8]>> = msgs
             .iter()
             .enumerate()
-            .map(|(i, m)| !(t + i as u32).is_multiple_of(7).then_some(m.as_slice()))
+            .map(|(i, m)| (!(t + i as u32).is_multiple_of(7)).then_some(m.as_slice()))
             .collect();
         radio.step(t, &pos, &alive, &out).unwrap();
         log.extend(collect(&radio).into_iter().map(|r| (t, r)));
