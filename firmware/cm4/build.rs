@@ -1,0 +1,20 @@
+//! Writes the mps2-an386 memory map to OUT_DIR/memory.x (never a `memory.x` in the package
+//! root: the linker would find that one first) and links with cortex-m-rt's `link.x`.
+use std::{env, fs, path::PathBuf};
+
+/// FLASH 256K at 0, RAM 64K at 0x2000_0000 (the Cortex-M4 board layout used for the
+/// measurements; the QEMU machine has more, a real part has about this).
+const MEMORY_X: &str = "MEMORY
+{
+  FLASH : ORIGIN = 0x00000000, LENGTH = 256K
+  RAM   : ORIGIN = 0x20000000, LENGTH = 64K
+}
+";
+
+fn main() {
+    let out = PathBuf::from(env::var_os("OUT_DIR").expect("OUT_DIR"));
+    fs::write(out.join("memory.x"), MEMORY_X).expect("writing memory.x");
+    println!("cargo::rustc-link-search={}", out.display());
+    println!("cargo::rustc-link-arg-bins=-Tlink.x");
+    println!("cargo::rerun-if-changed=build.rs");
+}

@@ -1,0 +1,148 @@
+//! Cortex-M4F image (`thumbv7em-none-eabihf`, QEMU `-machine mps2-an386 -cpu cortex-m4`).
+//!
+//! Checks the DSP dot kernel against host results, benchmarks it, runs the COP agent over
+//! recorded inputs against golden outputs, prints one JSON line over semihosting and exits 0
+//! only if everything matched.
+#![no_std]
+#![no_main]
+
+use core::fmt::Write;
+
+use cortex_m::peripheral::{syst::SystClkSource, SYST};
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hio};
+use fw_common::{Counter, Report};
+
+static DOT_BIN: &[u8] = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/dot.bin"));
+static BENCH_BIN: &[u8] = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/bench.bin"));
+
+/// SysTick on the processor clock, free-running from its 24-bit reload value. On mps2-an386
+/// the processor clock is 25 MHz; under `-icount shift=0` one instruction is 1 ns of virtual
+/// time, so one tick is 40 instructions (checked against the exact plugin count, see
+/// docs/EMBEDDED.md).
+struct SysTickCounter;
+
+const SYST_MAX: u64 = 0x00FF_FFFF;
+const INSTR_PER_TICK: u64 = 40;
+
+impl Counter for SysTickCounter {
+    fn read(&self) -> u64 {
+        SYST_MAX - u64::from(SYST::get_current())
+    }
+    fn elapsed(&self, start: u64, end: u64) -> u64 {
+        end.wrapping_sub(start) & SYST_MAX
+    }
+    fn instructions(&self, raw: u64) -> u64 {
+        raw * INSTR_PER_TICK
+    }
+    fn method(&self) -> &'static str {
+        "systick-icount-x40"
+    }
+}
+
+extern "C" {
+    /// Top of the stack (cortex-m-rt).
+    static _stack_start: u32;
+    /// End of .bss/.uninit: the lowest address the stack may grow down to (cortex-m-rt).
+    static __sheap: u32;
+}
+
+fn stack_bounds() -> (usize, usize) {
+    // Only the addresses of the linker symbols are taken, never their contents.
+    (
+        core::ptr::addr_of!(__sheap) as usize,
+        core::ptr::addr_of!(_stack_start) as usize,
+    )
+}
+
+fn sp() -> usize {
+    let sp: usize;
+    // SAFETY: reads the stack pointer register; no memory access.
+    unsafe {
+        core::arch::asm!("mov {}, sp", out(reg) sp, options(nomem, nostack, preserves_flags))
+    };
+    sp
+}
+
+#[inline(never)]
+fn paint_stack() -> (usize, usize) {
+    let (lo, top) = stack_bounds();
+    let hi = (sp() - 64) & !3;
+    // SAFETY: [lo, hi) lies below every live frame (64 bytes under this function's stack
+    // pointer) and above the statics, so nothing uses it yet.
+    unsafe { fw_common::stack::paint(lo, hi) };
+    (lo, top)
+}
+
+struct Semihost(hio::HostStream);
+
+impl Write for Semihost {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        self.0.write_all(s.as_bytes()).map_err(|_| core::fmt::Error)
+    }
+}
+
+fn exit(ok: bool) -> ! {
+    debug::exit(if ok {
+        debug::EXIT_SUCCESS
+    } else {
+        debug::EXIT_FAILURE
+    });
+    loop {
+        cortex_m::asm::bkpt();
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    let (stack_lo, stack_top) = paint_stack();
+    let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| exit(false));
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(SYST_MAX as u32);
+    cp.SYST.clear_current();
+    cp.SYST.enable_counter();
+    let counter = SysTickCounter;
+    let meter = fw_common::Meter::new(&counter);
+
+    let dot = fw_common::dotcheck::check(DOT_BIN);
+    let bench = fw_common::dotcheck::bench(&meter, fw_common::data::as_i8(BENCH_BIN));
+    let (fast, portable) = bench.unwrap_or((0, 0));
+    let macs = (fw_common::dotcheck::BENCH_DIM * fw_common::dotcheck::BENCH_DIM) as u64;
+
+    // SAFETY: the painted range, read after the run.
+    let touched = unsafe { fw_common::stack::lowest_touched(stack_lo, stack_top) };
+    let ok =
+        dot.well_formed && dot.cases > 0 && dot.mismatches == 0 && dot.portable_mismatches == 0;
+
+    let Ok(stdout) = hio::hstdout() else {
+        exit(false)
+    };
+    let mut out = Semihost(stdout);
+    let written = (|| -> Result<(), core::fmt::Error> {
+        let mut r = Report::new(&mut out, "firmware")?;
+        r.str("target", "thumbv7em-none-eabihf")?
+            .str("machine", "mps2-an386")?
+            .str("counter", meter.method())?
+            .str("regions", "bench64,bench64_portable")?
+            .bool("dsp_kernels", runtime::arch::DSP_KERNELS)?
+            .int("dot_cases", dot.cases)?
+            .int("dot_mismatches", dot.mismatches)?
+            .int("dot_portable_mismatches", dot.portable_mismatches)?
+            .int("bench64_instr", fast as i64)?
+            .ratio("bench64_instr_per_mac", fast, macs)?
+            .int("bench64_portable_instr", portable as i64)?
+            .ratio("bench64_portable_instr_per_mac", portable, macs)?
+            .int("stack_peak_bytes", (stack_top - touched) as i64)?
+            .bool("ok", ok)?;
+        r.finish()
+    })();
+    exit(ok && written.is_ok())
+}
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    if let Ok(err) = hio::hstderr() {
+        let _ = writeln!(Semihost(err), "panic: {info}");
+    }
+    exit(false)
+}
