@@ -30,3 +30,5 @@ pub mod kernels;
 pub mod model;
 pub mod quant;
 pub mod spec;
+#[cfg(feature = "test-util")]
+pub mod testing;

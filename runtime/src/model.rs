@@ -486,7 +486,7 @@ impl<'a> Model<'a> {
             return Err(ModelError::HeaderField("header_len"));
         }
         let file_len = rd_u32(bytes, 8) as usize;
-        if file_len < HEADER_LEN + 4 || file_len % 4 != 0 {
+        if file_len < HEADER_LEN + 4 || !file_len.is_multiple_of(4) {
             return Err(ModelError::HeaderField("file_len"));
         }
         if bytes.len() < file_len {
@@ -582,7 +582,7 @@ impl<'a> Model<'a> {
                 err = Some(ModelError::TableEntry { index });
                 return;
             }
-            if offset % ALIGN != 0
+            if !offset.is_multiple_of(ALIGN)
                 || offset < prev_end
                 || offset.checked_add(len).is_none_or(|end| end > body_end)
             {
@@ -611,10 +611,9 @@ impl<'a> Model<'a> {
             for p in 0..ActPoint::COUNT {
                 let scale = v.at(2 * p);
                 let zp = v.at(2 * p + 1);
-                if !(scale.is_finite() && scale > 0.0)
-                    || !(-128.0..=127.0).contains(&zp)
-                    || zp as i32 as f32 != zp
-                {
+                let scale_ok = scale.is_finite() && scale > 0.0;
+                let zp_ok = (-128.0..=127.0).contains(&zp) && zp as i32 as f32 == zp;
+                if !(scale_ok && zp_ok) {
                     return Err(bad);
                 }
                 self.act[p] = ActQuant {

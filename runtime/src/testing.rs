@@ -1,0 +1,495 @@
+//! Host-side test tooling (feature `test-util`, needs `std`): float weights, a plain-f32
+//! reference of the architecture, calibration, int8 export, and random models.
+//!
+//! `build_random_model(spec, seed)` gives the model file bytes and the float weights they were
+//! quantized from, for parity tests in this and other crates (firmware, swarm, codegen). The
+//! float reference [`FloatAgent`] uses `std`'s `exp`/`tanh` and a two-pass softmax; it shares
+//! nothing with the runtime kernels except the message codec (the wire format itself).
+
+use std::vec;
+use std::vec::Vec;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::codec;
+use crate::model::{for_each_tensor, write_model, Part, TensorSpec, ACT_LAYER};
+use crate::quant::quantize_multiplier;
+use crate::spec::{ActPoint, Layer, LayerPath, Spec, NO_OBS};
+
+/// One float dense layer, row-major `w[out][in]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FloatLayer {
+    /// Output size.
+    pub rows: usize,
+    /// Input size.
+    pub cols: usize,
+    /// Weights, `rows * cols`.
+    pub w: Vec<f32>,
+    /// Bias, `rows` (zeros for the bias-free attention layers).
+    pub b: Vec<f32>,
+}
+
+impl FloatLayer {
+    /// `w x + b`.
+    pub fn forward(&self, x: &[f32]) -> Vec<f32> {
+        (0..self.rows)
+            .map(|r| {
+                let row = &self.w[r * self.cols..(r + 1) * self.cols];
+                row.iter().zip(x).map(|(a, b)| a * b).sum::<f32>() + self.b[r]
+            })
+            .collect()
+    }
+}
+
+/// The float weights of every layer, indexed by [`Layer`] discriminant.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FloatWeights {
+    /// Layers in [`Layer::ALL`] order.
+    pub layers: Vec<FloatLayer>,
+}
+
+impl FloatWeights {
+    /// One layer.
+    pub fn layer(&self, l: Layer) -> &FloatLayer {
+        &self.layers[l as usize]
+    }
+
+    /// Random weights for `spec`, PyTorch-default-like `U(-1/sqrt(in), 1/sqrt(in))`.
+    pub fn random(spec: &Spec, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let layers = spec
+            .layers()
+            .iter()
+            .map(|&(layer, rows, cols)| {
+                let k = 1.0 / (cols as f32).sqrt();
+                let w = (0..rows * cols).map(|_| rng.random_range(-k..k)).collect();
+                let b = if matches!(layer.path(), LayerPath::HybridNoBias) {
+                    vec![0.0; rows]
+                } else {
+                    (0..rows).map(|_| rng.random_range(-k..k)).collect()
+                };
+                FloatLayer { rows, cols, w, b }
+            })
+            .collect();
+        FloatWeights { layers }
+    }
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// What one float reference step produced.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FloatStep {
+    /// Q-values.
+    pub q: Vec<f32>,
+    /// Greedy available action (lowest index on ties).
+    pub action: usize,
+    /// The merged COP.
+    pub cop: Vec<f32>,
+    /// Per unit: seen this step.
+    pub seen: Vec<bool>,
+    /// The message before quantization.
+    pub msg: Vec<f32>,
+    /// Activations at each integer-path point (for calibration), by [`ActPoint`].
+    pub acts: Vec<Vec<f32>>,
+}
+
+/// A plain f32 reference agent of the architecture in `docs/RUNTIME.md`.
+#[derive(Clone, Debug)]
+pub struct FloatAgent<'w> {
+    spec: Spec,
+    w: &'w FloatWeights,
+    index: usize,
+    /// GRU hidden state.
+    pub h: Vec<f32>,
+    /// Previous action.
+    pub last_action: Option<usize>,
+}
+
+impl<'w> FloatAgent<'w> {
+    /// `h_0 = tanh(W_init s0 + b)`.
+    pub fn new(spec: &Spec, w: &'w FloatWeights, index: usize, s0: &[f32]) -> Self {
+        let h = w
+            .layer(Layer::Init)
+            .forward(s0)
+            .iter()
+            .map(|v| v.tanh())
+            .collect();
+        FloatAgent {
+            spec: spec.clone(),
+            w,
+            index,
+            h,
+            last_action: None,
+        }
+    }
+
+    /// One step; `inbox` holds (sender, payload) pairs already filtered to valid ones.
+    pub fn step(&mut self, obs: &[f32], avail: &[bool], inbox: &[(usize, Vec<u8>)]) -> FloatStep {
+        let s = &self.spec;
+        let w = self.w;
+        let relu = |v: Vec<f32>| v.into_iter().map(|x| x.max(0.0)).collect::<Vec<f32>>();
+        let e = relu(w.layer(Layer::LopEnc1).forward(obs));
+        let z = w.layer(Layer::LopEnc2).forward(&e);
+        let d1 = relu(w.layer(Layer::LopDec1).forward(&z));
+        let ohat = w.layer(Layer::LopDec2).forward(&d1);
+        // Attention.
+        let feat: Vec<f32> = z.iter().chain(&self.h).copied().collect();
+        let q = w.layer(Layer::AttQ).forward(&feat);
+        let (heads, dh) = (s.heads as usize, s.head_dim as usize);
+        let mut zcop = vec![0.0f32; heads * dh];
+        let mut keys = Vec::new();
+        let mut vals = Vec::new();
+        for (_, p) in inbox {
+            let mut m = vec![0.0f32; s.msg_elems()];
+            if codec::decode(p, &s.msg_clip, s.msg_bits, &mut m).is_ok() {
+                keys.push(w.layer(Layer::AttK).forward(&m));
+                vals.push(w.layer(Layer::AttV).forward(&m));
+            }
+        }
+        if !keys.is_empty() {
+            for hd in 0..heads {
+                let r = hd * dh..(hd + 1) * dh;
+                let sc: Vec<f32> = keys
+                    .iter()
+                    .map(|k| {
+                        q[r.clone()]
+                            .iter()
+                            .zip(&k[r.clone()])
+                            .map(|(a, b)| a * b)
+                            .sum::<f32>()
+                            / (dh as f32).sqrt()
+                    })
+                    .collect();
+                let mx = sc.iter().cloned().fold(f32::MIN, f32::max);
+                let ex: Vec<f32> = sc.iter().map(|v| (v - mx).exp()).collect();
+                let tot: f32 = ex.iter().sum();
+                for (a, v) in ex.iter().zip(&vals) {
+                    for i in r.clone() {
+                        zcop[i] += a / tot * v[i];
+                    }
+                }
+            }
+        }
+        // GRU.
+        let mut x: Vec<f32> = z.iter().chain(&zcop).copied().collect();
+        let mut onehot = vec![0.0f32; s.n_actions as usize];
+        if let Some(a) = self.last_action {
+            onehot[a] = 1.0;
+        }
+        x.extend(onehot);
+        let gi = w.layer(Layer::GruIh).forward(&x);
+        let gh = w.layer(Layer::GruHh).forward(&self.h);
+        let hn = s.hidden as usize;
+        let hnew: Vec<f32> = (0..hn)
+            .map(|k| {
+                let r = sigmoid(gi[k] + gh[k]);
+                let zg = sigmoid(gi[hn + k] + gh[hn + k]);
+                let n = (gi[2 * hn + k] + r * gh[2 * hn + k]).tanh();
+                (1.0 - zg) * n + zg * self.h[k]
+            })
+            .collect();
+        self.h = hnew;
+        // State decoder and merge.
+        let mut cop = w.layer(Layer::StateDec).forward(&self.h);
+        let lay = &s.obs_layout;
+        let n_agents = s.n_agents as usize;
+        let me = self.index;
+        let block = |u: usize| -> (usize, usize, bool) {
+            if u == me {
+                (lay.own_start as usize, lay.own_block as usize, true)
+            } else if u < n_agents {
+                let slot = if u < me { u } else { u - 1 };
+                (
+                    lay.ally_start as usize + slot * lay.ally_block as usize,
+                    lay.ally_block as usize,
+                    false,
+                )
+            } else {
+                let wd = lay.enemy_block as usize;
+                (lay.enemy_start as usize + (u - n_agents) * wd, wd, false)
+            }
+        };
+        let seen: Vec<bool> = (0..s.n_units())
+            .map(|u| {
+                let (st, wd, own) = block(u);
+                own || obs[st..st + wd].iter().any(|&v| v != 0.0)
+            })
+            .collect();
+        for (k, e) in s.merge.iter().enumerate() {
+            let u = e.unit as usize;
+            if !seen[u] {
+                continue;
+            }
+            let (st, _, own) = block(u);
+            let off = if own { e.own_offset } else { e.other_offset };
+            if off != NO_OBS {
+                cop[k] = e.scale * ohat[st + off as usize];
+            }
+        }
+        // Q head.
+        let qin: Vec<f32> = cop.iter().chain(&self.h).copied().collect();
+        let q1 = relu(w.layer(Layer::Q1).forward(&qin));
+        let qv = w.layer(Layer::Q2).forward(&q1);
+        let mut action = usize::MAX;
+        for (i, &ok) in avail.iter().enumerate() {
+            if ok && (action == usize::MAX || qv[i] > qv[action]) {
+                action = i;
+            }
+        }
+        self.last_action = Some(action);
+        let mfeat: Vec<f32> = z.iter().chain(&self.h).copied().collect();
+        let msg = w.layer(Layer::MsgEnc).forward(&mfeat);
+        FloatStep {
+            q: qv,
+            action,
+            cop,
+            seen,
+            msg,
+            acts: vec![obs.to_vec(), e, z, d1, ohat, qin, q1],
+        }
+    }
+}
+
+/// Activation range `(min, max)` of each integer-path point, by [`ActPoint`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Calibration {
+    /// Ranges.
+    pub ranges: Vec<(f32, f32)>,
+}
+
+impl Calibration {
+    /// Widens the ranges to cover `acts` (as in [`FloatStep::acts`]).
+    pub fn observe(&mut self, acts: &[Vec<f32>]) {
+        for (r, a) in self.ranges.iter_mut().zip(acts) {
+            for &v in a {
+                r.0 = r.0.min(v);
+                r.1 = r.1.max(v);
+            }
+        }
+    }
+    /// Asymmetric int8 `(scale, zero point)` of point `p`, the range widened to contain 0.
+    pub fn quant(&self, p: ActPoint) -> (f32, i32) {
+        let (lo, hi) = self.ranges[p as usize];
+        let (lo, hi) = (lo.min(0.0), hi.max(0.0));
+        let scale = ((hi - lo) / 255.0).max(1e-6);
+        let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
+        (scale, zp)
+    }
+}
+
+impl Default for Calibration {
+    fn default() -> Self {
+        Calibration {
+            ranges: vec![(0.0, 0.0); ActPoint::COUNT],
+        }
+    }
+}
+
+/// A random observation in the spec's layout: each other unit visible with probability 0.6
+/// (its block filled with values in [-1, 1]), the rest zero; the own block always filled.
+pub fn random_obs(spec: &Spec, rng: &mut impl Rng) -> Vec<f32> {
+    let mut o: Vec<f32> = (0..spec.obs_dim)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let lay = &spec.obs_layout;
+    let blank = |start: u16, w: u16, o: &mut Vec<f32>| {
+        for v in &mut o[start as usize..(start + w) as usize] {
+            *v = 0.0;
+        }
+    };
+    for e in 0..spec.n_enemies as u16 {
+        if rng.random_bool(0.4) {
+            blank(
+                lay.enemy_start + e * lay.enemy_block,
+                lay.enemy_block,
+                &mut o,
+            );
+        }
+    }
+    for a in 0..spec.n_agents as u16 - 1 {
+        if rng.random_bool(0.4) {
+            blank(lay.ally_start + a * lay.ally_block, lay.ally_block, &mut o);
+        }
+    }
+    o
+}
+
+/// A random egocentric state in [-1, 1].
+pub fn random_ego(spec: &Spec, rng: &mut impl Rng) -> Vec<f32> {
+    (0..spec.ego_dim)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect()
+}
+
+/// A random available-action mask with at least one action available.
+pub fn random_avail(spec: &Spec, rng: &mut impl Rng) -> Vec<bool> {
+    let mut a: Vec<bool> = (0..spec.n_actions).map(|_| rng.random_bool(0.7)).collect();
+    let i = rng.random_range(0..a.len());
+    a[i] = true;
+    a
+}
+
+/// Calibrates the integer-path points by running the float reference for `episodes` short
+/// episodes of random inputs (every agent index, full random inboxes).
+pub fn calibrate(spec: &Spec, w: &FloatWeights, seed: u64, episodes: usize) -> Calibration {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut cal = Calibration::default();
+    for ep in 0..episodes {
+        let idx = ep % spec.n_agents as usize;
+        let mut agent = FloatAgent::new(spec, w, idx, &random_ego(spec, &mut rng));
+        for _ in 0..8 {
+            let inbox = random_inbox(spec, idx, &mut rng);
+            let st = agent.step(
+                &random_obs(spec, &mut rng),
+                &random_avail(spec, &mut rng),
+                &inbox,
+            );
+            cal.observe(&st.acts);
+        }
+    }
+    cal
+}
+
+/// A random inbox for agent `me`: each teammate present with probability 0.7, random payload.
+pub fn random_inbox(spec: &Spec, me: usize, rng: &mut impl Rng) -> Vec<(usize, Vec<u8>)> {
+    let mut inbox = Vec::new();
+    for j in 0..spec.n_agents as usize {
+        if j != me && rng.random_bool(0.7) {
+            inbox.push((j, (0..spec.msg_bytes).map(|_| rng.random()).collect()));
+        }
+    }
+    inbox
+}
+
+fn quantize_rows(l: &FloatLayer) -> (Vec<i8>, Vec<f32>) {
+    let mut q = Vec::with_capacity(l.w.len());
+    let mut scales = Vec::with_capacity(l.rows);
+    for r in 0..l.rows {
+        let row = &l.w[r * l.cols..(r + 1) * l.cols];
+        let amax = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let s = if amax > 0.0 { amax / 127.0 } else { 1.0 };
+        scales.push(s);
+        q.extend(
+            row.iter()
+                .map(|v| (v / s).round().clamp(-127.0, 127.0) as i8),
+        );
+    }
+    (q, scales)
+}
+
+fn io_points(l: Layer) -> (ActPoint, Option<ActPoint>) {
+    match l {
+        Layer::LopEnc1 => (ActPoint::Obs, Some(ActPoint::LopEnc1)),
+        Layer::LopEnc2 => (ActPoint::LopEnc1, Some(ActPoint::ZLop)),
+        Layer::LopDec1 => (ActPoint::ZLop, Some(ActPoint::LopDec1)),
+        Layer::LopDec2 => (ActPoint::LopDec1, Some(ActPoint::ObsHat)),
+        Layer::Q1 => (ActPoint::QIn, Some(ActPoint::Q1)),
+        _ => (ActPoint::Q1, None),
+    }
+}
+
+fn le_i32(v: &[i32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+fn le_f32(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// Quantizes float weights into a model file (`QuantScheme::Int8V1`): per-output-channel
+/// symmetric int8 weights; integer-path biases `round(b / (s_in s_w)) - zp_in sum(w_q)`, Q31
+/// multipliers of `s_in s_w / s_out`; hybrid layers keep f32 biases and weight scales.
+pub fn export_model(
+    spec: &Spec,
+    w: &FloatWeights,
+    cal: &Calibration,
+) -> Result<Vec<u8>, crate::model::WriteError> {
+    let mut tensors: Vec<Vec<u8>> = Vec::new();
+    let mut list: Vec<TensorSpec> = Vec::new();
+    for_each_tensor(spec, |t| list.push(t));
+    for t in &list {
+        if t.id.layer == ACT_LAYER {
+            let mut v = Vec::new();
+            for p in 0..ActPoint::COUNT {
+                let point = [
+                    ActPoint::Obs,
+                    ActPoint::LopEnc1,
+                    ActPoint::ZLop,
+                    ActPoint::LopDec1,
+                    ActPoint::ObsHat,
+                    ActPoint::QIn,
+                    ActPoint::Q1,
+                ][p];
+                let (s, zp) = cal.quant(point);
+                v.push(s);
+                v.push(zp as f32);
+            }
+            tensors.push(le_f32(&v));
+            continue;
+        }
+        let Some(layer) = Layer::from_code(t.id.layer) else {
+            return Err(crate::model::WriteError::Tensor {
+                index: tensors.len(),
+            });
+        };
+        let fl = w.layer(layer);
+        let (wq, sw) = quantize_rows(fl);
+        let bytes = match (layer.path(), t.id.part) {
+            (_, Part::Weight) => wq.iter().map(|&x| x as u8).collect(),
+            (LayerPath::Requant | LayerPath::Dequant, part) => {
+                let (pin, pout) = io_points(layer);
+                let (s_in, zp_in) = cal.quant(pin);
+                match part {
+                    Part::Bias => {
+                        let b: Vec<i32> = (0..fl.rows)
+                            .map(|r| {
+                                let sum: i32 = wq[r * fl.cols..(r + 1) * fl.cols]
+                                    .iter()
+                                    .map(|&x| x as i32)
+                                    .sum();
+                                (fl.b[r] as f64 / (s_in as f64 * sw[r] as f64)).round() as i32
+                                    - zp_in * sum
+                            })
+                            .collect();
+                        le_i32(&b)
+                    }
+                    Part::Scale => le_f32(&sw.iter().map(|s| s * s_in).collect::<Vec<_>>()),
+                    Part::Multiplier | Part::Shift => {
+                        let s_out = pout.map_or(1.0, |p| cal.quant(p).0);
+                        let ms: Vec<(i32, i32)> = sw
+                            .iter()
+                            .map(|s| quantize_multiplier(s_in as f64 * *s as f64 / s_out as f64))
+                            .collect();
+                        let v: Vec<i32> = ms
+                            .iter()
+                            .map(|&(m, sh)| if part == Part::Multiplier { m } else { sh })
+                            .collect();
+                        le_i32(&v)
+                    }
+                    _ => Vec::new(),
+                }
+            }
+            (_, Part::Scale) => le_f32(&sw),
+            (_, Part::Bias) => le_f32(&fl.b),
+            _ => Vec::new(),
+        };
+        tensors.push(bytes);
+    }
+    let len = crate::model::model_len(spec).unwrap_or(0);
+    let mut out = vec![0u8; len];
+    let n = write_model(spec, |i, _| tensors.get(i).map(|v| v.as_slice()), &mut out)?;
+    out.truncate(n);
+    Ok(out)
+}
+
+/// A random model for `spec`: random float weights, calibrated on random inputs, exported.
+/// Returns the model file bytes and the float weights.
+pub fn build_random_model(spec: &Spec, seed: u64) -> (Vec<u8>, FloatWeights) {
+    let w = FloatWeights::random(spec, seed);
+    let cal = calibrate(spec, &w, seed ^ 0x5eed, 24);
+    let bytes = export_model(spec, &w, &cal).unwrap_or_default();
+    (bytes, w)
+}
