@@ -3,8 +3,11 @@
 //!
 //! Policies see what a SMAC team could know: the initial state `s0` (the COP method assumes
 //! every agent knows it) plus what any alive ally currently sees (sight of the world config).
-//! They keep a team memory of each enemy's last seen position; an enemy is forgotten as a target
-//! once it is dead and an ally looks at the place it was last seen.
+//! The team remembers each enemy's last seen position. When an ally looks at that place and
+//! the enemy is gone, it is dead (if it died) or lost; while some enemy is lost and none is
+//! remembered anywhere, allies walk to search points in turn (the enemies' initial centroid,
+//! the map center, the allies' initial centroid, then again), each visited when an ally comes
+//! within 1.5 cells of it.
 
 use crate::env::{episode_seed, splitmix64, Env, EnvError};
 use crate::laydown::Laydown;
@@ -111,8 +114,16 @@ pub fn wilson(wins: usize, n: usize) -> (f64, f64) {
     let denom = 1.0 + z * z / nf;
     let center = (p + z * z / (2.0 * nf)) / denom;
     let half = z * (p * (1.0 - p) / nf + z * z / (4.0 * nf * nf)).sqrt() / denom;
-    let lo = if wins == 0 { 0.0 } else { (center - half).max(0.0) };
-    let hi = if wins == n { 1.0 } else { (center + half).min(1.0) };
+    let lo = if wins == 0 {
+        0.0
+    } else {
+        (center - half).max(0.0)
+    };
+    let hi = if wins == n {
+        1.0
+    } else {
+        (center + half).min(1.0)
+    };
     (lo, hi)
 }
 
@@ -138,12 +149,33 @@ pub fn summarize(results: &[EpisodeResult]) -> Summary {
     }
 }
 
+/// A search point counts as visited once an alive ally is this close to it.
+pub const SEARCH_REACH: f32 = 1.5;
+
+/// Distance within which a cooling-down kiter steps away from a visible enemy.
+pub const KITE_RADIUS: f32 = 5.0;
+
+/// The team's memory of one enemy.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Memory {
+    /// Seen at this point (now or earlier).
+    Seen(f32, f32),
+    /// Alive but not where it was last seen: whereabouts unknown.
+    Lost,
+    /// Known dead.
+    Dead,
+}
+
 /// A policy's per-episode state: the team's memory of enemies and its RNG.
 pub struct Controller {
     policy: Policy,
     rng: ChaCha8Rng,
-    /// Last known enemy position, `None` once known dead.
-    known: Vec<Option<(f32, f32)>>,
+    memory: Vec<Memory>,
+    visible: Vec<bool>,
+    /// Search points for lost enemies (the enemies' initial centroid, the map center, the
+    /// allies' initial centroid),
+    /// with whether an ally has looked at each since the last reset of the search.
+    search: Vec<((f32, f32), bool)>,
     units: Vec<UnitView>,
     mask: Vec<bool>,
 }
@@ -157,18 +189,38 @@ fn dist(a: (f32, f32), b: (f32, f32)) -> f32 {
 }
 
 impl Controller {
-    /// A controller for the episode just reset in `env` (reads the initial enemy positions).
+    /// A controller for the episode just reset in `env` (reads the initial enemy positions,
+    /// which the team knows from `s0`).
     pub fn new(policy: Policy, env: &Env, episode_seed: u64) -> Controller {
         let n = env.n_agents();
         let units: Vec<UnitView> = env.units().collect();
-        let known = units[n..]
+        let memory: Vec<Memory> = units[n..]
             .iter()
-            .map(|u| u.alive.then_some((u.x, u.y)))
+            .map(|u| {
+                if u.alive {
+                    Memory::Seen(u.x, u.y)
+                } else {
+                    Memory::Dead
+                }
+            })
             .collect();
+        let centroid = |us: &[UnitView]| {
+            let m = us.len().max(1) as f32;
+            (
+                us.iter().map(|u| u.x).sum::<f32>() / m,
+                us.iter().map(|u| u.y).sum::<f32>() / m,
+            )
+        };
         Controller {
             policy,
             rng: ChaCha8Rng::seed_from_u64(splitmix64(episode_seed ^ POLICY_SALT)),
-            known,
+            visible: vec![false; memory.len()],
+            memory,
+            search: vec![
+                (centroid(&units[n..]), false),
+                ((16.0, 16.0), false),
+                (centroid(&units[..n]), false),
+            ],
             units,
             mask: vec![false; env.n_actions()],
         }
@@ -180,23 +232,35 @@ impl Controller {
         let sight = env.config().sight;
         self.units.clear();
         self.units.extend(env.units());
+        let allies = &self.units[..n];
+        let seen = |p: (f32, f32)| {
+            allies
+                .iter()
+                .any(|a| a.alive && dist((a.x, a.y), p) < sight)
+        };
         // Update the team memory from what alive allies see now.
-        for (e, k) in self.known.iter_mut().enumerate() {
+        for (e, mem) in self.memory.iter_mut().enumerate() {
             let t = &self.units[n + e];
-            let seen_by = |p: (f32, f32)| {
-                self.units[..n]
-                    .iter()
-                    .any(|a| a.alive && dist((a.x, a.y), p) < sight)
-            };
-            if t.alive && seen_by((t.x, t.y)) {
-                *k = Some((t.x, t.y));
-            } else if !t.alive {
-                if let Some(p) = *k {
-                    if seen_by(p) {
-                        *k = None;
+            self.visible[e] = t.alive && seen((t.x, t.y));
+            *mem = match *mem {
+                _ if self.visible[e] => Memory::Seen(t.x, t.y),
+                Memory::Seen(x, y) if seen((x, y)) => {
+                    if t.alive {
+                        Memory::Lost
+                    } else {
+                        Memory::Dead
                     }
                 }
-            }
+                other => other,
+            };
+        }
+        for (p, looked) in self.search.iter_mut() {
+            *looked |= allies
+                .iter()
+                .any(|a| a.alive && dist((a.x, a.y), *p) < SEARCH_REACH);
+        }
+        if self.search.iter().all(|s| s.1) {
+            self.search.iter_mut().for_each(|s| s.1 = false);
         }
         for (a, act) in actions.iter_mut().enumerate().take(n) {
             env.avail_actions_into(a, &mut self.mask);
@@ -236,24 +300,43 @@ impl Controller {
                 } else {
                     None
                 };
-                let nearest_known = self
-                    .known
-                    .iter()
-                    .flatten()
-                    .map(|&p| (p, dist(me, p)))
-                    .min_by(|x, y| x.1.total_cmp(&y.1));
                 let cooling = u.cooldown >= LOOPS_PER_STEP as f32;
                 if self.policy == Policy::Kite && armed && cooling {
-                    if let Some((p, _)) = nearest_known {
-                        if let Some(act) = self.step_dir(me, p, false) {
-                            return act;
+                    let threat = (0..self.memory.len())
+                        .filter(|&e| self.visible[e])
+                        .map(|e| {
+                            let t = &self.units[n + e];
+                            ((t.x, t.y), dist(me, (t.x, t.y)))
+                        })
+                        .min_by(|x, y| x.1.total_cmp(&y.1));
+                    if let Some((p, d)) = threat {
+                        if d < KITE_RADIUS {
+                            if let Some(act) = self.step_dir(me, p, false) {
+                                return act;
+                            }
                         }
                     }
                 }
                 if let Some((act, _)) = target {
                     return act;
                 }
-                match nearest_known {
+                let goal = self
+                    .memory
+                    .iter()
+                    .filter_map(|m| match *m {
+                        Memory::Seen(x, y) => Some(((x, y), dist(me, (x, y)))),
+                        _ => None,
+                    })
+                    .min_by(|x, y| x.1.total_cmp(&y.1))
+                    .or_else(|| {
+                        // Somebody is alive but lost: go to the first search point not looked at.
+                        self.memory
+                            .contains(&Memory::Lost)
+                            .then(|| self.search.iter().find(|s| !s.1))
+                            .flatten()
+                            .map(|s| (s.0, dist(me, s.0)))
+                    });
+                match goal {
                     Some((p, d)) if d > 0.5 => self.step_dir(me, p, true).unwrap_or(1),
                     _ => 1,
                 }

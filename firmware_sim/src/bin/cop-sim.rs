@@ -16,6 +16,11 @@ use std::time::Instant;
 
 /// Deterministic SMAC-like world of the COP paper's three maps: benchmark it, draw its
 /// states, and measure scripted baseline policies.
+///
+/// Laydowns (initial-state distributions) are the built-in `train`, `test1`, `test2`, `test3`
+/// of each map or a TOML file of your own (see docs/LAYDOWNS.md). Episode k of a run with
+/// `--seed S` starts from `episode_seed(S, laydown name, 0, k)`, so `render` and `scripted`
+/// with the same seed show and play the same episodes.
 #[derive(Parser, Debug)]
 #[command(name = "cop-sim", version, propagate_version = true)]
 struct Cli {
@@ -178,17 +183,25 @@ fn bane_number(b: BaneDamage) -> u32 {
     }
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
         Command::Bench(BenchCommand::World(a)) => run_bench_world(a),
         Command::Render(a) => run_render(a),
         Command::Scripted(a) => run_scripted(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("cop-sim: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }
 
+/// A built-in laydown or a file (its errors name the file, field and reason).
 fn load_laydown(map: MapId, name: &str) -> Result<Laydown> {
-    Laydown::resolve(map, name).with_context(|| format!("loading laydown {name:?}"))
+    Ok(Laydown::resolve(map, name)?)
 }
 
 fn run_bench_world(a: BenchWorldArgs) -> Result<()> {
