@@ -3,7 +3,9 @@
 //!
 //! Run: `cargo bench -p firmware_sim --bench world` (prints one JSON line per map).
 
-use firmware_sim::world::{EnemyPolicy, MapId, Scenario, Side, Spawn, UnitKind, World, WorldConfig};
+use firmware_sim::world::{
+    EnemyPolicy, MapId, Scenario, Side, Spawn, UnitKind, World, WorldConfig,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;

@@ -100,7 +100,11 @@ fn stalker_kills_zealot_in_13_shots() {
             shot_loops.push(w.game_loop());
         }
         prev = now;
-        assert_eq!((w.unit(1).x, w.unit(1).y), (5.0, 16.0), "stalker stands and fires");
+        assert_eq!(
+            (w.unit(1).x, w.unit(1).y),
+            (5.0, 16.0),
+            "stalker stands and fires"
+        );
         assert!(w.episode_step() < 100);
     }
     assert_eq!(shots, 13);
@@ -187,7 +191,10 @@ fn overlord_flies_across_the_pit() {
         xs.push(w.unit(0).x);
     }
     let last = *xs.last().unwrap();
-    assert!(last > 25.0 && !w.terrain().blocked_at(last, 16.0), "x {last}");
+    assert!(
+        last > 25.0 && !w.terrain().blocked_at(last, 16.0),
+        "x {last}"
+    );
     assert!(xs.windows(2).all(|p| p[1] > p[0]));
 }
 

@@ -133,7 +133,12 @@ fn instant_kill() -> Scenario {
     let mut spawns = vec![sp(UnitKind::Overlord, Side::Ally, 3.0, 3.0)];
     for k in 0..10 {
         let a = k as f32 / 10.0 * std::f32::consts::TAU;
-        spawns.push(sp(UnitKind::Baneling, Side::Ally, 16.0 + 1.1 * a.cos(), 16.0 + 1.1 * a.sin()));
+        spawns.push(sp(
+            UnitKind::Baneling,
+            Side::Ally,
+            16.0 + 1.1 * a.cos(),
+            16.0 + 1.1 * a.sin(),
+        ));
     }
     spawns.push(sp(UnitKind::Roach, Side::Enemy, 16.0, 16.0));
     Scenario {
@@ -168,7 +173,8 @@ fn standing_still_on_1o_times_out_at_the_limit() {
             let sc = random_scenario(map, &mut rng);
             let e: Vec<_> = sc.spawns.iter().filter(|s| s.side == Side::Enemy).collect();
             let far = sc.spawns.iter().filter(|s| s.side == Side::Ally).all(|a| {
-                e.iter().all(|e| ((a.x - e.x).powi(2) + (a.y - e.y).powi(2)).sqrt() > 8.0)
+                e.iter()
+                    .all(|e| ((a.x - e.x).powi(2) + (a.y - e.y).powi(2)).sqrt() > 8.0)
             });
             if far {
                 break sc;
@@ -224,7 +230,9 @@ fn focus_fire_stalker_returns_are_at_most_20() {
             let mut acts = [0usize; 3];
             for (a, act) in acts.iter_mut().enumerate() {
                 w.avail_actions_into(a, &mut mask);
-                *act = (6..11).find(|&k| mask[k]).unwrap_or(if mask[1] { 1 } else { 0 });
+                *act = (6..11)
+                    .find(|&k| mask[k])
+                    .unwrap_or(if mask[1] { 1 } else { 0 });
             }
             let out = w.step(&acts);
             ret += out.reward;

@@ -4,8 +4,7 @@
 mod world_common;
 
 use firmware_sim::world::{
-    EgoField, EgoUnit, EnemyPolicy, MapId, Scenario, Side, UnitKind, World, WorldConfig,
-    WorldError,
+    EgoField, EgoUnit, EnemyPolicy, MapId, Scenario, Side, UnitKind, World, WorldConfig, WorldError,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -21,7 +20,14 @@ fn default_dims_match_smac() {
     for (map, na, ne, nact, obs, state, ego) in want {
         let w = World::new(WorldConfig::new(map));
         assert_eq!(
-            (w.n_agents(), w.n_enemies(), w.n_actions(), w.obs_dim(), w.state_dim(), w.ego_state_dim()),
+            (
+                w.n_agents(),
+                w.n_enemies(),
+                w.n_actions(),
+                w.obs_dim(),
+                w.state_dim(),
+                w.ego_state_dim()
+            ),
             (na, ne, nact, obs, state, ego),
             "{}",
             map.name()
@@ -34,9 +40,16 @@ fn default_dims_match_smac() {
 #[test]
 fn hard_preset_dims_match_world_notes() {
     // world-notes 3.7: 73 / 43 / 34 (other units' health features off, own health kept).
-    for (map, obs) in [(MapId::O1B10VsR1, 73), (MapId::O1R2VsR4, 43), (MapId::S3VsZ5, 34)] {
+    for (map, obs) in [
+        (MapId::O1B10VsR1, 73),
+        (MapId::O1R2VsR4, 43),
+        (MapId::S3VsZ5, 34),
+    ] {
         let cfg = WorldConfig::hard(map);
-        assert_eq!((cfg.sight, cfg.shoot_range, cfg.obs_all_health), (2.0, 2.0, false));
+        assert_eq!(
+            (cfg.sight, cfg.shoot_range, cfg.obs_all_health),
+            (2.0, 2.0, false)
+        );
         let w = World::new(cfg);
         assert_eq!(w.obs_dim(), obs, "{}", map.name());
         assert_eq!(w.state_dim(), World::new(WorldConfig::new(map)).state_dim());
@@ -54,7 +67,10 @@ fn roster_mismatch_and_out_of_bounds_are_errors() {
     assert!(matches!(w.reset(&sc, 0), Err(WorldError::Roster { .. })));
     let mut sc = fixed_scenario(MapId::S3VsZ5);
     sc.spawns[2].x = 32.0;
-    assert!(matches!(w.reset(&sc, 0), Err(WorldError::OutOfBounds { index: 2, .. })));
+    assert!(matches!(
+        w.reset(&sc, 0),
+        Err(WorldError::OutOfBounds { index: 2, .. })
+    ));
     // Before any successful reset the world is terminated and every obs is zero.
     assert!(w.terminated());
     let mut o = vec![1.0; w.obs_dim()];
@@ -81,7 +97,10 @@ fn agents_are_sorted_by_type_then_position() {
                     assert!(p[0] <= p[1] + 0.75, "{xs:?}");
                 }
             }
-            _ => assert_eq!(kinds, [UnitKind::Overlord, UnitKind::Roach, UnitKind::Roach]),
+            _ => assert_eq!(
+                kinds,
+                [UnitKind::Overlord, UnitKind::Roach, UnitKind::Roach]
+            ),
         }
     }
 }
@@ -132,7 +151,10 @@ fn obs_state_layout_on_1o_10b() {
     w.state_into(&mut s);
     assert_eq!(&s[66..71], &[1.0, 0.0, 0.0, 1.0, 0.0]);
     assert_eq!(&s[..6], &[1.0, 0.0, -3.0 / 32.0, 0.0, 0.0, 1.0]);
-    assert!(s[71..].iter().all(|x| *x == 0.0), "no last actions at reset");
+    assert!(
+        s[71..].iter().all(|x| *x == 0.0),
+        "no last actions at reset"
+    );
     assert_eq!(w.s0(), &s[..]);
     // After one step the last-action block holds one one-hot per agent.
     let acts = vec![1; 11];
@@ -164,7 +186,8 @@ fn avail_masks() {
     let mut w = World::new(WorldConfig::new(MapId::O1B10VsR1));
     // Agent 0 at 6.11 from the roach (attack unavailable); agent 1 at (12.5, 9.5) just west
     // of the pillar cells x 13-16 at y 9; agent 2 at 5.94 from the roach (attack available).
-    w.reset(&bane_scene(&[(-4.32, -4.32), (-3.5, -6.5), (4.2, 4.2)]), 0).unwrap();
+    w.reset(&bane_scene(&[(-4.32, -4.32), (-3.5, -6.5), (4.2, 4.2)]), 0)
+        .unwrap();
     let mut m = vec![false; 7];
     assert!((w.unit(0).x - 11.68).abs() < 1e-5 && (w.unit(2).x - 20.2).abs() < 1e-5);
     w.avail_actions_into(0, &mut m);
@@ -254,8 +277,12 @@ fn ego_state_and_cop_layout_agree_with_obs() {
         let layout = w.ego_layout();
         assert_eq!(layout.dims.len(), w.ego_state_dim());
         let (na, dobs, dego) = (w.n_agents(), w.obs_dim(), w.ego_state_dim());
-        let (mut obs, mut ego, mut part, mut mask) =
-            (vec![0.0; dobs], vec![0.0; dego], vec![0.0; dego], vec![false; dego]);
+        let (mut obs, mut ego, mut part, mut mask) = (
+            vec![0.0; dobs],
+            vec![0.0; dego],
+            vec![0.0; dego],
+            vec![false; dego],
+        );
         let mut state = vec![0.0; w.state_dim()];
         let mut am = vec![false; w.n_actions()];
         let mut acts = vec![0; na];
@@ -273,7 +300,9 @@ fn ego_state_and_cop_layout_agree_with_obs() {
                     w.obs_to_ego_state_into(i, &obs, &mut part, &mut mask);
                     for (d, dim) in layout.dims.iter().enumerate() {
                         // Own position is zero; other positions are state differences.
-                        if dim.unit == EgoUnit::Ally(i) && matches!(dim.field, EgoField::Dx | EgoField::Dy) {
+                        if dim.unit == EgoUnit::Ally(i)
+                            && matches!(dim.field, EgoField::Dx | EgoField::Dy)
+                        {
                             assert_eq!(ego[d], 0.0);
                         }
                         if mask[d] {
@@ -294,7 +323,11 @@ fn ego_state_and_cop_layout_agree_with_obs() {
                     }
                     // A visible unit's obs-derived entries are all supplied.
                     if w.unit(i).alive {
-                        let own_health = layout.dims.iter().position(|d| d.unit == EgoUnit::Ally(i)).unwrap();
+                        let own_health = layout
+                            .dims
+                            .iter()
+                            .position(|d| d.unit == EgoUnit::Ally(i))
+                            .unwrap();
                         assert!(mask[own_health] == w.config().obs_own_health);
                     }
                 }
@@ -302,6 +335,10 @@ fn ego_state_and_cop_layout_agree_with_obs() {
                 w.step(&acts);
             }
         }
-        assert!(supplied > 100, "{}: only {supplied} supplied entries", map.name());
+        assert!(
+            supplied > 100,
+            "{}: only {supplied} supplied entries",
+            map.name()
+        );
     }
 }

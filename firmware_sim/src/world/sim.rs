@@ -781,26 +781,27 @@ impl World {
 
     /// Step 2 for unit `i`: set `vx, vy, firing`.
     fn plan(&mut self, i: usize) {
-        let u = self.units[i];
+        let u = &self.units[i];
         let mut out = (0.0f32, 0.0f32, false);
+        let mut clear = false;
         if u.alive {
             let speed = u.stats.speed / LOOPS_PER_SEC;
             match u.order {
                 Order::Idle => {}
                 Order::Move(px, py) => {
-                    let (v0, v1) = self.steer(&u, px, py, speed, 0.0);
+                    let (v0, v1) = self.steer(u, px, py, speed, 0.0);
                     out = (v0, v1, false);
                 }
                 Order::Attack(t) => {
-                    let tu = self.units[t];
+                    let tu = &self.units[t];
                     if !tu.alive {
-                        self.units[i].order = Order::Idle;
+                        clear = true;
                     } else if let Some(w) = u.stats.weapon {
                         let reach = w.range + u.stats.radius + tu.stats.radius;
-                        if dist(&u, &tu) <= reach {
+                        if dist(u, tu) <= reach {
                             out.2 = !tu.stats.air || w.hits_air;
                         } else {
-                            let (v0, v1) = self.steer(&u, tu.x, tu.y, speed, reach * 0.999);
+                            let (v0, v1) = self.steer(u, tu.x, tu.y, speed, reach * 0.999);
                             out = (v0, v1, false);
                         }
                     }
@@ -808,6 +809,9 @@ impl World {
             }
         }
         let u = &mut self.units[i];
+        if clear {
+            u.order = Order::Idle;
+        }
         (u.vx, u.vy, u.firing) = out;
     }
 
@@ -889,7 +893,7 @@ impl World {
                     continue;
                 }
                 for j in i + 1..n {
-                    let (a, b) = (self.units[i], self.units[j]);
+                    let (a, b) = (&self.units[i], &self.units[j]);
                     if !b.alive || !b.ground() {
                         continue;
                     }
@@ -906,8 +910,8 @@ impl World {
                         self.push_dirs[i]
                     };
                     let half = 0.5 * (min - d);
-                    let pa = self.slide(&a, a.x - ux * half, a.y - uy * half);
-                    let pb = self.slide(&b, b.x + ux * half, b.y + uy * half);
+                    let pa = self.slide(a, a.x - ux * half, a.y - uy * half);
+                    let pb = self.slide(b, b.x + ux * half, b.y + uy * half);
                     (self.units[i].x, self.units[i].y) = pa;
                     (self.units[j].x, self.units[j].y) = pb;
                 }

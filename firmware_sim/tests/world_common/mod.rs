@@ -15,7 +15,10 @@ pub fn sp(kind: UnitKind, side: Side, x: f32, y: f32) -> Spawn {
 pub fn free_point(map: MapId, rng: &mut ChaCha8Rng, air: bool) -> (f32, f32) {
     let t = map.terrain();
     loop {
-        let (x, y) = (rng.random_range(0.5..31.5f32), rng.random_range(0.5..31.5f32));
+        let (x, y) = (
+            rng.random_range(0.5..31.5f32),
+            rng.random_range(0.5..31.5f32),
+        );
         if air || !t.blocked_at(x, y) {
             return (x, y);
         }
