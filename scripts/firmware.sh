@@ -58,11 +58,14 @@ run() {
   echo "$out"
   [ "$rc" -eq 0 ] || die "$name image exited with $rc (mismatch, panic or timeout)"
   grep -q '"ok":true' <<<"$out" || die "$name image did not report ok"
-  local text data bss
-  read -r text data bss < <("$SIZE" -A -d "$elf" | awk '
-    $1==".vector_table"||$1==".text"||$1==".rodata"||$1==".init"||$1==".trap"{t+=$2}
-    $1==".data"{d+=$2} $1==".bss"||$1==".uninit"{b+=$2} END{print t+0, d+0, b+0}')
-  echo "{\"bench\":\"firmware_size\",\"image\":\"$name\",\"flash_bytes\":$((text + data)),\"ram_static_bytes\":$((data + bss))}"
+  # Flash = code (.text and the other executable sections) + .rodata (the embedded model and
+  # test data live there) + .data initializers; the embedded data files are listed apart.
+  local code rodata data bss embedded
+  read -r code rodata data bss < <("$SIZE" -A -d "$elf" | awk '
+    $1==".vector_table"||$1==".text"||$1==".init"||$1==".trap"{c+=$2} $1==".rodata"{r+=$2}
+    $1==".data"{d+=$2} $1==".bss"||$1==".uninit"{b+=$2} END{print c+0, r+0, d+0, b+0}')
+  embedded=$(cat "$DATA"/dot.bin "$DATA"/bench.bin "$DATA"/episode.bin "$DATA"/model.cop | wc -c)
+  echo "{\"bench\":\"firmware_size\",\"image\":\"$name\",\"flash_bytes\":$((code + rodata + data)),\"code_bytes\":$code,\"rodata_bytes\":$rodata,\"embedded_data_bytes\":$embedded,\"model_file_bytes\":$(wc -c <"$DATA"/model.cop),\"ram_static_bytes\":$((data + bss))}"
   if [ -n "$PLUGIN" ]; then
     local mark log
     mark=$("$NM" "$elf" | awk '$3=="cop_mark"{print $1}')
@@ -72,10 +75,13 @@ run() {
       -icount shift=0 -plugin "$PLUGIN,mark=0x$mark" -d plugin -D "$log" -kernel "$elf" \
       >/dev/null || die "$name image failed under the plugin"
     # Marks come in pairs: region 0 is the empty calibration region, then the regions listed
-    # in the image's "regions" field, in order, then one region per agent step.
-    local regions
+    # in the image's "regions" field, in order, then per recorded agent one Agent::new region
+    # followed by its step regions.
+    local regions records steps
     regions=$(sed -n 's/.*"regions":"\([^"]*\)".*/\1/p' <<<"$out")
-    awk -v name="$name" -v regions="$regions" '
+    records=$(sed -n 's/.*"records":\([0-9]*\).*/\1/p' <<<"$out")
+    steps=$(sed -n 's/.*"agent_steps":\([0-9]*\).*/\1/p' <<<"$out")
+    awk -v name="$name" -v regions="$regions" -v spr=$((steps / records)) '
       /^icount-mark/ { m[n++] = $2 }
       /^icount-total/ { total = $2 }
       END {
@@ -85,10 +91,11 @@ run() {
         printf "{\"bench\":\"firmware_icount\",\"image\":\"%s\",\"method\":\"tcg-plugin-exact\",\"total_instr\":%d", name, total
         for (i = 1; i < n / 2; i++) {
           d = m[2 * i + 1] - m[2 * i] - cal
-          key = (i <= k) ? r[i] : "step"
-          if (key ~ /^step/) { steps++; ssum += d; if (d > smax) smax = d; if (smin == "" || d < smin) smin = d }
-          else printf ",\"%s_instr\":%d", key, d
+          if (i <= k) { printf ",\"%s_instr\":%d", r[i], d; continue }
+          if ((i - k - 1) % (spr + 1) == 0) { init = d; continue }
+          steps++; ssum += d; if (d > smax) smax = d; if (smin == "" || d < smin) smin = d
         }
+        printf ",\"init_instr\":%d", init
         if (steps > 0) printf ",\"steps\":%d,\"step_instr_mean\":%.1f,\"step_instr_min\":%d,\"step_instr_max\":%d", steps, ssum / steps, smin, smax
         print "}"
       }' "$log" || die "$name: could not parse plugin output"

@@ -135,3 +135,60 @@ impl<'a> Iterator for DotCases<'a> {
         Some(case.ok_or(()))
     }
 }
+
+/// Magic of `episode.bin`.
+pub const EPISODE_MAGIC: [u8; 4] = *b"CEPI";
+
+/// `episode.bin` (recorded agent inputs and golden outputs):
+/// `b"CEPI"`, `u16` records, `u16` steps per record, `u16 obs_dim`, `u16 n_actions`,
+/// `u16 ego_dim`, `u16 msg_bytes`; then per record: `u8` agent index, `ego_dim` x `f32` initial
+/// ego state, then per step: `obs_dim` x `f32` observation, `n_actions` x `u8` available (0/1),
+/// `u8` inbox length, per message `u8` sender, `u8` age, `msg_bytes` payload bytes; then the
+/// golden output: `u8` action, `msg_bytes` payload bytes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EpisodeHeader {
+    /// Recorded agents (one agent episode each).
+    pub records: u16,
+    /// Steps per record.
+    pub steps: u16,
+    /// Observation length.
+    pub obs_dim: u16,
+    /// Number of actions.
+    pub n_actions: u16,
+    /// Egocentric state length.
+    pub ego_dim: u16,
+    /// Payload bytes.
+    pub msg_bytes: u16,
+}
+
+impl EpisodeHeader {
+    /// Reads the magic and header.
+    pub fn read(r: &mut Reader<'_>) -> Option<Self> {
+        if r.array::<4>()? != EPISODE_MAGIC {
+            return None;
+        }
+        Some(Self {
+            records: r.u16()?,
+            steps: r.u16()?,
+            obs_dim: r.u16()?,
+            n_actions: r.u16()?,
+            ego_dim: r.u16()?,
+            msg_bytes: r.u16()?,
+        })
+    }
+
+    /// Writes the magic and header.
+    pub fn write(&self, out: &mut impl Extend<u8>) {
+        out.extend(EPISODE_MAGIC);
+        for v in [
+            self.records,
+            self.steps,
+            self.obs_dim,
+            self.n_actions,
+            self.ego_dim,
+            self.msg_bytes,
+        ] {
+            out.extend(v.to_le_bytes());
+        }
+    }
+}

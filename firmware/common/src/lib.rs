@@ -13,6 +13,7 @@
 
 pub mod data;
 pub mod dotcheck;
+pub mod episode;
 pub mod report;
 pub mod stack;
 

@@ -3,7 +3,13 @@
 //!
 //! - `dot.bin`: random int8 vector pairs (every length 0..=40, then random lengths up to 130,
 //!   full range including -128, some all-extreme cases) with `dot_i8_portable` results;
-//! - `bench.bin`: 64x64 int8 weights and a 64-element input for the kernel benchmark.
+//! - `bench.bin`: 64x64 int8 weights and a 64-element input for the kernel benchmark;
+//! - `model.cop`: a random quantized model of the 1o_10b_vs_1r size (8-byte 8-bit messages),
+//!   from `runtime::testing::build_random_model`;
+//! - `episode.bin`: a swarm of all 11 agents run on the host runtime for [`STEPS`] steps on
+//!   random observations and action masks, each payload delivered to each teammate at the next
+//!   step with probability [`DELIVERY`]; the inputs and outputs of [`RECORDED`] of the agents
+//!   are recorded as the golden values the images must reproduce bit for bit.
 //!
 //! Usage: `fw-gen OUT_DIR [SEED]`. Every random draw comes from `ChaCha8Rng` seeded with
 //! `SEED` (default [`DEFAULT_SEED`]).
@@ -11,13 +17,27 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use fw_common::data::EpisodeHeader;
 use fw_common::data::DOT_MAGIC;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use runtime::agent::{Agent, Inbox, Payload, Received};
 use runtime::arch::dot_i8_portable;
+use runtime::model::Model;
+use runtime::spec::{spec_1o_10b, MsgBits};
+use runtime::testing::{build_random_model, random_avail, random_ego, random_obs};
 
 /// Seed used when none is given on the command line.
 const DEFAULT_SEED: u64 = 0xC0_FFEE;
+
+/// Steps of the recorded episode.
+const STEPS: u16 = 16;
+
+/// Agents whose inputs and outputs are recorded (the first `RECORDED` of the swarm).
+const RECORDED: u16 = 3;
+
+/// Probability that a payload reaches a given teammate at the next step.
+const DELIVERY: f64 = 0.8;
 
 /// Number of random-length dot cases after the exhaustive short lengths.
 const RANDOM_DOT_CASES: usize = 160;
@@ -39,6 +59,9 @@ fn main() -> Result<()> {
         &out.join("bench.bin"),
         &random_i8_bytes(&mut rng, 64 * 64 + 64),
     )?;
+    let (model, episode) = agent_files(seed)?;
+    write(&out.join("model.cop"), &model)?;
+    write(&out.join("episode.bin"), &episode)?;
     println!("fw-gen: wrote {} (seed {seed})", out.display());
     Ok(())
 }
@@ -62,7 +85,7 @@ fn dot_file(rng: &mut ChaCha8Rng) -> Vec<u8> {
     f.extend_from_slice(&(lengths.len() as u32).to_le_bytes());
     for (k, &len) in lengths.iter().enumerate() {
         let extreme = k % 16 == 15;
-        let mut draw = |rng: &mut ChaCha8Rng| -> Vec<i8> {
+        let draw = |rng: &mut ChaCha8Rng| -> Vec<i8> {
             (0..len)
                 .map(|_| {
                     if extreme {
@@ -85,4 +108,75 @@ fn dot_file(rng: &mut ChaCha8Rng) -> Vec<u8> {
         f.extend_from_slice(&dot_i8_portable(&a, &b).to_le_bytes());
     }
     f
+}
+
+/// The model file and the recorded episode (see the module docs).
+fn agent_files(seed: u64) -> Result<(Vec<u8>, Vec<u8>)> {
+    let spec = spec_1o_10b(8, MsgBits::Eight, 1.0);
+    let (bytes, _) = build_random_model(&spec, seed);
+    if bytes.is_empty() {
+        bail!("build_random_model produced no model");
+    }
+    let model = Model::new_checked(&bytes).map_err(|e| anyhow::anyhow!("model: {e}"))?;
+    let n = spec.n_agents as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xE915_0DE5);
+    let s0: Vec<Vec<f32>> = (0..n).map(|_| random_ego(&spec, &mut rng)).collect();
+    let mut agents = (0..n)
+        .map(|i| Agent::new(&model, i, &s0[i]))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| anyhow::anyhow!("agent: {e}"))?;
+    // Per recorded agent: the bytes of its steps.
+    let mut steps: Vec<Vec<u8>> = vec![Vec::new(); RECORDED as usize];
+    let mut sent: Vec<Option<Payload>> = vec![None; n];
+    for _ in 0..STEPS {
+        let mut next: Vec<Option<Payload>> = vec![None; n];
+        for (i, agent) in agents.iter_mut().enumerate() {
+            let obs = random_obs(&spec, &mut rng);
+            let avail = random_avail(&spec, &mut rng);
+            let mut inbox = Inbox::new();
+            for (j, p) in sent.iter().enumerate() {
+                if let Some(p) = p.as_ref().filter(|_| j != i && rng.random_bool(DELIVERY)) {
+                    inbox
+                        .push(Received {
+                            sender: j as u8,
+                            age: 1,
+                            payload: p.clone(),
+                        })
+                        .map_err(|_| anyhow::anyhow!("inbox full"))?;
+                }
+            }
+            let out = agent
+                .step(&obs, &avail, &inbox)
+                .map_err(|e| anyhow::anyhow!("step: {e}"))?;
+            if let Some(rec) = steps.get_mut(i) {
+                rec.extend(obs.iter().flat_map(|v| v.to_le_bytes()));
+                rec.extend(avail.iter().map(|&v| u8::from(v)));
+                rec.push(inbox.len() as u8);
+                for m in &inbox {
+                    rec.extend([m.sender, m.age]);
+                    rec.extend_from_slice(&m.payload);
+                }
+                rec.push(out.action);
+                rec.extend_from_slice(&out.payload);
+            }
+            next[i] = Some(out.payload);
+        }
+        sent = next;
+    }
+    let mut f = Vec::new();
+    EpisodeHeader {
+        records: RECORDED,
+        steps: STEPS,
+        obs_dim: spec.obs_dim as u16,
+        n_actions: spec.n_actions as u16,
+        ego_dim: spec.ego_dim as u16,
+        msg_bytes: spec.msg_bytes as u16,
+    }
+    .write(&mut f);
+    for (i, rec) in steps.iter().enumerate() {
+        f.push(i as u8);
+        f.extend(s0[i].iter().flat_map(|v| v.to_le_bytes()));
+        f.extend_from_slice(rec);
+    }
+    Ok((bytes, f))
 }

@@ -13,6 +13,17 @@ use fw_common::{Counter, Report};
 
 static DOT_BIN: &[u8] = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/dot.bin"));
 static BENCH_BIN: &[u8] = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/bench.bin"));
+static EPISODE_BIN: &[u8] =
+    include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/episode.bin"));
+
+/// 16-byte alignment for the model file (its tensor payloads are aligned within the file).
+#[repr(C, align(16))]
+struct Align16<B: ?Sized>(B);
+
+static MODEL_COP: &Align16<[u8]> = &Align16(*include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../data/model.cop"
+)));
 
 /// `mcycle`: executed instructions under `-icount shift=0`.
 struct McycleCounter;
@@ -61,6 +72,31 @@ fn paint_stack() -> (usize, usize) {
     (lo, top)
 }
 
+/// Paints the free stack below the caller for the step stack-depth probe, and remembers the
+/// lowest address any scan found touched (the whole run's stack high-water mark, since each
+/// paint would otherwise erase the evidence of earlier, deeper use).
+struct Probe(core::cell::Cell<usize>);
+
+impl fw_common::episode::StackProbe for Probe {
+    #[inline(never)]
+    fn paint(&self) -> usize {
+        let (lo, _) = stack_bounds();
+        let hi = (sp() - 64) & !3;
+        // SAFETY: [lo, hi) lies below every live frame (64 bytes under this function's stack
+        // pointer; the caller's frame is above it) and above the statics.
+        unsafe { fw_common::stack::paint(lo, hi) };
+        hi
+    }
+    fn depth(&self, top: usize) -> usize {
+        let (lo, _) = stack_bounds();
+        // SAFETY: [lo, top) was painted by `paint` and is readable RAM.
+        let touched = unsafe { fw_common::stack::lowest_touched(lo, top) };
+        self.0.set(self.0.get().min(touched));
+        // The 64 bytes between the painter's stack pointer and `top` are counted as used.
+        top - touched + 64
+    }
+}
+
 struct Semihost;
 
 impl Write for Semihost {
@@ -84,9 +120,15 @@ fn main() -> ! {
     let bench = fw_common::dotcheck::bench(&meter, fw_common::data::as_i8(BENCH_BIN));
     let (fast, portable) = bench.unwrap_or((0, 0));
     let macs = (fw_common::dotcheck::BENCH_DIM * fw_common::dotcheck::BENCH_DIM) as u64;
+    let probe = Probe(core::cell::Cell::new(usize::MAX));
+    let ep = fw_common::episode::run(&meter, &probe, &MODEL_COP.0, EPISODE_BIN);
+    let (agent_bytes, model_view_bytes) = fw_common::episode::sizes();
+    let (weight_bytes, tensor_bytes, macs_full) =
+        fw_common::episode::model_numbers(&MODEL_COP.0).unwrap_or((0, 0, 0));
 
     // SAFETY: the painted range, read after the run.
-    let touched = unsafe { fw_common::stack::lowest_touched(stack_lo, stack_top) };
+    let touched =
+        unsafe { fw_common::stack::lowest_touched(stack_lo, stack_top) }.min(probe.0.get());
     let ok =
         dot.well_formed && dot.cases > 0 && dot.mismatches == 0 && dot.portable_mismatches == 0;
 
@@ -105,6 +147,25 @@ fn main() -> ! {
             .ratio("bench64_instr_per_mac", fast, macs)?
             .int("bench64_portable_instr", portable as i64)?
             .ratio("bench64_portable_instr_per_mac", portable, macs)?
+            .int("records", ep.records)?
+            .int("agent_steps", ep.steps)?
+            .int("action_mismatches", ep.action_mismatches)?
+            .int("payload_mismatches", ep.payload_mismatches)?
+            .int("step_errors", ep.step_errors)?
+            .int("messages", ep.messages)?
+            .int("init_instr", ep.init_instr as i64)?
+            .ratio("step_instr_mean", ep.step_instr_sum, u64::from(ep.steps))?
+            .int("step_instr_min", ep.step_instr_min as i64)?
+            .int("step_instr_max", ep.step_instr_max as i64)?
+            .ratio("macs_per_step_mean", ep.macs, u64::from(ep.steps))?
+            .int("macs_per_step_full_inbox", macs_full as i64)?
+            .ratio("instr_per_mac", ep.step_instr_sum, ep.macs)?
+            .int("weight_bytes", weight_bytes as i64)?
+            .int("tensor_bytes", tensor_bytes as i64)?
+            .int("model_file_bytes", MODEL_COP.0.len() as i64)?
+            .int("agent_ram_bytes", agent_bytes as i64)?
+            .int("model_view_ram_bytes", model_view_bytes as i64)?
+            .int("step_stack_bytes", ep.step_stack_bytes as i64)?
             .int("stack_peak_bytes", (stack_top - touched) as i64)?
             .bool("ok", ok)?;
         r.finish()
