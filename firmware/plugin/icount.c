@@ -4,8 +4,11 @@
  *
  *   qemu-system-arm ... -plugin ./icount.so,mark=0x1234
  *
- * prints to QEMU's log (stderr unless -D) one line per hit:  "icount-mark <count>"
- * and at exit:                                              "icount-total <count>"
+ * prints to QEMU's log (-d plugin; stderr unless -D) one line per hit:  "icount-mark <count>"
+ * and at exit:                                                        "icount-total <count>"
+ * With `profile=on` it also prints at exit, for every translated block, the instructions it
+ * executed: "icount-tb <hex start address> <instructions>" (a block translated twice gets two
+ * lines; sum them), for a per-function profile with the ELF's symbols.
  * where <count> includes the instructions of the translation block holding the marker (the
  * same for every hit, so differences between hits are exact instruction counts).
  *
@@ -53,6 +56,15 @@ __attribute__((visibility("default"))) int qemu_plugin_version = 1;
 static uint64_t executed;   /* instructions of every block entered so far */
 static uint64_t mark_addr;  /* guest address to report at; 0 = none */
 static int have_mark;
+static int profile;
+
+/* One translated block's counter (profile=on); a linked list, printed at exit. */
+struct tb_count {
+    uint64_t vaddr;
+    uint64_t executed;
+    struct tb_count *next;
+};
+static struct tb_count *tb_list;
 
 static void on_mark(unsigned int vcpu_index, void *userdata)
 {
@@ -68,6 +80,16 @@ static void on_tb_trans(qemu_plugin_id_t id, struct qemu_plugin_tb *tb)
     size_t n = qemu_plugin_tb_n_insns(tb);
     (void)id;
     qemu_plugin_register_vcpu_tb_exec_inline(tb, QEMU_PLUGIN_INLINE_ADD_U64, &executed, n);
+    if (profile && n > 0) {
+        struct tb_count *c = calloc(1, sizeof *c);
+        if (c) {
+            c->vaddr = qemu_plugin_insn_vaddr(qemu_plugin_tb_get_insn(tb, 0));
+            c->next = tb_list;
+            tb_list = c;
+            qemu_plugin_register_vcpu_tb_exec_inline(tb, QEMU_PLUGIN_INLINE_ADD_U64,
+                                                     &c->executed, n);
+        }
+    }
     if (!have_mark) {
         return;
     }
@@ -86,6 +108,13 @@ static void on_atexit(qemu_plugin_id_t id, void *userdata)
     (void)userdata;
     snprintf(line, sizeof line, "icount-total %" PRIu64 "\n", executed);
     qemu_plugin_outs(line);
+    for (struct tb_count *c = tb_list; c; c = c->next) {
+        if (c->executed) {
+            snprintf(line, sizeof line, "icount-tb %" PRIx64 " %" PRIu64 "\n", c->vaddr,
+                     c->executed);
+            qemu_plugin_outs(line);
+        }
+    }
 }
 
 __attribute__((visibility("default"))) int qemu_plugin_install(qemu_plugin_id_t id,
@@ -97,6 +126,8 @@ __attribute__((visibility("default"))) int qemu_plugin_install(qemu_plugin_id_t 
         if (strncmp(argv[i], "mark=", 5) == 0) {
             mark_addr = strtoull(argv[i] + 5, NULL, 0);
             have_mark = 1;
+        } else if (strcmp(argv[i], "profile=on") == 0) {
+            profile = 1;
         } else {
             fprintf(stderr, "icount plugin: unknown argument %s\n", argv[i]);
             return -1;
