@@ -312,6 +312,7 @@ pub fn render_panel(panel: &Panel<'_>, px_per_cell: u32) -> Image {
     // Units: ground first, air on top; dead ones as grey crosses.
     let mut order: Vec<&RenderUnit> = panel.units.iter().collect();
     order.sort_by_key(|u| (u.alive, u.air));
+    let mut bars = Vec::with_capacity(order.len());
     for u in order {
         let (px, py) = to_px(u.x, u.y);
         let r = (u.radius * s).max(4.0);
@@ -334,7 +335,10 @@ pub fn render_panel(panel: &Panel<'_>, px_per_cell: u32) -> Image {
         let mut buf = [0u8; 4];
         let letter = kind_letter(u.kind).encode_utf8(&mut buf);
         img.text(px as i32 - 2, py as i32 - 3, letter, 1, letter_color);
-        // Health (and shield) bars above the unit.
+        bars.push((px, py, r, u.hp_frac, u.shield_frac));
+    }
+    // Health (and shield) bars above the units, on top of every unit.
+    for (px, py, r, hp_frac, shield_frac) in bars {
         let w = (2.0 * r).max(12.0);
         let x0 = (px - w / 2.0) as i32;
         let mut y0 = (py - r) as i32 - 5;
@@ -342,8 +346,8 @@ pub fn render_panel(panel: &Panel<'_>, px_per_cell: u32) -> Image {
             img.fill_rect(x0, y, x0 + w as i32, y + 3, HP_BACK, 1.0);
             img.fill_rect(x0, y, x0 + (w * frac).round() as i32, y + 3, fg, 1.0);
         };
-        bar(&mut img, y0, u.hp_frac, HP);
-        if let Some(sf) = u.shield_frac {
+        bar(&mut img, y0, hp_frac, HP);
+        if let Some(sf) = shield_frac {
             y0 -= 4;
             bar(&mut img, y0, sf, SHIELD);
         }
