@@ -45,7 +45,8 @@
 //! Every directed link `i -> j` owns two ChaCha8 streams derived from the seed and the pair
 //! (stream ids `(i << 33) | (j << 1) | k`, independent of the team size): the fault stream draws
 //! exactly five 32-bit words per step, whatever happens on the link (GE transition, loss,
-//! burst, duplicate, reorder), plus one at construction (initial GE state); the bit-error
+//! burst, duplicate, reorder), plus one at construction (initial GE state), or none at all when
+//! no loss, burst, duplicate or reorder probability is non-zero; the bit-error
 //! stream is drawn only for frames that reach the bit-error stage. So a link's outcomes depend
 //! only on the seed, the pair, the number of steps run and that link's own inputs: not on the
 //! order links are processed in, not on other links, and not on the team size.
@@ -159,7 +160,7 @@ struct Thresholds {
     loss: u64,
     duplicate: u64,
     reorder: u64,
-    /// `(p_gb, p_bg, loss_good, loss_bad, stationary_bad)`, or all 0 without burst loss.
+    /// `(p_gb, p_bg, loss_good, loss_bad, stationary_bad)`, `None` without burst loss.
     ge: Option<[u64; 5]>,
 }
 
@@ -184,6 +185,8 @@ struct Entry {
 struct RxQueue {
     entries: Vec<Entry>,
     bytes: Vec<u8>,
+    /// How many entries are late (reordered); 0 lets the inbox skip its second pass.
+    late: usize,
 }
 
 impl Clone for RxQueue {
@@ -194,7 +197,11 @@ impl Clone for RxQueue {
         entries.extend_from_slice(&self.entries);
         let mut bytes = Vec::with_capacity(self.bytes.capacity());
         bytes.extend_from_slice(&self.bytes);
-        RxQueue { entries, bytes }
+        RxQueue {
+            entries,
+            bytes,
+            late: self.late,
+        }
     }
 }
 
@@ -202,6 +209,7 @@ impl RxQueue {
     fn clear(&mut self) {
         self.entries.clear();
         self.bytes.clear();
+        self.late = 0;
     }
 }
 
@@ -213,6 +221,8 @@ pub struct Radio {
     n: usize,
     range_sq: f64,
     thr: Thresholds,
+    /// Some fault decision depends on the fault stream (else its draws are skipped).
+    random_faults: bool,
     /// `ln(1 - ber)`, for geometric gaps between flipped bits.
     ln_keep: f64,
     links: Vec<Link>,
@@ -269,8 +279,14 @@ impl Radio {
         let queue = || RxQueue {
             entries: Vec::with_capacity(per_rx),
             bytes: Vec::with_capacity(per_rx * payload_bytes),
+            late: 0,
         };
+        let random_faults = thr.loss > 0
+            || thr.duplicate > 0
+            || thr.reorder > 0
+            || thr.ge.is_some_and(|g| g.iter().any(|&t| t > 0));
         let mut radio = Radio {
+            random_faults,
             ln_keep: (-config.ber).ln_1p(),
             config,
             payload_bytes,
@@ -403,11 +419,15 @@ impl Radio {
                 let li = link_index(n, i, j);
                 let link = &mut self.links[li];
                 // Exactly five words per link and step, whatever happens below.
-                let u_ge = u64::from(link.faults.next_u32());
-                let u_loss = u64::from(link.faults.next_u32());
-                let u_burst = u64::from(link.faults.next_u32());
-                let u_dup = u64::from(link.faults.next_u32());
-                let u_reorder = u64::from(link.faults.next_u32());
+                // (Skipped when no fault is random: no decision would read them.)
+                let [u_ge, u_loss, u_burst, u_dup, u_reorder] = if self.random_faults {
+                    let f = &mut link.faults;
+                    let (a, b) = (f.next_u32(), f.next_u32());
+                    let (c, d, e) = (f.next_u32(), f.next_u32(), f.next_u32());
+                    [a, b, c, d, e].map(u64::from)
+                } else {
+                    [u64::MAX; 5]
+                };
                 let bad = link.bad;
                 if let Some(g) = &self.thr.ge {
                     link.bad = if bad { u_ge >= g[1] } else { u_ge < g[0] };
@@ -482,6 +502,7 @@ impl Radio {
                         len: body.len() as u32,
                     });
                     q.bytes.extend_from_slice(body);
+                    q.late += usize::from(late);
                 }
             }
         }
@@ -626,7 +647,7 @@ impl<'a> Iterator for Inbox<'a> {
                         });
                     }
                 }
-                None if !self.late_pass => {
+                None if !self.late_pass && q.late > 0 => {
                     self.late_pass = true;
                     self.pos = 0;
                 }
