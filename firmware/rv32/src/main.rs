@@ -129,8 +129,15 @@ fn main() -> ! {
     // SAFETY: the painted range, read after the run.
     let touched =
         unsafe { fw_common::stack::lowest_touched(stack_lo, stack_top) }.min(probe.0.get());
-    let ok =
-        dot.well_formed && dot.cases > 0 && dot.mismatches == 0 && dot.portable_mismatches == 0;
+    let ok = dot.well_formed
+        && dot.cases > 0
+        && dot.mismatches == 0
+        && dot.portable_mismatches == 0
+        && ep.well_formed
+        && ep.steps > 0
+        && ep.action_mismatches == 0
+        && ep.payload_mismatches == 0
+        && ep.step_errors == 0;
 
     let mut out = Semihost;
     let written = (|| -> Result<(), core::fmt::Error> {
