@@ -1,0 +1,201 @@
+//! `cop-train`: train a method on a map and evaluate trained runs.
+//!
+//! ```text
+//! cop-train train --map 1o_10b_vs_1r --method qmix --out runs/qmix-s1
+//! cop-train train --resume runs/qmix-s1
+//! cop-train eval --run runs/qmix-s1 --laydowns train,test1,test2,test3 --episodes 1000
+//! ```
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+use trainer::config::TrainConfig;
+use trainer::env::{EnvError, MarlEnv, ToyEnv};
+use trainer::eval::{evaluate, markdown_table};
+use trainer::train::{train, EnvFactory, TrainOptions};
+
+#[derive(Parser)]
+#[command(name = "cop-train", version, about = "Train QMIX-family methods (COP and baselines) and evaluate them")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Train a method (or resume a run with --resume DIR).
+    Train(TrainArgs),
+    /// Evaluate a trained run greedily on laydowns (fixed seed set).
+    Eval(EvalArgs),
+    /// Print the default config as TOML (a starting point for --config).
+    DefaultConfig,
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// Map: 1o_10b_vs_1r, 1o_2r_vs_4r, bane_vs_hM, or `toy` (a tiny built-in test game).
+    #[arg(long)]
+    map: Option<String>,
+    /// Method name (known: qmix).
+    #[arg(long)]
+    method: Option<String>,
+    /// Training laydown: a built-in name (train, test1, ...) or a laydown file [default: train].
+    #[arg(long)]
+    laydown: Option<String>,
+    /// Total env steps to train for [default: config's t_max, 2,000,000].
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Master seed of every random draw [default: 1].
+    #[arg(long)]
+    seed: Option<u64>,
+    /// TOML file with config overrides (see `cop-train default-config`); flags win over it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Run directory (created); holds config, metrics, curve and checkpoints.
+    #[arg(long, conflicts_with = "resume")]
+    out: Option<PathBuf>,
+    /// Continue the run in DIR from its last checkpoint (its saved config is used; --steps may
+    /// raise the budget).
+    #[arg(long, value_name = "DIR")]
+    resume: Option<PathBuf>,
+    /// Worlds rolled out in parallel [default: 8].
+    #[arg(long)]
+    envs: Option<usize>,
+    /// Torch threads [default: 1].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// No progress bar (log lines only).
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// Run directory written by `cop-train train`.
+    #[arg(long)]
+    run: PathBuf,
+    /// Comma-separated laydown names or files.
+    #[arg(long, default_value = "train,test1,test2,test3", value_delimiter = ',')]
+    laydowns: Vec<String>,
+    /// Greedy episodes per laydown.
+    #[arg(long, default_value_t = 1000)]
+    episodes: usize,
+    /// Seed of the fixed evaluation seed set (the same for every run and method).
+    #[arg(long, default_value_t = 20_000)]
+    seed: u64,
+    /// Worlds in parallel.
+    #[arg(long, default_value_t = 8)]
+    envs: usize,
+    /// Print JSON instead of a markdown table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Builds the environment factory for a map and laydown.
+fn env_factory(map: &str, laydown: &str) -> Result<Box<EnvFactory<'static>>> {
+    if map == "toy" {
+        return Ok(Box::new(|_w| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>)));
+    }
+    trainer_sim_factory(map, laydown)
+}
+
+fn trainer_sim_factory(map: &str, laydown: &str) -> Result<Box<EnvFactory<'static>>> {
+    let f = trainer::sim::factory(map, laydown).with_context(|| format!("map {map}, laydown {laydown}"))?;
+    // Build one now so bad names fail before any run directory is written.
+    f(0).map_err(|e: EnvError| anyhow::anyhow!(e))?;
+    Ok(f)
+}
+
+fn cmd_train(a: TrainArgs) -> Result<()> {
+    let (mut cfg, out, resume) = match (&a.resume, &a.out) {
+        (Some(dir), _) => {
+            let p = dir.join("config.toml");
+            let cfg = TrainConfig::load(&p).with_context(|| format!("--resume {}: not a run directory", dir.display()))?;
+            if a.map.is_some() || a.method.is_some() || a.laydown.is_some() || a.config.is_some() || a.seed.is_some() {
+                bail!("--resume uses the run's saved config: only --steps, --threads and --quiet may be given");
+            }
+            (cfg, dir.clone(), true)
+        }
+        (None, Some(out)) => {
+            let mut cfg = match &a.config {
+                Some(p) => TrainConfig::load(p)?,
+                None => TrainConfig::default(),
+            };
+            match (&a.map, &a.method) {
+                (Some(m), Some(me)) => {
+                    cfg.map = m.clone();
+                    cfg.method = me.clone();
+                }
+                _ => bail!("train needs --map and --method (or --resume DIR)"),
+            }
+            if let Some(l) = &a.laydown {
+                cfg.laydown = l.clone();
+            }
+            if let Some(s) = a.seed {
+                cfg.seed = s;
+            }
+            if let Some(e) = a.envs {
+                cfg.n_envs = e;
+            }
+            (cfg, out.clone(), false)
+        }
+        (None, None) => bail!("train needs --out DIR (or --resume DIR)"),
+    };
+    if let Some(s) = a.steps {
+        cfg.t_max = s;
+    }
+    if let Some(t) = a.threads {
+        cfg.torch_threads = t;
+    }
+    cfg.validate()?;
+    if !trainer::methods::METHODS.contains(&cfg.method.as_str()) {
+        bail!("unknown method '{}' (known: {})", cfg.method, trainer::methods::METHODS.join(", "));
+    }
+    let make = env_factory(&cfg.map, &cfg.laydown)?;
+    eprintln!("resolved config:\n{}", cfg.to_toml());
+    let opts = TrainOptions { out: out.clone(), resume, progress: !a.quiet, map: cfg.map.clone(), make_env: make.as_ref() };
+    let s = train(&cfg, &opts)?;
+    if resume {
+        // The budget may have been raised: keep the saved config in step.
+        cfg.save(&out.join("config.toml"))?;
+    }
+    println!(
+        "done: {} env steps, {} episodes, {} training steps, {:.0} env steps/s; last test win rate {:.3}, return {:.2}",
+        s.t_env, s.episodes, s.train_steps, s.env_steps_per_s, s.last_test.win_rate, s.last_test.mean_return
+    );
+    println!("run directory: {}", out.display());
+    Ok(())
+}
+
+fn cmd_eval(a: EvalArgs) -> Result<()> {
+    let cfg = TrainConfig::load(&a.run.join("config.toml"))
+        .with_context(|| format!("--run {}: not a run directory", a.run.display()))?;
+    if a.episodes == 0 {
+        bail!("--episodes must be >= 1");
+    }
+    let factories: Vec<(String, Box<EnvFactory<'static>>)> = a
+        .laydowns
+        .iter()
+        .map(|l| Ok((l.clone(), env_factory(&cfg.map, l)?)))
+        .collect::<Result<_>>()?;
+    let refs: Vec<(String, &EnvFactory<'static>)> = factories.iter().map(|(n, f)| (n.clone(), f.as_ref())).collect();
+    let rows = evaluate(&a.run, &refs, a.episodes, a.envs, a.seed)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        println!("{} on {} ({} greedy episodes per laydown, eval seed {})\n", cfg.method, cfg.map, a.episodes, a.seed);
+        print!("{}", markdown_table(&rows, "COP MSE"));
+    }
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().cmd {
+        Cmd::Train(a) => cmd_train(a),
+        Cmd::Eval(a) => cmd_eval(a),
+        Cmd::DefaultConfig => {
+            print!("{}", TrainConfig::default().to_toml());
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,438 @@
+//! The one typed training configuration (serde + TOML) with documented defaults.
+//!
+//! The defaults are the shared learner defaults of `spec/trainer.md` (PyMARL / EPyMARL /
+//! pymarl2 practice). Every run prints the resolved config and saves it as `config.toml` in its
+//! run directory; `--config FILE` loads a partial TOML file over these defaults.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Errors of loading or saving a config.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read or written.
+    #[error("config file {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The TOML did not parse into a config (unknown key, wrong type, ...).
+    #[error("config file {path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// The parser's message.
+        message: String,
+    },
+    /// A value is out of its valid range.
+    #[error("invalid config: {0}")]
+    Invalid(String),
+}
+
+/// Everything a training run is parameterised by. Field defaults are documented per field.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Map name (`1o_10b_vs_1r`, `1o_2r_vs_4r`, `bane_vs_hM`). Set by `--map`.
+    pub map: String,
+    /// Method name from the registry (`qmix`, later `cop` and the baselines). Set by `--method`.
+    pub method: String,
+    /// Training laydown: a built-in name or a laydown file. Default `train`.
+    pub laydown: String,
+    /// Master seed: every random draw of the run derives from it. Default 1.
+    pub seed: u64,
+    /// Total environment steps to train for (summed over parallel worlds). Default 2,000,000.
+    pub t_max: u64,
+    /// Worlds rolled out in parallel; one training step per batch of their episodes. Default 8
+    /// (pymarl2's parallel runner).
+    pub n_envs: usize,
+    /// Torch intra-op threads. Default 1.
+    pub torch_threads: usize,
+    /// Learner settings.
+    pub learner: LearnerConfig,
+    /// Agent network settings.
+    pub agent: AgentConfig,
+    /// Mixer settings.
+    pub mixer: MixerConfig,
+    /// Exploration schedule.
+    pub epsilon: EpsilonConfig,
+    /// Test, logging and checkpoint cadence.
+    pub schedule: ScheduleConfig,
+    /// Auxiliary-loss weights for methods that have them (COP).
+    pub aux: AuxConfig,
+    /// COP method settings (messages, radio range, attention, COP-formation training mode).
+    pub cop: CopConfig,
+}
+
+/// Learner (optimisation) settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Replay capacity in episodes. Default 5000.
+    pub buffer_size: usize,
+    /// Episodes per training batch. Default 32.
+    pub batch_size: usize,
+    /// Discount. Default 0.99.
+    pub gamma: f64,
+    /// Adam learning rate. Default 5e-4.
+    pub lr: f64,
+    /// Adam beta1. Default 0.9.
+    pub adam_beta1: f64,
+    /// Adam beta2. Default 0.999.
+    pub adam_beta2: f64,
+    /// Adam epsilon. Default 1e-8.
+    pub adam_eps: f64,
+    /// Global gradient-norm clip over all parameters. Default 10.
+    pub grad_norm_clip: f64,
+    /// Copy the online networks into the target networks every this many *episodes*
+    /// collected (PyMARL's `target_update_interval` = 200 episodes). Default 200.
+    pub target_update_episodes: u64,
+    /// Double Q: the online network picks the next action, the target network values it.
+    /// Default true.
+    pub double_q: bool,
+}
+
+/// Agent network settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AgentConfig {
+    /// Hidden width of `fc -> GRUCell` (H). Default 64.
+    pub hidden: i64,
+    /// Append the agent id one-hot to the input. Default true.
+    pub agent_id: bool,
+    /// Append the last action one-hot to the input. Default true.
+    pub last_action: bool,
+}
+
+/// QMIX mixer settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MixerConfig {
+    /// Mixing embed dim. Default 32.
+    pub embed: i64,
+    /// Hypernetwork hidden width (2-layer hypernets). Default 64.
+    pub hypernet_hidden: i64,
+}
+
+/// Linear epsilon decay, per env step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EpsilonConfig {
+    /// Start value. Default 1.0.
+    pub start: f64,
+    /// Final value. Default 0.05.
+    pub finish: f64,
+    /// Env steps of the linear decay. Default 50,000.
+    pub anneal_steps: u64,
+}
+
+/// Cadence of tests, logs and checkpoints (all in env steps).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScheduleConfig {
+    /// Run greedy test episodes every this many env steps. Default 10,000.
+    pub test_interval: u64,
+    /// Greedy test episodes per test (fixed seed set). Default 32.
+    pub test_episodes: usize,
+    /// Write a checkpoint every this many env steps (0: only at the end). Default 100,000.
+    pub checkpoint_interval: u64,
+}
+
+/// Auxiliary-loss weights (used by methods that define the losses).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AuxConfig {
+    /// Weight of the LOP reconstruction loss. Default 1.
+    pub w_lop: f64,
+    /// Weight of the COP (ego state) loss. Default 1.
+    pub w_cop: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            map: "1o_10b_vs_1r".into(),
+            method: "qmix".into(),
+            laydown: "train".into(),
+            seed: 1,
+            t_max: 2_000_000,
+            n_envs: 8,
+            torch_threads: 1,
+            learner: LearnerConfig::default(),
+            agent: AgentConfig::default(),
+            mixer: MixerConfig::default(),
+            epsilon: EpsilonConfig::default(),
+            schedule: ScheduleConfig::default(),
+            aux: AuxConfig::default(),
+            cop: CopConfig::default(),
+        }
+    }
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig {
+            buffer_size: 5000,
+            batch_size: 32,
+            gamma: 0.99,
+            lr: 5e-4,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+            grad_norm_clip: 10.0,
+            target_update_episodes: 200,
+            double_q: true,
+        }
+    }
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        AgentConfig { hidden: 64, agent_id: true, last_action: true }
+    }
+}
+
+impl Default for MixerConfig {
+    fn default() -> Self {
+        MixerConfig { embed: 32, hypernet_hidden: 64 }
+    }
+}
+
+impl Default for EpsilonConfig {
+    fn default() -> Self {
+        EpsilonConfig { start: 1.0, finish: 0.05, anneal_steps: 50_000 }
+    }
+}
+
+impl Default for ScheduleConfig {
+    fn default() -> Self {
+        ScheduleConfig { test_interval: 10_000, test_episodes: 32, checkpoint_interval: 100_000 }
+    }
+}
+
+impl Default for AuxConfig {
+    fn default() -> Self {
+        AuxConfig { w_lop: 1.0, w_cop: 1.0 }
+    }
+}
+
+/// Which parameters the TD loss trains in the COP method (the paper notes the COP formation
+/// can also be trained under a fixed policy).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TdGradient {
+    /// TD gradients reach everything (Q head, COP merge, tracker, LOP, messages). Default.
+    All,
+    /// TD trains only the Q head: its input `[cop, h]` is detached, so the COP formation
+    /// (LOP, messages, attention, tracker, state decoder) learns from the auxiliary losses only.
+    QHead,
+    /// No TD gradient reaches the agent network (Q values detached): only the auxiliary
+    /// losses train, i.e. the COP formation under a fixed policy. For a behaviour policy that
+    /// is truly fixed, also set `epsilon.start = epsilon.finish = 1` (uniform random actions).
+    None,
+}
+
+/// COP method settings (`[cop]`; see `docs/TRAINER.md`, "COP").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CopConfig {
+    /// Message payload bytes B (1..=32). Default 8.
+    pub message_bytes: u8,
+    /// Bits per message element (8 or 4). Default 8.
+    pub message_bits: u32,
+    /// Radio range rho in map cells: j hears i iff `d(i, j) < rho` at the send step. Default
+    /// 16 (the nRF24 profile's default range; the map's sight is 9).
+    pub comm_range: f32,
+    /// Probability of dropping each delivered message in training unrolls (not in rollouts or
+    /// tests). Default 0.
+    pub message_dropout: f64,
+    /// Attention heads K; 0 picks the architecture's rule (1 for B <= 8, else 4). Default 0.
+    pub heads: u8,
+    /// Attention head dim Dh. Default 32.
+    pub head_dim: i64,
+    /// LOP autoencoder hidden width. Default 64.
+    pub lop_hidden: i64,
+    /// LOP latent L (z_lop). Default 32.
+    pub z_lop: i64,
+    /// Q head hidden width. Default 64.
+    pub q_hidden: i64,
+    /// Initial message clip c_k (the learned clips start here). Default 1.
+    pub clip_init: f64,
+    /// Learn the message clips c_k (PACT-style gradient through the straight-through
+    /// quantizer); false keeps them at `clip_init`. Default true.
+    pub learn_clip: bool,
+    /// What the TD loss trains. Default `all`.
+    pub td_gradient: TdGradient,
+}
+
+impl Default for CopConfig {
+    fn default() -> Self {
+        CopConfig {
+            message_bytes: 8,
+            message_bits: 8,
+            comm_range: 16.0,
+            message_dropout: 0.0,
+            heads: 0,
+            head_dim: 32,
+            lop_hidden: 64,
+            z_lop: 32,
+            q_hidden: 64,
+            clip_init: 1.0,
+            learn_clip: true,
+            td_gradient: TdGradient::All,
+        }
+    }
+}
+
+impl CopConfig {
+    /// Attention heads actually used (`heads`, or the architecture's rule when 0).
+    pub fn resolved_heads(&self) -> u8 {
+        if self.heads == 0 {
+            runtime::spec::heads_for(self.message_bytes)
+        } else {
+            self.heads
+        }
+    }
+}
+
+impl EpsilonConfig {
+    /// Epsilon after `t` env steps: linear from `start` to `finish` over `anneal_steps`.
+    pub fn at(&self, t: u64) -> f64 {
+        if self.anneal_steps == 0 || t >= self.anneal_steps {
+            return self.finish;
+        }
+        let frac = t as f64 / self.anneal_steps as f64;
+        self.start + (self.finish - self.start) * frac
+    }
+}
+
+impl TrainConfig {
+    /// Parses a (possibly partial) TOML text over the defaults.
+    pub fn from_toml_str(text: &str, path: &str) -> Result<Self, ConfigError> {
+        let cfg: TrainConfig = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Loads a (possibly partial) TOML file over the defaults.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let p = path.display().to_string();
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: p.clone(), source })?;
+        Self::from_toml_str(&text, &p)
+    }
+
+    /// The resolved config as TOML (what runs print and save).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a TrainConfig always serialises")
+    }
+
+    /// Writes the resolved config as TOML.
+    pub fn save(&self, path: &Path) -> Result<(), ConfigError> {
+        std::fs::write(path, self.to_toml())
+            .map_err(|source| ConfigError::Io { path: path.display().to_string(), source })
+    }
+
+    /// Checks ranges that would otherwise fail deep inside training.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: &str| Err(ConfigError::Invalid(m.into()));
+        if self.n_envs == 0 {
+            return bad("n_envs must be >= 1");
+        }
+        if self.torch_threads == 0 {
+            return bad("torch_threads must be >= 1");
+        }
+        if self.learner.batch_size == 0 || self.learner.buffer_size < self.learner.batch_size {
+            return bad("need 1 <= learner.batch_size <= learner.buffer_size");
+        }
+        if !(0.0..=1.0).contains(&self.learner.gamma) {
+            return bad("learner.gamma must be in [0, 1]");
+        }
+        if self.learner.lr <= 0.0 {
+            return bad("learner.lr must be > 0");
+        }
+        if self.agent.hidden <= 0 || self.mixer.embed <= 0 || self.mixer.hypernet_hidden <= 0 {
+            return bad("network widths must be > 0");
+        }
+        if !(0.0..=1.0).contains(&self.epsilon.start) || !(0.0..=1.0).contains(&self.epsilon.finish) {
+            return bad("epsilon values must be in [0, 1]");
+        }
+        if self.learner.target_update_episodes == 0 {
+            return bad("learner.target_update_episodes must be >= 1");
+        }
+        let c = &self.cop;
+        if !(1..=32).contains(&c.message_bytes) {
+            return bad("cop.message_bytes must be in 1..=32");
+        }
+        if c.message_bits != 8 && c.message_bits != 4 {
+            return bad("cop.message_bits must be 8 or 4");
+        }
+        if !(c.comm_range.is_finite() && c.comm_range >= 0.0) {
+            return bad("cop.comm_range must be finite and >= 0");
+        }
+        if !(0.0..=1.0).contains(&c.message_dropout) {
+            return bad("cop.message_dropout must be in [0, 1]");
+        }
+        if !(c.clip_init.is_finite() && c.clip_init > 0.0) {
+            return bad("cop.clip_init must be > 0");
+        }
+        if c.head_dim <= 0 || c.lop_hidden <= 0 || c.z_lop <= 0 || c.q_hidden <= 0 || c.heads > 4 {
+            return bad("cop widths must be > 0 and cop.heads <= 4");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_match_the_spec() {
+        let c = TrainConfig::default();
+        assert_eq!(c.learner.buffer_size, 5000);
+        assert_eq!(c.learner.batch_size, 32);
+        assert_eq!(c.learner.lr, 5e-4);
+        assert_eq!(c.learner.grad_norm_clip, 10.0);
+        assert_eq!(c.mixer.embed, 32);
+        assert_eq!(c.mixer.hypernet_hidden, 64);
+        assert_eq!(c.agent.hidden, 64);
+        assert_eq!(c.epsilon.anneal_steps, 50_000);
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn toml_round_trip_and_partial_files() {
+        let c = TrainConfig::default();
+        let back = TrainConfig::from_toml_str(&c.to_toml(), "x").unwrap();
+        assert_eq!(c, back);
+        let partial = TrainConfig::from_toml_str("seed = 7\n[learner]\nbatch_size = 4\n", "x").unwrap();
+        assert_eq!(partial.seed, 7);
+        assert_eq!(partial.learner.batch_size, 4);
+        assert_eq!(partial.learner.buffer_size, 5000);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_errors() {
+        assert!(matches!(
+            TrainConfig::from_toml_str("sede = 7\n", "x"),
+            Err(ConfigError::Parse { .. })
+        ));
+        assert!(matches!(
+            TrainConfig::from_toml_str("n_envs = 0\n", "x"),
+            Err(ConfigError::Invalid(_))
+        ));
+    }
+
+    #[test]
+    fn epsilon_is_linear_then_flat() {
+        let e = EpsilonConfig::default();
+        assert_eq!(e.at(0), 1.0);
+        assert!((e.at(25_000) - 0.525).abs() < 1e-12);
+        assert_eq!(e.at(50_000), 0.05);
+        assert_eq!(e.at(10_000_000), 0.05);
+    }
+}

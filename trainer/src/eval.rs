@@ -1,0 +1,136 @@
+//! Greedy evaluation of a trained run on a fixed seed set per laydown: win rate with a 95%
+//! Wilson interval, return mean and std, timeout rate and the method's metric (COP MSE).
+
+use crate::config::TrainConfig;
+use crate::learner::{Learner, Nets};
+use crate::runner::Runner;
+use crate::seeds::episode_seed;
+use crate::train::{find_checkpoint, greedy_test, EnvFactory, TrainError};
+use serde::Serialize;
+use std::path::Path;
+use tch::Device;
+
+/// The result on one laydown.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct LaydownEval {
+    /// Laydown name or file.
+    pub laydown: String,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Wins / episodes.
+    pub win_rate: f64,
+    /// 95% Wilson interval of the win rate, low end.
+    pub win_lo: f64,
+    /// 95% Wilson interval of the win rate, high end.
+    pub win_hi: f64,
+    /// Mean return.
+    pub return_mean: f64,
+    /// Std of the return.
+    pub return_std: f64,
+    /// Timeouts / episodes.
+    pub timeout_rate: f64,
+    /// The method's metric (e.g. COP MSE), when it has one.
+    pub metric: Option<f64>,
+}
+
+/// The 95% Wilson score interval of `k` successes in `n` trials.
+pub fn wilson(k: usize, n: usize) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let z = 1.959_963_984_540_054_f64;
+    let (n, p) = (n as f64, k as f64 / n as f64);
+    let denom = 1.0 + z * z / n;
+    let centre = (p + z * z / (2.0 * n)) / denom;
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// Evaluates the run in `run_dir` on each `(laydown, env factory)` with `episodes` greedy
+/// episodes from the seeds `episode_seed(seed, laydown, 0, i)`, `n_envs` worlds in parallel.
+pub fn evaluate(
+    run_dir: &Path,
+    laydowns: &[(String, &EnvFactory<'_>)],
+    episodes: usize,
+    n_envs: usize,
+    seed: u64,
+) -> Result<Vec<LaydownEval>, TrainError> {
+    let cfg = TrainConfig::load(&run_dir.join("config.toml")).map_err(|e| TrainError::Run(e.to_string()))?;
+    let ck = find_checkpoint(run_dir)
+        .ok_or_else(|| TrainError::Run(format!("{}: no checkpoint (not a finished run?)", run_dir.display())))?;
+    tch::set_num_threads(cfg.torch_threads as i32);
+    let mut results = Vec::new();
+    for (name, make) in laydowns {
+        let envs = (0..n_envs.max(1)).map(|w| make(w)).collect::<Result<Vec<_>, _>>()?;
+        let mut runner = Runner::new(envs, Device::Cpu)?;
+        let nets = Nets::new(&runner.dims(), &cfg, Device::Cpu)?;
+        Learner::load_online(&nets, &ck.join("params.safetensors"))?;
+        let seeds: Vec<u64> = (0..episodes as u64).map(|i| episode_seed(seed, name, 0, i)).collect();
+        let r = greedy_test(&mut runner, nets.method.as_ref(), &seeds)?;
+        let wins = (r.win_rate * r.episodes as f64).round() as usize;
+        let (lo, hi) = wilson(wins, r.episodes);
+        results.push(LaydownEval {
+            laydown: name.clone(),
+            episodes: r.episodes,
+            win_rate: r.win_rate,
+            win_lo: lo,
+            win_hi: hi,
+            return_mean: r.mean_return,
+            return_std: r.std_return,
+            timeout_rate: r.timeout_rate,
+            metric: r.metric,
+        });
+    }
+    Ok(results)
+}
+
+/// A markdown table of evaluation results (`metric_name` heads the metric column if any row
+/// has one).
+pub fn markdown_table(rows: &[LaydownEval], metric_name: &str) -> String {
+    let has_metric = rows.iter().any(|r| r.metric.is_some());
+    let mut s = String::from("| laydown | episodes | win rate (95% CI) | return | timeout rate |");
+    if has_metric {
+        s += &format!(" {metric_name} |");
+    }
+    s += "\n|---|---:|---|---|---:|";
+    if has_metric {
+        s += "---:|";
+    }
+    s.push('\n');
+    for r in rows {
+        s += &format!(
+            "| {} | {} | {:.1}% [{:.1}, {:.1}] | {:.2} +- {:.2} | {:.1}% |",
+            r.laydown,
+            r.episodes,
+            100.0 * r.win_rate,
+            100.0 * r.win_lo,
+            100.0 * r.win_hi,
+            r.return_mean,
+            r.return_std,
+            100.0 * r.timeout_rate
+        );
+        if has_metric {
+            s += &match r.metric {
+                Some(m) => format!(" {m:.4} |"),
+                None => " - |".into(),
+            };
+        }
+        s.push('\n');
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_matches_known_values() {
+        // 8/10: Wilson 95% = [0.490, 0.943].
+        let (lo, hi) = wilson(8, 10);
+        assert!((lo - 0.4902).abs() < 1e-3 && (hi - 0.9433).abs() < 1e-3, "{lo} {hi}");
+        let (lo, hi) = wilson(0, 20);
+        assert_eq!(lo, 0.0);
+        assert!((hi - 0.1611).abs() < 1e-3);
+    }
+}

@@ -1,0 +1,331 @@
+//! The shared learner: online and target networks (method + QMIX mixer), double-Q targets,
+//! the masked 1-step TD loss plus the method's auxiliary losses, global grad-norm clipping and
+//! Adam (implemented here so its state is checkpointed exactly).
+
+use crate::config::TrainConfig;
+use crate::env::EnvDims;
+use crate::methods::{self, Method, MethodError, StepInputs};
+use crate::mixer::QmixMixer;
+use crate::replay::EpisodeBatch;
+use std::path::Path;
+use tch::{nn, Device, Kind, Tensor};
+
+/// Errors of the learner.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    /// The method could not be built.
+    #[error(transparent)]
+    Method(#[from] MethodError),
+    /// A libtorch call failed (file I/O of parameters, shapes of a loaded file...).
+    #[error("torch: {0}")]
+    Torch(#[from] tch::TchError),
+    /// A parameter file does not match the networks.
+    #[error("parameter file: {0}")]
+    Params(String),
+}
+
+/// Statistics of one training step.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TrainStats {
+    /// Total loss.
+    pub loss: f64,
+    /// Masked TD loss.
+    pub td_loss: f64,
+    /// Named auxiliary losses (weighted).
+    pub aux: Vec<(String, f64)>,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Mean chosen Q_tot over real transitions.
+    pub q_taken_mean: f64,
+    /// Mean TD target over real transitions.
+    pub target_mean: f64,
+}
+
+/// One method with its mixer: the online or the target network.
+pub struct Nets {
+    /// The parameters.
+    pub vs: nn::VarStore,
+    /// The agent network.
+    pub method: Box<dyn Method>,
+    /// The QMIX mixer.
+    pub mixer: QmixMixer,
+}
+
+impl Nets {
+    /// Builds method `cfg.method` and a mixer on `device`.
+    pub fn new(dims: &EnvDims, cfg: &TrainConfig, device: Device) -> Result<Self, LearnerError> {
+        let vs = nn::VarStore::new(device);
+        let method = methods::build(&cfg.method, &(vs.root() / "agent"), dims, cfg)?;
+        let mixer = QmixMixer::new(
+            &(vs.root() / "mixer"),
+            dims.n_agents as i64,
+            dims.state_dim as i64,
+            &cfg.mixer,
+        );
+        Ok(Nets { vs, method, mixer })
+    }
+
+    /// Per-agent Q values `[B, T+1, N, A]` over a batch, and the method's aux tensors per step.
+    pub fn unroll(&self, batch: &EpisodeBatch) -> (Tensor, Vec<Vec<Tensor>>) {
+        let mut carry = self.method.initial_carry(&batch.ego_s0);
+        let mut qs = Vec::with_capacity(batch.steps() as usize);
+        let mut aux = Vec::with_capacity(batch.steps() as usize);
+        for t in 0..batch.steps() {
+            let out = self.method.step(&StepInputs::from_batch(batch, t), &carry);
+            qs.push(out.q);
+            carry = out.carry;
+            aux.push(out.aux);
+        }
+        (Tensor::stack(&qs, 1), aux)
+    }
+
+    /// Parameters sorted by name (a deterministic order for the optimiser and files).
+    pub fn named_params(&self) -> Vec<(String, Tensor)> {
+        let mut v: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+}
+
+/// Adam with PyTorch's update rule and bias correction; state kept per parameter by name.
+#[derive(Debug)]
+pub struct Adam {
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    /// Steps taken.
+    pub steps: u64,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+}
+
+impl Adam {
+    /// Zero state for `params`.
+    pub fn new(params: &[(String, Tensor)], lr: f64, beta1: f64, beta2: f64, eps: f64) -> Self {
+        let zeros = || params.iter().map(|(_, p)| p.zeros_like()).collect();
+        Adam { lr, beta1, beta2, eps, steps: 0, m: zeros(), v: zeros() }
+    }
+
+    /// Applies one update from the gradients of `params` (same order as at creation).
+    pub fn step(&mut self, params: &[(String, Tensor)]) {
+        self.steps += 1;
+        let bc1 = 1.0 - self.beta1.powi(self.steps as i32);
+        let bc2 = 1.0 - self.beta2.powi(self.steps as i32);
+        tch::no_grad(|| {
+            for (i, (_, p)) in params.iter().enumerate() {
+                let g = p.grad();
+                if !g.defined() {
+                    continue;
+                }
+                let m = &mut self.m[i];
+                let v = &mut self.v[i];
+                let _ = m.g_mul_scalar_(self.beta1);
+                let _ = m.g_add_(&(&g * (1.0 - self.beta1)));
+                let _ = v.g_mul_scalar_(self.beta2);
+                let _ = v.g_add_(&(&g * &g * (1.0 - self.beta2)));
+                let denom = v.sqrt() / bc2.sqrt() + self.eps;
+                let upd = &*m / denom * (self.lr / bc1);
+                let mut p = p.shallow_clone();
+                let _ = p.g_sub_(&upd);
+            }
+        });
+    }
+
+    /// The state as named tensors (`adam.m.NAME`, `adam.v.NAME`).
+    pub fn named_state(&self, params: &[(String, Tensor)]) -> Vec<(String, Tensor)> {
+        let mut out = Vec::new();
+        for (i, (n, _)) in params.iter().enumerate() {
+            out.push((format!("adam.m.{n}"), self.m[i].shallow_clone()));
+            out.push((format!("adam.v.{n}"), self.v[i].shallow_clone()));
+        }
+        out
+    }
+}
+
+/// Sets every gradient to zero (or leaves undefined ones).
+fn zero_grads(params: &[(String, Tensor)]) {
+    for (_, p) in params {
+        let mut g = p.grad();
+        if g.defined() {
+            let _ = g.zero_();
+        }
+    }
+}
+
+/// Scales all gradients so their global L2 norm is at most `max`; returns the norm before.
+pub fn clip_global_grad_norm(params: &[(String, Tensor)], max: f64) -> f64 {
+    let grads: Vec<Tensor> = params.iter().map(|(_, p)| p.grad()).filter(|g| g.defined()).collect();
+    if grads.is_empty() {
+        return 0.0;
+    }
+    let sq: Vec<Tensor> = grads.iter().map(|g| g.square().sum(Kind::Float)).collect();
+    let total = Tensor::stack(&sq, 0).sum(Kind::Float).sqrt().double_value(&[]);
+    let coef = max / (total + 1e-6);
+    if coef < 1.0 {
+        tch::no_grad(|| {
+            for g in &grads {
+                let mut g = g.shallow_clone();
+                let _ = g.g_mul_scalar_(coef);
+            }
+        });
+    }
+    total
+}
+
+/// The learner: online and target networks and the optimiser.
+pub struct Learner {
+    /// Online networks.
+    pub online: Nets,
+    /// Target networks.
+    pub target: Nets,
+    /// Optimiser.
+    pub opt: Adam,
+    params: Vec<(String, Tensor)>,
+    cfg: TrainConfig,
+    /// Training steps taken.
+    pub train_steps: u64,
+}
+
+impl Learner {
+    /// Fresh networks (target = online) for `dims` per `cfg`. Parameter initialisation draws
+    /// from torch's generator: call `tch::manual_seed` first for reproducible runs.
+    pub fn new(dims: &EnvDims, cfg: &TrainConfig, device: Device) -> Result<Self, LearnerError> {
+        let online = Nets::new(dims, cfg, device)?;
+        let mut target = Nets::new(dims, cfg, device)?;
+        target.vs.copy(&online.vs)?;
+        target.vs.freeze();
+        let params = online.named_params();
+        let l = &cfg.learner;
+        let opt = Adam::new(&params, l.lr, l.adam_beta1, l.adam_beta2, l.adam_eps);
+        Ok(Learner { online, target, opt, params, cfg: cfg.clone(), train_steps: 0 })
+    }
+
+    /// Copies the online parameters into the target networks.
+    pub fn update_target(&mut self) -> Result<(), LearnerError> {
+        self.target.vs.copy(&self.online.vs)?;
+        Ok(())
+    }
+
+    /// The loss of a batch: `(total, td, aux, q_taken_mean, target_mean)`.
+    fn loss(&self, batch: &EpisodeBatch) -> (Tensor, Tensor, Vec<(&'static str, Tensor)>, f64, f64) {
+        let t = batch.dims.episode_limit as i64;
+        let gamma = self.cfg.learner.gamma;
+        let (q_all, aux) = self.online.unroll(batch);
+        // Q of the actions taken at t = 0..T-1: [B, T, N].
+        let chosen =
+            q_all.narrow(1, 0, t).gather(3, &batch.actions.unsqueeze(3), false).squeeze_dim(3);
+        let target_max = tch::no_grad(|| {
+            let (tq, _) = self.target.unroll(batch);
+            let next_avail = batch.avail.narrow(1, 1, t);
+            let tq_next = tq.narrow(1, 1, t);
+            if self.cfg.learner.double_q {
+                let online_next = q_all.detach().narrow(1, 1, t).masked_fill(&next_avail.logical_not(), -1e9);
+                let best = online_next.argmax(3, true);
+                tq_next.gather(3, &best, false).squeeze_dim(3)
+            } else {
+                tq_next.masked_fill(&next_avail.logical_not(), -1e9).amax([3], false)
+            }
+        });
+        let q_tot = self.online.mixer.forward(&chosen, &batch.state.narrow(1, 0, t));
+        let target_tot = tch::no_grad(|| self.target.mixer.forward(&target_max, &batch.state.narrow(1, 1, t)));
+        let not_done: Tensor = 1.0 - &batch.terminated;
+        let y: Tensor = &batch.reward + gamma * not_done * target_tot;
+        let mask = &batch.filled;
+        let n_real = mask.sum(Kind::Float).clamp_min(1.0);
+        let td = (&q_tot - y.detach()) * mask;
+        let td_loss = td.square().sum(Kind::Float) / &n_real;
+        let q_mean = ((&q_tot * mask).sum(Kind::Float) / &n_real).double_value(&[]);
+        let y_mean = ((&y * mask).sum(Kind::Float) / &n_real).double_value(&[]);
+        let aux_losses = self.online.method.aux_losses(&aux, batch);
+        let mut total = td_loss.shallow_clone();
+        for (_, l) in &aux_losses {
+            total = total + l;
+        }
+        (total, td_loss, aux_losses, q_mean, y_mean)
+    }
+
+    /// The loss of a batch without updating anything.
+    pub fn eval_loss(&self, batch: &EpisodeBatch) -> f64 {
+        self.loss(batch).0.double_value(&[])
+    }
+
+    /// One gradient step on `batch`.
+    pub fn train_step(&mut self, batch: &EpisodeBatch) -> TrainStats {
+        zero_grads(&self.params);
+        let (total, td, aux, q_taken_mean, target_mean) = self.loss(batch);
+        total.backward();
+        let grad_norm = clip_global_grad_norm(&self.params, self.cfg.learner.grad_norm_clip);
+        self.opt.step(&self.params);
+        self.train_steps += 1;
+        TrainStats {
+            loss: total.double_value(&[]),
+            td_loss: td.double_value(&[]),
+            aux: aux.into_iter().map(|(n, l)| (n.to_string(), l.double_value(&[]))).collect(),
+            grad_norm,
+            q_taken_mean,
+            target_mean,
+        }
+    }
+
+    /// Writes online, target and optimiser tensors to one safetensors file.
+    pub fn save_params(&self, path: &Path) -> Result<(), LearnerError> {
+        let mut all: Vec<(String, Tensor)> =
+            self.params.iter().map(|(n, p)| (format!("online.{n}"), p.shallow_clone())).collect();
+        for (n, p) in self.target.named_params() {
+            all.push((format!("target.{n}"), p));
+        }
+        all.extend(self.opt.named_state(&self.params));
+        all.push(("adam.steps".into(), Tensor::from_slice(&[self.opt.steps as i64])));
+        all.push(("learner.train_steps".into(), Tensor::from_slice(&[self.train_steps as i64])));
+        Tensor::write_safetensors(&all, path)?;
+        Ok(())
+    }
+
+    /// Loads a file written by [`Learner::save_params`] into these networks.
+    pub fn load_params(&mut self, path: &Path) -> Result<(), LearnerError> {
+        let map: std::collections::HashMap<String, Tensor> =
+            Tensor::read_safetensors(path)?.into_iter().collect();
+        let get = |k: &str| map.get(k).ok_or_else(|| LearnerError::Params(format!("missing tensor {k}")));
+        let copy_into = |dst: &Tensor, src: &Tensor, k: &str| -> Result<(), LearnerError> {
+            if dst.size() != src.size() {
+                return Err(LearnerError::Params(format!(
+                    "{k}: shape {:?} in file, {:?} in network",
+                    src.size(),
+                    dst.size()
+                )));
+            }
+            tch::no_grad(|| dst.shallow_clone().copy_(src));
+            Ok(())
+        };
+        for (n, p) in &self.params {
+            copy_into(p, get(&format!("online.{n}"))?, n)?;
+        }
+        for (n, p) in self.target.named_params() {
+            copy_into(&p, get(&format!("target.{n}"))?, &n)?;
+        }
+        for (i, (n, _)) in self.params.iter().enumerate() {
+            copy_into(&self.opt.m[i], get(&format!("adam.m.{n}"))?, n)?;
+            copy_into(&self.opt.v[i], get(&format!("adam.v.{n}"))?, n)?;
+        }
+        self.opt.steps = get("adam.steps")?.int64_value(&[0]) as u64;
+        self.train_steps = get("learner.train_steps")?.int64_value(&[0]) as u64;
+        Ok(())
+    }
+
+    /// Loads only the online networks from a [`Learner::save_params`] file (for evaluation).
+    pub fn load_online(nets: &Nets, path: &Path) -> Result<(), LearnerError> {
+        let map: std::collections::HashMap<String, Tensor> =
+            Tensor::read_safetensors(path)?.into_iter().collect();
+        for (n, p) in nets.named_params() {
+            let src = map
+                .get(&format!("online.{n}"))
+                .ok_or_else(|| LearnerError::Params(format!("missing tensor online.{n}")))?;
+            if src.size() != p.size() {
+                return Err(LearnerError::Params(format!("online.{n}: shape mismatch")));
+            }
+            tch::no_grad(|| p.shallow_clone().copy_(src));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,158 @@
+//! Methods: what the agent network sees, computes and sends. A method is a parameter of the
+//! one learner ([`crate::learner::Learner`]); the learner, replay, runner, mixer and loss are
+//! shared.
+//!
+//! # Adding a method
+//! 1. Write `methods/NAME.rs` with a type implementing [`Method`]: `initial_carry` (the
+//!    recurrent state at t = 0, e.g. `h_0 = mlp(s0)` for COP), `step` (one time step for all
+//!    agents of all episodes in the batch: `[B, N, ...]` inputs, Q values `[B, N, A]` out, the new
+//!    carry, and any tensors the auxiliary losses need), optionally `aux_losses` (added to the TD
+//!    loss, already weighted) and `step_metric` (e.g. the COP MSE reported by `eval`).
+//! 2. Add its name to [`METHODS`] and a match arm in [`build`].
+//!
+//! Messages between agents live inside `step`: it sees every agent of a world at once, so a
+//! method keeps last step's outgoing messages in its carry and masks the inbox by radio range
+//! from [`StepInputs::pos`].
+
+pub mod qmix;
+
+use crate::config::TrainConfig;
+use crate::env::EnvDims;
+use crate::replay::EpisodeBatch;
+use tch::{nn, Kind, Tensor};
+
+/// Method names [`build`] knows.
+pub const METHODS: &[&str] = &["qmix"];
+
+/// Errors of building a method.
+#[derive(Debug, thiserror::Error)]
+pub enum MethodError {
+    /// No method has this name.
+    #[error("unknown method '{0}' (known: {known})", known = METHODS.join(", "))]
+    Unknown(String),
+    /// The method cannot be built for this environment or config.
+    #[error("method setup: {0}")]
+    Setup(String),
+}
+
+/// Everything a method may read at one time step, for `B` episodes (worlds) at once.
+#[derive(Debug)]
+pub struct StepInputs {
+    /// Observations `[B, N, O]`.
+    pub obs: Tensor,
+    /// One-hot of each agent's previous action `[B, N, A]` (all zero at t = 0).
+    pub last_action: Tensor,
+    /// Available actions `[B, N, A]` (bool).
+    pub avail: Tensor,
+    /// Global state `[B, S]` (training-time information: only oracle baselines may use it).
+    pub state: Tensor,
+    /// True egocentric state `[B, N, E]` (a loss target, never an input of a deployed method).
+    pub ego: Tensor,
+    /// Visibility of unit slots `[B, N, U]` (float 0/1).
+    pub vis: Tensor,
+    /// Agent positions `[B, N, 2]` (for radio-range inbox masks).
+    pub pos: Tensor,
+    /// Alive agents `[B, N]` (float 0/1).
+    pub alive: Tensor,
+    /// Time step index.
+    pub t: i64,
+}
+
+impl StepInputs {
+    /// The inputs of step `t` of a replay batch.
+    pub fn from_batch(batch: &EpisodeBatch, t: i64) -> Self {
+        let a = batch.dims.n_actions as i64;
+        let last_action = if t == 0 {
+            Tensor::zeros([batch.b, batch.dims.n_agents as i64, a], (Kind::Float, batch.obs.device()))
+        } else {
+            batch.actions.select(1, t - 1).one_hot(a).to_kind(Kind::Float)
+        };
+        StepInputs {
+            obs: batch.obs.select(1, t),
+            last_action,
+            avail: batch.avail.select(1, t),
+            state: batch.state.select(1, t),
+            ego: batch.ego.select(1, t),
+            vis: batch.vis.select(1, t),
+            pos: batch.pos.select(1, t),
+            alive: batch.alive.select(1, t),
+            t,
+        }
+    }
+}
+
+/// What a method returns for one step.
+#[derive(Debug)]
+pub struct MethodStep {
+    /// Per-agent Q values `[B, N, A]`.
+    pub q: Tensor,
+    /// The recurrent carry for the next step (method-defined: hidden states, last messages...).
+    pub carry: Vec<Tensor>,
+    /// Tensors kept for [`Method::aux_losses`] (method-defined; empty for plain QMIX).
+    pub aux: Vec<Tensor>,
+}
+
+/// A method: the agent network (and optionally its communication and auxiliary losses).
+///
+/// Implementations create their parameters under the `nn::Path` given to [`build`], so the
+/// learner's optimiser, target copy and checkpoints cover them without further code.
+pub trait Method {
+    /// Registry name.
+    fn name(&self) -> &'static str;
+    /// The carry at t = 0 for `B` episodes; `ego_s0` is `[B, N, E]`.
+    fn initial_carry(&self, ego_s0: &Tensor) -> Vec<Tensor>;
+    /// One time step for all agents of all `B` episodes.
+    fn step(&self, inp: &StepInputs, carry: &[Tensor]) -> MethodStep;
+    /// Weighted auxiliary losses over a training unroll (`aux[t]` is step t's
+    /// [`MethodStep::aux`]), named for logging. Default: none.
+    fn aux_losses(&self, _aux: &[Vec<Tensor>], _batch: &EpisodeBatch) -> Vec<(&'static str, Tensor)> {
+        Vec::new()
+    }
+    /// A per-step quality metric as `(sum, count)` for evaluation, e.g. the COP's squared error
+    /// against the true ego state over alive agents. Default: none.
+    fn step_metric(&self, _out: &MethodStep, _inp: &StepInputs) -> Option<(f64, f64)> {
+        None
+    }
+}
+
+/// Builds method `name` with its parameters under `p`.
+pub fn build(
+    name: &str,
+    p: &nn::Path,
+    dims: &EnvDims,
+    cfg: &TrainConfig,
+) -> Result<Box<dyn Method>, MethodError> {
+    match name {
+        "qmix" => Ok(Box::new(qmix::RnnAgent::new(p, dims, &cfg.agent))),
+        other => Err(MethodError::Unknown(other.into())),
+    }
+}
+
+/// A GRU cell with PyTorch `GRUCell` semantics and initialisation (uniform in
+/// `+-1/sqrt(hidden)`), for methods to share.
+#[derive(Debug)]
+pub struct GruCell {
+    w_ih: Tensor,
+    w_hh: Tensor,
+    b_ih: Tensor,
+    b_hh: Tensor,
+}
+
+impl GruCell {
+    /// A cell from `input` to `hidden` features under `p`.
+    pub fn new(p: &nn::Path, input: i64, hidden: i64) -> Self {
+        let k = 1.0 / (hidden as f64).sqrt();
+        let init = nn::Init::Uniform { lo: -k, up: k };
+        GruCell {
+            w_ih: p.var("w_ih", &[3 * hidden, input], init),
+            w_hh: p.var("w_hh", &[3 * hidden, hidden], init),
+            b_ih: p.var("b_ih", &[3 * hidden], init),
+            b_hh: p.var("b_hh", &[3 * hidden], init),
+        }
+    }
+
+    /// `h' = GRUCell(x, h)` for `x: [R, input]`, `h: [R, hidden]`.
+    pub fn forward(&self, x: &Tensor, h: &Tensor) -> Tensor {
+        x.gru_cell(h, &self.w_ih, &self.w_hh, Some(&self.b_ih), Some(&self.b_hh))
+    }
+}

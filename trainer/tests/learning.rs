@@ -1,0 +1,72 @@
+//! Learner tests on the toy game: the loss falls on a fixed batch, and a tiny-budget training
+//! run of QMIX stays finite end to end.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tch::Device;
+use trainer::config::TrainConfig;
+use trainer::env::{MarlEnv, ToyEnv};
+use trainer::learner::Learner;
+use trainer::replay::EpisodeBatch;
+use trainer::runner::{Policy, Runner};
+use trainer::train::{train, TrainOptions};
+
+fn toy_runner(k: usize) -> Runner {
+    let envs: Vec<Box<dyn MarlEnv>> = (0..k).map(|_| Box::new(ToyEnv::new(3, 4, 8)) as _).collect();
+    Runner::new(envs, Device::Cpu).unwrap()
+}
+
+#[test]
+fn loss_decreases_on_a_fixed_batch() {
+    tch::manual_seed(11);
+    tch::set_num_threads(1);
+    let mut runner = toy_runner(8);
+    let cfg = TrainConfig::default();
+    let mut learner = Learner::new(&runner.dims(), &cfg, Device::Cpu).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let eps = runner.run(learner.online.method.as_ref(), &[1, 2, 3, 4, 5, 6, 7, 8], Policy::EpsGreedy(1.0), &mut rng).unwrap();
+    let refs: Vec<_> = eps.iter().map(|(e, _)| e).collect();
+    let batch = EpisodeBatch::from_episodes(runner.dims(), &refs, Device::Cpu);
+    let before = learner.eval_loss(&batch);
+    let mut last = before;
+    for _ in 0..150 {
+        let s = learner.train_step(&batch);
+        assert!(s.loss.is_finite() && s.grad_norm.is_finite());
+        last = s.loss;
+    }
+    let after = learner.eval_loss(&batch);
+    assert!(after < 0.3 * before, "loss {before} -> {after} (last step {last})");
+}
+
+#[test]
+fn tiny_qmix_training_run_is_finite_and_writes_its_artifacts() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = TrainConfig::from_toml_str(
+        "method = \"qmix\"\nmap = \"toy\"\nt_max = 600\nn_envs = 4\n\
+         [learner]\nbatch_size = 8\nbuffer_size = 64\ntarget_update_episodes = 20\n\
+         [schedule]\ntest_interval = 200\ntest_episodes = 8\ncheckpoint_interval = 300\n\
+         [epsilon]\nanneal_steps = 300\n",
+        "inline",
+    )
+    .unwrap();
+    cfg.seed = 5;
+    let make = |_w: usize| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>);
+    let opts = TrainOptions { out: dir.path().to_path_buf(), resume: false, progress: false, map: "toy".into(), make_env: &make };
+    let s = train(&cfg, &opts).unwrap();
+    assert!(s.t_env >= 600);
+    assert!(s.train_steps > 0);
+    let metrics = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
+    let rows: Vec<&str> = metrics.lines().collect();
+    assert!(rows.len() >= 4, "{metrics}");
+    let header: Vec<&str> = rows[0].split(',').collect();
+    let li = header.iter().position(|h| *h == "loss").unwrap();
+    for r in &rows[1..] {
+        let v: f64 = r.split(',').nth(li).unwrap().parse().unwrap();
+        assert!(v.is_finite(), "loss {v} in {r}");
+    }
+    for f in ["config.toml", "run.json", "train_curve.png", "checkpoint/state.json", "checkpoint/params.safetensors", "checkpoint/replay.bin"] {
+        assert!(dir.path().join(f).exists(), "missing {f}");
+    }
+    // A second `train` into the same directory without --resume is refused.
+    assert!(train(&cfg, &opts).is_err());
+}
