@@ -908,3 +908,19 @@ fn config_and_stats_serialize() {
     let back: RadioStats = serde_json::from_str(&json).unwrap();
     assert_eq!(back, s);
 }
+
+#[test]
+fn raising_loss_only_adds_losses() {
+    // Common random numbers: the same seed at loss 0.2 delivers a subset of what it delivers
+    // at 0.1 (other faults on, without bit errors, whose draws are sequential).
+    let cfg = |loss| RadioConfig {
+        loss,
+        ber: 0.0,
+        ..faulty()
+    };
+    let (lo, _) = scenario(cfg(0.1), 6, 3, 500);
+    let (hi, _) = scenario(cfg(0.2), 6, 3, 500);
+    assert!(hi.len() < lo.len());
+    let lo_set: std::collections::HashSet<_> = lo.iter().collect();
+    assert!(hi.iter().all(|r| lo_set.contains(r)));
+}
