@@ -289,13 +289,8 @@ fn range_delivered_iff_distance_below_rho() {
 #[test]
 fn profile_default_ranges_apply_when_range_unset() {
     for p in Profile::ALL {
-        let radio = Radio::new(
-            RadioConfig::for_profile(p),
-            8.min(p.payload_limit().unwrap_or(8)),
-            2,
-            0,
-        )
-        .unwrap();
+        let radio =
+            Radio::new(RadioConfig::for_profile(p), 8.min(p.payload_limit()), 2, 0).unwrap();
         assert_eq!(radio.range(), p.default_range());
         assert_eq!(
             radio.config().range,
@@ -550,28 +545,24 @@ fn reordered_frames_arrive_one_step_late_after_the_newer_ones() {
 fn payload_over_profile_limit_is_rejected_at_configuration() {
     for p in Profile::ALL {
         let cfg = RadioConfig::for_profile(p);
-        match p.payload_limit() {
-            Some(limit) => {
-                assert!(
-                    Radio::new(cfg.clone(), limit, 4, 0).is_ok(),
-                    "{p}: limit fits"
-                );
-                let err = Radio::new(cfg, limit + 1, 4, 0).unwrap_err();
-                assert_eq!(
-                    err,
-                    RadioError::PayloadOverProfileLimit {
-                        profile: p,
-                        payload_bytes: limit + 1,
-                        limit
-                    }
-                );
-                assert!(err.to_string().contains(p.name()), "{err}");
+        let limit = p.payload_limit();
+        assert!(
+            Radio::new(cfg.clone(), limit, 4, 0).is_ok(),
+            "{p}: limit fits"
+        );
+        let err = Radio::new(cfg, limit + 1, 4, 0).unwrap_err();
+        assert_eq!(
+            err,
+            RadioError::PayloadOverProfileLimit {
+                profile: p,
+                payload_bytes: limit + 1,
+                limit
             }
-            None => assert!(Radio::new(cfg, 4096, 4, 0).is_ok()),
-        }
+        );
+        assert!(err.to_string().contains(p.name()), "{err}");
     }
     let limits: Vec<_> = Profile::ALL.iter().map(|p| p.payload_limit()).collect();
-    assert_eq!(limits, [Some(32), Some(24), Some(11), Some(116), None]);
+    assert_eq!(limits, [32, 24, 11, 116, 65_535]);
 }
 
 #[test]

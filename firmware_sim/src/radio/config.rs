@@ -23,7 +23,8 @@ pub enum Profile {
     LoraUs915Sf10,
     /// IEEE 802.15.4 (2.4 GHz O-QPSK), short addresses, PAN-id compression: 116 bytes.
     Ieee802154,
-    /// A perfect link: no payload limit, no frame overhead, range covering any map.
+    /// A perfect link: a 65,535-byte payload limit (no physical limit; it bounds the emulator's
+    /// buffers), no frame overhead, range covering any map.
     #[default]
     Ideal,
 }
@@ -49,14 +50,14 @@ impl Profile {
         }
     }
 
-    /// Largest payload in bytes one frame carries, or `None` for no limit (`ideal`).
-    pub const fn payload_limit(self) -> Option<usize> {
+    /// Largest payload in bytes one frame carries.
+    pub const fn payload_limit(self) -> usize {
         match self {
-            Profile::Nrf24 => Some(32),
-            Profile::BleAdv => Some(24),
-            Profile::LoraUs915Sf10 => Some(11),
-            Profile::Ieee802154 => Some(116),
-            Profile::Ideal => None,
+            Profile::Nrf24 => 32,
+            Profile::BleAdv => 24,
+            Profile::LoraUs915Sf10 => 11,
+            Profile::Ieee802154 => 116,
+            Profile::Ideal => 65_535,
         }
     }
 
@@ -235,14 +236,13 @@ impl RadioConfig {
                 reason: "must be at least 1",
             });
         }
-        if let Some(limit) = self.profile.payload_limit() {
-            if payload_bytes > limit {
-                return Err(RadioError::PayloadOverProfileLimit {
-                    profile: self.profile,
-                    payload_bytes,
-                    limit,
-                });
-            }
+        let limit = self.profile.payload_limit();
+        if payload_bytes > limit {
+            return Err(RadioError::PayloadOverProfileLimit {
+                profile: self.profile,
+                payload_bytes,
+                limit,
+            });
         }
         let range = self.resolved_range();
         if !(range.is_finite() && range > 0.0) {
