@@ -1,0 +1,734 @@
+//! Export of a trained COP run to the runtime's model file, and the world harness that checks
+//! the exported model against the float one.
+//!
+//! `cop-train export --run DIR --out MODEL.cop`:
+//! 1. loads the run's config and checkpoint (online parameters), builds the runtime [`Spec`]
+//!    from the world's ego layout ([`cop_spec`]) with the learned message clips
+//!    `c_k = softplus(msg_clip_raw_k)`;
+//! 2. maps the tch parameters to [`FloatWeights`] ([`float_weights`]: tch `Linear` weights are
+//!    `[out, in]` row-major like the runtime's; GRU `w_ih`/`w_hh` rows are gates r, z, n in both);
+//! 3. calibrates the integer path's activation ranges with the runtime's float reference on
+//!    greedy episodes in the world on the run's training laydown ([`calibrate_in_world`]);
+//! 4. quantizes (`runtime::testing::export_model`, int8 `Int8V1`), validates the bytes with
+//!    `Model::new_checked`, writes `MODEL.cop.tmp` and renames it over `MODEL.cop`;
+//! 5. measures greedy-action agreement of the quantized runtime agents with the float agents
+//!    ([`parity_in_world`]).
+//!
+//! The harness ([`Harness`], [`run_episode`]) steps one agent per unit of a `World` and
+//! delivers their payloads with `firmware_sim`'s radio (ideal profile, range `cop.comm_range`,
+//! latency 1): a message sent at step t is in the receivers' inbox at t + 1, exactly the
+//! inbox the trainer's COP method attends over.
+
+use crate::config::TrainConfig;
+use crate::learner::{Learner, LearnerError, Nets};
+use crate::methods::cop::cop_spec;
+use crate::methods::{Method, MethodError, StepInputs};
+use crate::runner::greedy_action;
+use crate::seeds::episode_seed;
+use crate::env::EnvDims;
+use firmware_sim::env::Env;
+use firmware_sim::laydown::Laydown;
+use firmware_sim::radio::{Profile, Radio, RadioConfig};
+use firmware_sim::world::{MapId, World, WorldConfig};
+use rayon::prelude::*;
+use runtime::agent::{Agent, Inbox, Received};
+use runtime::codec;
+use runtime::model::Model;
+use runtime::spec::{Layer, Spec};
+use runtime::testing::{export_model, Calibration, FloatAgent, FloatLayer, FloatWeights};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use tch::{Device, Kind, Tensor};
+
+/// Errors of exporting or of the world harness.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// The run directory is not a usable COP run.
+    #[error("{0}")]
+    Run(String),
+    /// The networks could not be built or loaded.
+    #[error(transparent)]
+    Learner(#[from] LearnerError),
+    /// The method could not be built (spec from the world layout).
+    #[error(transparent)]
+    Method(#[from] MethodError),
+    /// A parameter is missing or has the wrong shape for the spec.
+    #[error("parameter {name}: {why}")]
+    Param {
+        /// Parameter name.
+        name: String,
+        /// What is wrong.
+        why: String,
+    },
+    /// The runtime refused the model (writer or validating parser).
+    #[error("runtime model: {0}")]
+    Model(String),
+    /// The runtime agent failed to step.
+    #[error("runtime agent: {0}")]
+    Agent(String),
+    /// World, laydown or radio setup failed.
+    #[error("world: {0}")]
+    World(String),
+    /// File I/O.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+fn tensor_f32(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(t.detach().to_kind(Kind::Float).to_device(Device::Cpu).flatten(0, -1))
+        .expect("f32 tensor to host")
+}
+
+/// The message clips `c_k = softplus(raw_k)` of a COP parameter set (the exact f32 values the
+/// training forward pass used).
+pub fn learned_clips(params: &HashMap<String, Tensor>, prefix: &str) -> Result<Vec<f32>, ExportError> {
+    let name = format!("{prefix}msg_clip_raw");
+    let raw = params.get(&name).ok_or(ExportError::Param { name, why: "missing".into() })?;
+    Ok(tensor_f32(&tch::no_grad(|| raw.softplus())))
+}
+
+/// Maps COP parameters (names as in [`crate::methods::cop::CopAgent`], under `prefix`, e.g.
+/// `"agent."`) to the runtime's float weights for `spec`, checking every shape.
+pub fn float_weights(
+    params: &HashMap<String, Tensor>,
+    prefix: &str,
+    spec: &Spec,
+) -> Result<FloatWeights, ExportError> {
+    let get = |n: &str, rows: usize, cols: Option<usize>| -> Result<Vec<f32>, ExportError> {
+        let name = format!("{prefix}{n}");
+        let t = params.get(&name).ok_or_else(|| ExportError::Param { name: name.clone(), why: "missing".into() })?;
+        let want: Vec<i64> = match cols {
+            Some(c) => vec![rows as i64, c as i64],
+            None => vec![rows as i64],
+        };
+        if t.size() != want {
+            return Err(ExportError::Param { name, why: format!("shape {:?}, spec wants {want:?}", t.size()) });
+        }
+        Ok(tensor_f32(t))
+    };
+    let mut layers = Vec::with_capacity(Layer::COUNT);
+    for (layer, rows, cols) in spec.layers() {
+        let (w, b) = match layer {
+            Layer::LopEnc1 => ("lop_e1.weight", Some("lop_e1.bias")),
+            Layer::LopEnc2 => ("lop_e2.weight", Some("lop_e2.bias")),
+            Layer::LopDec1 => ("lop_d1.weight", Some("lop_d1.bias")),
+            Layer::LopDec2 => ("lop_d2.weight", Some("lop_d2.bias")),
+            Layer::Q1 => ("q1.weight", Some("q1.bias")),
+            Layer::Q2 => ("q2.weight", Some("q2.bias")),
+            Layer::AttQ => ("att_q.weight", None),
+            Layer::AttK => ("att_k.weight", None),
+            Layer::AttV => ("att_v.weight", None),
+            // PyTorch GRUCell rows are gates (r, z, n), the runtime's order.
+            Layer::GruIh => ("gru.w_ih", Some("gru.b_ih")),
+            Layer::GruHh => ("gru.w_hh", Some("gru.b_hh")),
+            Layer::Init => ("init.weight", Some("init.bias")),
+            Layer::StateDec => ("state_dec.weight", Some("state_dec.bias")),
+            Layer::MsgEnc => ("msg.weight", Some("msg.bias")),
+        };
+        let w = get(w, rows, Some(cols))?;
+        let b = match b {
+            Some(b) => get(b, rows, None)?,
+            None => vec![0.0; rows],
+        };
+        layers.push(FloatLayer { rows, cols, w, b });
+    }
+    Ok(FloatWeights { layers })
+}
+
+/// `spec` with its message clip table replaced by `clips`.
+pub fn with_clips(spec: &Spec, clips: &[f32]) -> Result<Spec, ExportError> {
+    let mut s = spec.clone();
+    s.msg_clip.clear();
+    for &c in clips {
+        s.msg_clip.push(c).map_err(|_| ExportError::Model("too many message clips".into()))?;
+    }
+    s.validate().map_err(|e| ExportError::Model(e.to_string()))?;
+    Ok(s)
+}
+
+/// A trained COP run loaded for export: config, spec (learned clips), float weights and the
+/// tch networks.
+pub struct LoadedRun {
+    /// The run's resolved config.
+    pub cfg: TrainConfig,
+    /// The map.
+    pub map: MapId,
+    /// The runtime spec with the learned clips.
+    pub spec: Spec,
+    /// The float weights in the runtime's layout.
+    pub weights: FloatWeights,
+    /// The tch networks (online parameters of the checkpoint).
+    pub nets: Nets,
+}
+
+/// The trainer's environment dims of a world map (as `crate::sim` reports them).
+pub fn world_dims(map: MapId) -> EnvDims {
+    let w = World::new(WorldConfig::new(map));
+    EnvDims {
+        n_agents: w.n_agents(),
+        n_actions: w.n_actions(),
+        obs_dim: w.obs_dim(),
+        state_dim: w.state_dim(),
+        ego_dim: w.ego_state_dim(),
+        n_units: w.n_agents() + w.n_enemies(),
+        episode_limit: map.limit() as usize,
+    }
+}
+
+/// Loads the online COP networks of the run in `run_dir`.
+pub fn load_run(run_dir: &Path) -> Result<LoadedRun, ExportError> {
+    let cfg = TrainConfig::load(&run_dir.join("config.toml")).map_err(|e| ExportError::Run(e.to_string()))?;
+    if cfg.method != "cop" {
+        return Err(ExportError::Run(format!("{}: method is '{}', only cop runs export", run_dir.display(), cfg.method)));
+    }
+    let map = MapId::from_name(&cfg.map).ok_or_else(|| ExportError::Run(format!("map '{}' has no world", cfg.map)))?;
+    let ck = crate::train::find_checkpoint(run_dir)
+        .ok_or_else(|| ExportError::Run(format!("{}: no checkpoint", run_dir.display())))?;
+    let lay = Arc::new(Laydown::resolve(map, &cfg.laydown).map_err(|e| ExportError::World(e.to_string()))?);
+    let _ = lay;
+    let dims = world_dims(map);
+    let nets = Nets::new(&dims, &cfg, Device::Cpu)?;
+    Learner::load_online(&nets, &ck.join("params.safetensors"))?;
+    let (spec, weights) = spec_and_weights(&nets, map, &cfg)?;
+    Ok(LoadedRun { cfg, map, spec, weights, nets })
+}
+
+/// The spec (with learned clips) and float weights of COP networks.
+pub fn spec_and_weights(nets: &Nets, map: MapId, cfg: &TrainConfig) -> Result<(Spec, FloatWeights), ExportError> {
+    let params: HashMap<String, Tensor> = nets.vs.variables();
+    let spec = with_clips(&cop_spec(map, cfg)?, &learned_clips(&params, "agent.")?)?;
+    let weights = float_weights(&params, "agent.", &spec)?;
+    Ok((spec, weights))
+}
+
+/// One world with its laydown (`firmware_sim::env::Env`, the trainer's episode seeding) and a
+/// radio configuration, for running teams of agents.
+pub struct Harness {
+    env: Env,
+    radio_cfg: RadioConfig,
+    payload_bytes: usize,
+    limit: usize,
+}
+
+/// An inbox as the harness hands it to a team: `(sender, payload)` per delivered message.
+pub type Msgs = Vec<(usize, Vec<u8>)>;
+
+impl Harness {
+    /// A world of `map` on `laydown`, radio range `comm_range` for payloads of
+    /// `payload_bytes`.
+    pub fn new(map: MapId, laydown: Arc<Laydown>, comm_range: f32, payload_bytes: usize) -> Result<Self, ExportError> {
+        let radio_cfg = RadioConfig { range: Some(comm_range), ..RadioConfig::for_profile(Profile::Ideal) };
+        let env = Env::new(WorldConfig::new(map), (*laydown).clone()).map_err(|e| ExportError::World(e.to_string()))?;
+        Ok(Harness { env, radio_cfg, payload_bytes, limit: map.limit() as usize })
+    }
+
+    /// The world.
+    pub fn world(&self) -> &World {
+        self.env.world()
+    }
+
+    /// A fresh radio (fault-free: the seed changes nothing).
+    pub fn radio(&self) -> Result<Radio, ExportError> {
+        Radio::new(self.radio_cfg.clone(), self.payload_bytes, self.world().n_agents(), 0)
+            .map_err(|e| ExportError::World(e.to_string()))
+    }
+
+    /// Resets the world to episode `seed` exactly as the trainer's environments do.
+    pub fn reset(&mut self, seed: u64) -> Result<(), ExportError> {
+        self.env.reset(seed).map_err(|e| ExportError::World(e.to_string()))
+    }
+
+    /// Steps the world.
+    pub fn step(&mut self, actions: &[usize]) -> firmware_sim::world::StepOutcome {
+        self.env.step(actions)
+    }
+
+    /// The episode limit.
+    pub fn limit(&self) -> usize {
+        self.limit
+    }
+
+    /// Positions and alive flags of the agents now.
+    pub fn positions(&self) -> (Vec<(f32, f32)>, Vec<bool>) {
+        self.world().units().take(self.world().n_agents()).map(|u| ((u.x, u.y), u.alive)).unzip()
+    }
+}
+
+/// Delivers `payloads` sent at step `t` and returns every agent's inbox for step `t + 1`.
+fn deliver(radio: &mut Radio, h: &Harness, t: usize, payloads: &[Vec<u8>]) -> Result<Vec<Msgs>, ExportError> {
+    let (pos, alive) = h.positions();
+    let out: Vec<Option<&[u8]>> =
+        payloads.iter().zip(&alive).map(|(p, &a)| (a && !p.is_empty()).then_some(p.as_slice())).collect();
+    radio.step(t as u32, &pos, &alive, &out).map_err(|e| ExportError::World(e.to_string()))?;
+    Ok((0..pos.len()).map(|i| radio.inbox(i).map(|d| (d.sender, d.payload.to_vec())).collect()).collect())
+}
+
+/// A team of agents controlled together: one action and one payload per agent per step.
+pub trait Team {
+    /// Starts an episode in `world` (after its reset).
+    fn reset(&mut self, world: &World) -> Result<(), ExportError>;
+    /// Actions and payloads of step `t` given each agent's inbox.
+    fn act(&mut self, world: &World, t: usize, inboxes: &[Msgs]) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError>;
+}
+
+fn observe(world: &World, i: usize, obs: &mut Vec<f32>, avail: &mut Vec<bool>) {
+    obs.resize(world.obs_dim(), 0.0);
+    avail.resize(world.n_actions(), false);
+    world.obs_into(i, obs);
+    world.avail_actions_into(i, avail);
+}
+
+/// The runtime's float reference agents (`runtime::testing::FloatAgent`), optionally
+/// recording calibration ranges.
+pub struct FloatTeam<'w> {
+    spec: Spec,
+    w: &'w FloatWeights,
+    agents: Vec<FloatAgent<'w>>,
+    /// Calibration ranges observed so far (when recording).
+    pub calibration: Option<Calibration>,
+    /// Q-values of the last step per agent.
+    pub last_q: Vec<Vec<f32>>,
+}
+
+impl<'w> FloatTeam<'w> {
+    /// A team for `spec` with weights `w`; `calibrate` records activation ranges.
+    pub fn new(spec: &Spec, w: &'w FloatWeights, calibrate: bool) -> Self {
+        FloatTeam {
+            spec: spec.clone(),
+            w,
+            agents: Vec::new(),
+            calibration: calibrate.then(Calibration::default),
+            last_q: Vec::new(),
+        }
+    }
+}
+
+impl Team for FloatTeam<'_> {
+    fn reset(&mut self, world: &World) -> Result<(), ExportError> {
+        let (spec, w) = (&self.spec, self.w);
+        self.agents = (0..world.n_agents()).map(|i| FloatAgent::new(spec, w, i, world.ego_s0(i))).collect();
+        Ok(())
+    }
+
+    fn act(&mut self, world: &World, _t: usize, inboxes: &[Msgs]) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
+        let (mut obs, mut avail) = (Vec::new(), Vec::new());
+        let mut actions = Vec::new();
+        let mut payloads = Vec::new();
+        self.last_q.clear();
+        for (i, agent) in self.agents.iter_mut().enumerate() {
+            observe(world, i, &mut obs, &mut avail);
+            let st = agent.step(&obs, &avail, &inboxes[i]);
+            if let Some(c) = self.calibration.as_mut() {
+                if world.unit(i).alive {
+                    c.observe(&st.acts);
+                }
+            }
+            let mut p = vec![0u8; self.spec.msg_bytes as usize];
+            codec::encode(&st.msg, &self.spec.msg_clip, self.spec.msg_bits, &mut p)
+                .map_err(|e| ExportError::Agent(e.to_string()))?;
+            actions.push(st.action);
+            payloads.push(p);
+            self.last_q.push(st.q);
+        }
+        Ok((actions, payloads))
+    }
+}
+
+/// The deployed runtime agents (quantized model).
+pub struct QuantTeam<'m, 'a> {
+    model: &'m Model<'a>,
+    agents: Vec<Agent<'m, 'a>>,
+}
+
+impl<'m, 'a> QuantTeam<'m, 'a> {
+    /// A team running `model`.
+    pub fn new(model: &'m Model<'a>) -> Self {
+        QuantTeam { model, agents: Vec::new() }
+    }
+
+    /// The runtime agents (for Q-values and COPs).
+    pub fn agents(&self) -> &[Agent<'m, 'a>] {
+        &self.agents
+    }
+}
+
+impl Team for QuantTeam<'_, '_> {
+    fn reset(&mut self, world: &World) -> Result<(), ExportError> {
+        let m = self.model;
+        self.agents = (0..world.n_agents())
+            .map(|i| Agent::new(m, i, world.ego_s0(i)).map_err(|e| ExportError::Agent(e.to_string())))
+            .collect::<Result<_, _>>()?;
+        Ok(())
+    }
+
+    fn act(&mut self, world: &World, _t: usize, inboxes: &[Msgs]) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
+        let (mut obs, mut avail) = (Vec::new(), Vec::new());
+        let mut actions = Vec::new();
+        let mut payloads = Vec::new();
+        for (i, agent) in self.agents.iter_mut().enumerate() {
+            observe(world, i, &mut obs, &mut avail);
+            let mut inbox = Inbox::new();
+            for (s, p) in &inboxes[i] {
+                let mut payload = heapless::Vec::new();
+                for &b in p {
+                    let _ = payload.push(b);
+                }
+                let _ = inbox.push(Received { sender: *s as u8, age: 1, payload });
+            }
+            let out = agent.step(&obs, &avail, &inbox).map_err(|e| ExportError::Agent(e.to_string()))?;
+            actions.push(out.action as usize);
+            payloads.push(out.payload.to_vec());
+        }
+        Ok((actions, payloads))
+    }
+}
+
+/// The trainer's tch network (any [`Method`]) driving the world, one world per call, greedy.
+/// It forms its inbox itself (messages in its carry, radio-range mask from positions), so the
+/// harness's inboxes are ignored; its payloads are empty.
+pub struct TchTeam<'m> {
+    method: &'m dyn Method,
+    carry: Vec<Tensor>,
+    last: Vec<Option<usize>>,
+}
+
+impl<'m> TchTeam<'m> {
+    /// A team of `method`.
+    pub fn new(method: &'m dyn Method) -> Self {
+        TchTeam { method, carry: Vec::new(), last: Vec::new() }
+    }
+}
+
+/// The trainer's [`StepInputs`] for one world (`B = 1`) at step `t`.
+pub fn world_inputs(world: &World, t: usize, last: &[Option<usize>]) -> StepInputs {
+    let (n, o, a, e) = (world.n_agents(), world.obs_dim(), world.n_actions(), world.ego_state_dim());
+    let nu = n + world.n_enemies();
+    let (mut obs, mut avail, mut ego) = (vec![0f32; n * o], vec![false; n * a], vec![0f32; n * e]);
+    for i in 0..n {
+        world.obs_into(i, &mut obs[i * o..(i + 1) * o]);
+        world.avail_actions_into(i, &mut avail[i * a..(i + 1) * a]);
+        world.ego_state_into(i, &mut ego[i * e..(i + 1) * e]);
+    }
+    let mut state = vec![0f32; world.state_dim()];
+    world.state_into(&mut state);
+    let mut vis = vec![false; n * nu];
+    world.visibility_into(&mut vis);
+    let mut la = vec![0f32; n * a];
+    for (i, l) in last.iter().enumerate() {
+        if let Some(x) = l {
+            la[i * a + x] = 1.0;
+        }
+    }
+    let units: Vec<_> = world.units().take(n).collect();
+    let pos: Vec<f32> = units.iter().flat_map(|u| [u.x, u.y]).collect();
+    let alive: Vec<f32> = units.iter().map(|u| f32::from(u8::from(u.alive))).collect();
+    let (n, o, a, e, nu) = (n as i64, o as i64, a as i64, e as i64, nu as i64);
+    let b = |v: &[bool]| Tensor::from_slice(&v.iter().map(|&x| u8::from(x)).collect::<Vec<u8>>());
+    StepInputs {
+        obs: Tensor::from_slice(&obs).reshape([1, n, o]),
+        last_action: Tensor::from_slice(&la).reshape([1, n, a]),
+        avail: b(&avail).reshape([1, n, a]).to_kind(Kind::Bool),
+        state: Tensor::from_slice(&state).reshape([1, -1]),
+        ego: Tensor::from_slice(&ego).reshape([1, n, e]),
+        vis: b(&vis).reshape([1, n, nu]).to_kind(Kind::Float),
+        pos: Tensor::from_slice(&pos).reshape([1, n, 2]),
+        alive: Tensor::from_slice(&alive).reshape([1, n]),
+        t: t as i64,
+    }
+}
+
+impl Team for TchTeam<'_> {
+    fn reset(&mut self, world: &World) -> Result<(), ExportError> {
+        let (n, e) = (world.n_agents(), world.ego_state_dim());
+        let s0: Vec<f32> = (0..n).flat_map(|i| world.ego_s0(i).to_vec()).collect();
+        let s0 = Tensor::from_slice(&s0).reshape([1, n as i64, e as i64]);
+        self.carry = tch::no_grad(|| self.method.initial_carry(&s0));
+        self.last = vec![None; n];
+        Ok(())
+    }
+
+    fn act(&mut self, world: &World, t: usize, _inboxes: &[Msgs]) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
+        let inp = world_inputs(world, t, &self.last);
+        let out = tch::no_grad(|| self.method.step(&inp, &self.carry));
+        let q = tensor_f32(&out.q);
+        self.carry = out.carry;
+        let (n, a) = (world.n_agents(), world.n_actions());
+        let mut avail = vec![false; a];
+        let mut actions = Vec::with_capacity(n);
+        for i in 0..n {
+            world.avail_actions_into(i, &mut avail);
+            let act = greedy_action(&q[i * a..(i + 1) * a], &avail).unwrap_or(0);
+            actions.push(act);
+            self.last[i] = Some(act);
+        }
+        Ok((actions, vec![Vec::new(); n]))
+    }
+}
+
+/// How one episode ended.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EpisodeEnd {
+    /// The allies won.
+    pub won: bool,
+    /// Steps taken.
+    pub steps: usize,
+    /// Sum of rewards.
+    pub ret: f32,
+}
+
+/// Runs episode `seed` with `team` in the harness (radio delivery between steps).
+pub fn run_episode(h: &mut Harness, team: &mut dyn Team, seed: u64) -> Result<EpisodeEnd, ExportError> {
+    h.reset(seed)?;
+    team.reset(h.world())?;
+    let mut radio = h.radio()?;
+    let n = h.world().n_agents();
+    let mut inboxes: Vec<Msgs> = vec![Vec::new(); n];
+    let mut end = EpisodeEnd::default();
+    for t in 0..h.limit {
+        let (actions, payloads) = team.act(h.world(), t, &inboxes)?;
+        inboxes = deliver(&mut radio, h, t, &payloads)?;
+        let o = h.step(&actions);
+        end.steps = t + 1;
+        end.ret += o.reward;
+        if o.terminated {
+            end.won = o.info.won;
+            break;
+        }
+    }
+    Ok(end)
+}
+
+/// Episode seeds of a named stream (`episode_seed(seed, stream, 0, i)`).
+pub fn seeds(seed: u64, stream: &str, episodes: usize) -> Vec<u64> {
+    (0..episodes as u64).map(|i| episode_seed(seed, stream, 0, i)).collect()
+}
+
+/// Calibrates the integer-path activation ranges with the float reference agents on greedy
+/// episodes (alive agents' steps only).
+pub fn calibrate_in_world(
+    spec: &Spec,
+    w: &FloatWeights,
+    map: MapId,
+    laydown: Arc<Laydown>,
+    comm_range: f32,
+    episode_seeds: &[u64],
+) -> Result<Calibration, ExportError> {
+    let parts: Vec<Calibration> = episode_seeds
+        .par_iter()
+        .map(|&s| {
+            let mut h = Harness::new(map, laydown.clone(), comm_range, spec.msg_bytes as usize)?;
+            let mut team = FloatTeam::new(spec, w, true);
+            run_episode(&mut h, &mut team, s)?;
+            Ok(team.calibration.unwrap_or_default())
+        })
+        .collect::<Result<_, ExportError>>()?;
+    let mut cal = Calibration::default();
+    for p in parts {
+        for (r, q) in cal.ranges.iter_mut().zip(&p.ranges) {
+            r.0 = r.0.min(q.0);
+            r.1 = r.1.max(q.1);
+        }
+    }
+    Ok(cal)
+}
+
+/// Greedy-action agreement of the quantized runtime agents with the float agents.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Parity {
+    /// Alive-agent steps compared.
+    pub steps: u64,
+    /// Steps where the runtime agent picked the float agent's action.
+    pub agree: u64,
+    /// Mean |Q_quant - Q_float| over compared steps and actions.
+    pub mean_abs_q_err: f64,
+    /// Episodes.
+    pub episodes: usize,
+}
+
+impl Parity {
+    /// `agree / steps`.
+    pub fn share(&self) -> f64 {
+        self.agree as f64 / self.steps.max(1) as f64
+    }
+    fn add(&mut self, o: &Parity) {
+        self.steps += o.steps;
+        self.agree += o.agree;
+        self.mean_abs_q_err += o.mean_abs_q_err;
+        self.episodes += o.episodes;
+    }
+}
+
+/// Runs the float agents in the world (they choose the actions) and, on the same
+/// observations, the quantized runtime agents with their own real inboxes (their own payloads
+/// through a second radio); counts greedy-action agreement over alive agents.
+pub fn parity_in_world(
+    spec: &Spec,
+    w: &FloatWeights,
+    model_bytes: &[u8],
+    map: MapId,
+    laydown: Arc<Laydown>,
+    comm_range: f32,
+    episode_seeds: &[u64],
+) -> Result<Parity, ExportError> {
+    let model = Model::new_checked(model_bytes).map_err(|e| ExportError::Model(e.to_string()))?;
+    let parts: Vec<Parity> = episode_seeds
+        .par_iter()
+        .map(|&seed| {
+            let mut h = Harness::new(map, laydown.clone(), comm_range, spec.msg_bytes as usize)?;
+            h.reset(seed)?;
+            let mut ft = FloatTeam::new(spec, w, false);
+            let mut qt = QuantTeam::new(&model);
+            ft.reset(h.world())?;
+            qt.reset(h.world())?;
+            let (mut fr, mut qr) = (h.radio()?, h.radio()?);
+            let n = h.world().n_agents();
+            let (mut fin, mut qin): (Vec<Msgs>, Vec<Msgs>) = (vec![Vec::new(); n], vec![Vec::new(); n]);
+            let mut p = Parity { episodes: 1, ..Parity::default() };
+            let mut qerr = 0.0f64;
+            for t in 0..h.limit {
+                let alive: Vec<bool> = h.world().units().take(n).map(|u| u.alive).collect();
+                let (fa, fp) = ft.act(h.world(), t, &fin)?;
+                let (qa, qp) = qt.act(h.world(), t, &qin)?;
+                for i in (0..n).filter(|&i| alive[i]) {
+                    p.steps += 1;
+                    p.agree += u64::from(fa[i] == qa[i]);
+                    let qq = qt.agents()[i].q_values();
+                    qerr += ft.last_q[i].iter().zip(qq).map(|(a, b)| f64::from((a - b).abs())).sum::<f64>()
+                        / qq.len() as f64;
+                }
+                fin = deliver(&mut fr, &h, t, &fp)?;
+                qin = deliver(&mut qr, &h, t, &qp)?;
+                if h.step(&fa).terminated {
+                    break;
+                }
+            }
+            p.mean_abs_q_err = qerr;
+            Ok(p)
+        })
+        .collect::<Result<_, ExportError>>()?;
+    let mut total = Parity::default();
+    for p in &parts {
+        total.add(p);
+    }
+    total.mean_abs_q_err /= total.steps.max(1) as f64;
+    Ok(total)
+}
+
+/// Greedy win rate and mean return of a team made by `make` (one per episode) over the seeds.
+pub fn win_rate<'t>(
+    map: MapId,
+    laydown: Arc<Laydown>,
+    comm_range: f32,
+    payload_bytes: usize,
+    episode_seeds: &[u64],
+    make: impl Fn() -> Box<dyn Team + 't> + Sync,
+) -> Result<(f64, f64), ExportError> {
+    let ends: Vec<EpisodeEnd> = episode_seeds
+        .par_iter()
+        .map(|&s| {
+            let mut h = Harness::new(map, laydown.clone(), comm_range, payload_bytes)?;
+            let mut team = make();
+            run_episode(&mut h, team.as_mut(), s)
+        })
+        .collect::<Result<_, _>>()?;
+    let n = ends.len().max(1) as f64;
+    Ok((
+        ends.iter().filter(|e| e.won).count() as f64 / n,
+        ends.iter().map(|e| f64::from(e.ret)).sum::<f64>() / n,
+    ))
+}
+
+/// Options of [`export_run`].
+#[derive(Clone, Debug)]
+pub struct ExportOptions {
+    /// Greedy calibration episodes on the training laydown. Default 64.
+    pub calib_episodes: usize,
+    /// Episodes of the parity check after writing. Default 50.
+    pub parity_episodes: usize,
+    /// Seed of the calibration and parity episode seeds. Default 7.
+    pub seed: u64,
+}
+
+impl Default for ExportOptions {
+    fn default() -> Self {
+        ExportOptions { calib_episodes: 64, parity_episodes: 50, seed: 7 }
+    }
+}
+
+/// What [`export_run`] did.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ExportReport {
+    /// The model file written.
+    pub path: PathBuf,
+    /// Its size in bytes.
+    pub bytes: usize,
+    /// int8 weight bytes (the spec's count).
+    pub weight_bytes: usize,
+    /// The learned message clips.
+    pub clips: Vec<f32>,
+    /// Greedy-action agreement, quantized vs float.
+    pub parity: Parity,
+}
+
+/// Quantizes `weights` for `spec` with `cal` and checks the bytes with the runtime's parser.
+pub fn build_model(spec: &Spec, weights: &FloatWeights, cal: &Calibration) -> Result<Vec<u8>, ExportError> {
+    let bytes = export_model(spec, weights, cal).map_err(|e| ExportError::Model(e.to_string()))?;
+    Model::new_checked(&bytes).map_err(|e| ExportError::Model(e.to_string()))?;
+    Ok(bytes)
+}
+
+/// Writes `bytes` to `path` atomically (`path.tmp`, fsync, rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
+    use std::io::Write;
+    let io = |p: &Path| {
+        let p = p.to_path_buf();
+        move |source| ExportError::Io { path: p, source }
+    };
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let mut f = std::fs::File::create(&tmp).map_err(io(&tmp))?;
+    f.write_all(bytes).map_err(io(&tmp))?;
+    f.sync_all().map_err(io(&tmp))?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+/// Exports the COP run in `run_dir` to the model file `out` (see the module docs).
+pub fn export_run(run_dir: &Path, out: &Path, opts: &ExportOptions) -> Result<ExportReport, ExportError> {
+    let run = load_run(run_dir)?;
+    let lay = Arc::new(Laydown::resolve(run.map, &run.cfg.laydown).map_err(|e| ExportError::World(e.to_string()))?);
+    let range = run.cfg.cop.comm_range;
+    let cal = calibrate_in_world(
+        &run.spec,
+        &run.weights,
+        run.map,
+        lay.clone(),
+        range,
+        &seeds(opts.seed, "export-calibration", opts.calib_episodes),
+    )?;
+    let bytes = build_model(&run.spec, &run.weights, &cal)?;
+    write_atomic(out, &bytes)?;
+    let parity = parity_in_world(
+        &run.spec,
+        &run.weights,
+        &bytes,
+        run.map,
+        lay,
+        range,
+        &seeds(opts.seed, "export-parity", opts.parity_episodes),
+    )?;
+    Ok(ExportReport {
+        path: out.to_path_buf(),
+        bytes: bytes.len(),
+        weight_bytes: run.spec.weight_bytes(),
+        clips: run.spec.msg_clip.iter().copied().collect(),
+        parity,
+    })
+}
