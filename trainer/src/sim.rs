@@ -3,16 +3,14 @@
 
 use crate::env::{EnvDims, EnvError, MarlEnv, StepResult};
 use crate::train::EnvFactory;
+use firmware_sim::env::Env;
 use firmware_sim::laydown::Laydown;
 use firmware_sim::world::{MapId, World, WorldConfig};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
 
-/// One world with its laydown.
+/// One world with its laydown (`firmware_sim::env::Env`), plus cached visibility.
 pub struct SimEnv {
-    world: World,
-    laydown: Arc<Laydown>,
+    env: Env,
     dims: EnvDims,
     vis: Vec<bool>,
     done: bool,
@@ -20,8 +18,14 @@ pub struct SimEnv {
 
 impl SimEnv {
     /// A world of `map` whose episodes start from `laydown`.
+    ///
+    /// # Panics
+    /// If the laydown is for another map ([`factory`] resolves laydowns for their map, so
+    /// this cannot happen there).
     pub fn new(map: MapId, laydown: Arc<Laydown>) -> Self {
-        let world = World::new(WorldConfig::new(map));
+        let env = Env::new(WorldConfig::new(map), Laydown::clone(&laydown))
+            .unwrap_or_else(|e| panic!("SimEnv::new: {e}"));
+        let world = env.world();
         let n_units = world.n_agents() + world.n_enemies();
         let dims = EnvDims {
             n_agents: world.n_agents(),
@@ -33,12 +37,12 @@ impl SimEnv {
             episode_limit: map.limit() as usize,
         };
         let vis = vec![false; dims.n_agents * n_units];
-        SimEnv { world, laydown, dims, vis, done: true }
+        SimEnv { env, dims, vis, done: true }
     }
 
     /// The wrapped world.
     pub fn world(&self) -> &World {
-        &self.world
+        self.env.world()
     }
 }
 
@@ -48,10 +52,8 @@ impl MarlEnv for SimEnv {
     }
 
     fn reset(&mut self, seed: u64) -> Result<(), EnvError> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let scenario = self.laydown.sample(&mut rng);
-        self.world.reset(&scenario, seed).map_err(|e| EnvError::Reset(e.to_string()))?;
-        self.world.visibility_into(&mut self.vis);
+        self.env.reset(seed).map_err(|e| EnvError::Reset(e.to_string()))?;
+        self.env.world().visibility_into(&mut self.vis);
         self.done = false;
         Ok(())
     }
@@ -60,30 +62,30 @@ impl MarlEnv for SimEnv {
         if self.done {
             return Err(EnvError::Step("episode is over".into()));
         }
-        let o = self.world.step(actions);
-        self.world.visibility_into(&mut self.vis);
+        let o = self.env.step(actions);
+        self.env.world().visibility_into(&mut self.vis);
         self.done = o.terminated;
         Ok(StepResult { reward: o.reward, done: o.terminated, timeout: o.info.timeout, won: o.info.won })
     }
 
     fn obs_into(&self, agent: usize, out: &mut [f32]) {
-        self.world.obs_into(agent, out);
+        self.world().obs_into(agent, out);
     }
 
     fn state_into(&self, out: &mut [f32]) {
-        self.world.state_into(out);
+        self.world().state_into(out);
     }
 
     fn avail_into(&self, agent: usize, out: &mut [bool]) {
-        self.world.avail_actions_into(agent, out);
+        self.world().avail_actions_into(agent, out);
     }
 
     fn ego_state_into(&self, agent: usize, out: &mut [f32]) {
-        self.world.ego_state_into(agent, out);
+        self.world().ego_state_into(agent, out);
     }
 
     fn ego_s0_into(&self, agent: usize, out: &mut [f32]) {
-        out.copy_from_slice(self.world.ego_s0(agent));
+        out.copy_from_slice(self.world().ego_s0(agent));
     }
 
     fn visibility_into(&self, agent: usize, out: &mut [bool]) {
@@ -92,14 +94,14 @@ impl MarlEnv for SimEnv {
     }
 
     fn positions_into(&self, out: &mut [f32]) {
-        for (i, u) in self.world.units().take(self.dims.n_agents).enumerate() {
+        for (i, u) in self.world().units().take(self.dims.n_agents).enumerate() {
             out[2 * i] = u.x;
             out[2 * i + 1] = u.y;
         }
     }
 
     fn alive(&self, agent: usize) -> bool {
-        self.world.unit(agent).alive
+        self.world().unit(agent).alive
     }
 }
 

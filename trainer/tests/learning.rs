@@ -43,7 +43,7 @@ fn tiny_qmix_training_run_is_finite_and_writes_its_artifacts() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = TrainConfig::from_toml_str(
         "method = \"qmix\"\nmap = \"toy\"\nt_max = 600\nn_envs = 4\n\
-         [learner]\nbatch_size = 8\nbuffer_size = 64\ntarget_update_episodes = 20\n\
+         [learner]\nbatch_size = 8\nbuffer_size = 64\ntarget_update_episodes = 200\n\
          [schedule]\ntest_interval = 200\ntest_episodes = 8\ncheckpoint_interval = 300\n\
          [epsilon]\nanneal_steps = 300\n",
         "inline",
@@ -69,4 +69,53 @@ fn tiny_qmix_training_run_is_finite_and_writes_its_artifacts() {
     }
     // A second `train` into the same directory without --resume is refused.
     assert!(train(&cfg, &opts).is_err());
+}
+
+#[test]
+fn qmix_learns_the_toy_game() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = TrainConfig::from_toml_str(
+        "method = \"qmix\"\nmap = \"toy\"\nt_max = 6000\nn_envs = 2\nseed = 3\n\
+         [learner]\nbatch_size = 8\nbuffer_size = 200\n\
+         [schedule]\ntest_interval = 1000\ntest_episodes = 16\ncheckpoint_interval = 0\n\
+         [epsilon]\nanneal_steps = 2000\n",
+        "inline",
+    )
+    .unwrap();
+    let make = |_w: usize| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>);
+    let opts = TrainOptions { out: dir.path().to_path_buf(), resume: false, progress: false, map: "toy".into(), make_env: &make };
+    let s = train(&cfg, &opts).unwrap();
+    // A uniformly random policy earns about a quarter per step (about 1.5 per episode here);
+    // the optimum is one per step.
+    let metrics = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
+    let first: f64 = metrics.lines().nth(1).unwrap().split(',').nth(7).unwrap().parse().unwrap();
+    assert!(s.last_test.mean_return > 2.0 * first.max(1.0), "test return {first} -> {}", s.last_test.mean_return);
+}
+
+#[test]
+fn tiny_qmix_run_on_the_real_map_is_finite() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = TrainConfig::from_toml_str(
+        "method = \"qmix\"\nt_max = 300\nn_envs = 2\n\
+         [learner]\nbatch_size = 4\nbuffer_size = 16\n\
+         [schedule]\ntest_interval = 150\ntest_episodes = 2\ncheckpoint_interval = 0\n",
+        "inline",
+    )
+    .unwrap();
+    let make = trainer::sim::factory("1o_10b_vs_1r", "train").unwrap();
+    let opts = TrainOptions {
+        out: dir.path().to_path_buf(),
+        resume: false,
+        progress: false,
+        map: "1o_10b_vs_1r".into(),
+        make_env: make.as_ref(),
+    };
+    let s = train(&cfg, &opts).unwrap();
+    assert!(s.t_env >= 300 && s.train_steps > 0);
+    let metrics = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
+    for r in metrics.lines().skip(1) {
+        for v in r.split(',') {
+            assert!(v.parse::<f64>().unwrap().is_finite(), "{r}");
+        }
+    }
 }

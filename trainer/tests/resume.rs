@@ -6,7 +6,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 const CONFIG: &str = "n_envs = 2\n\
-[learner]\nbatch_size = 8\nbuffer_size = 200\ntarget_update_episodes = 20\n\
+[learner]\nbatch_size = 8\nbuffer_size = 200\ntarget_update_episodes = 200\n\
 [schedule]\ntest_interval = 500\ntest_episodes = 4\ncheckpoint_interval = 500\n\
 [epsilon]\nanneal_steps = 2000\n";
 const STEPS: &str = "6000";
