@@ -1,7 +1,8 @@
 //! Host-side world for the COP toolkit: a deterministic SMAC-like combat simulator of the
 //! paper's three maps (`world`), laydowns as data (`laydown`), an episode wrapper with seeded
 //! resets (`env`), scripted reference policies (`scripted`), a PNG renderer (`render`), a world
-//! benchmark (`bench`), and the radio-range emulator (`radio`). The `cop-sim` binary wraps
+//! benchmark (`bench`), the radio-range emulator (`radio`), and the swarm harness that runs
+//! deployed runtime agents in the world behind the radio (`swarm`). The `cop-sim` binary wraps
 //! them in a command line.
 #![deny(missing_docs)]
 
@@ -11,4 +12,5 @@ pub mod laydown;
 pub mod radio;
 pub mod render;
 pub mod scripted;
+pub mod swarm;
 pub mod world;

@@ -1,0 +1,815 @@
+//! The host-emulated swarm: one deployed [`runtime::agent::Agent`] per ally, in the world,
+//! talking through the radio emulator. This runs the deployed artifact itself (the model file,
+//! the int8 kernels, the message codec), not the trainer's float model.
+//!
+//! # One env step `t` (what each agent computer sees)
+//! 1. Every alive agent `i` reads its own observation and action mask from the world, and its
+//!    own inbox from the radio (what teammates in range sent at `t - 1`, after faults). The
+//!    harness turns radio frames into [`Received`] messages (sender and age are frame fields),
+//!    keeping the first frame per sender: on-time frames come first, so a frame held back by
+//!    reordering loses to its sender's newer one, and a duplicate copy is dropped (both counted
+//!    as `harness_dropped`).
+//! 2. `Agent::step(obs, avail, inbox)` gives the greedy action and the outgoing payload; the
+//!    runtime forms the COP itself (merging its decoded observation with its state estimate by
+//!    its own visibility rule). Only this call is timed as inference.
+//! 3. The harness scores the COP against the true egocentric state (never shown to the agent).
+//! 4. The radio puts the payloads on air (positions and alive flags of step `t`); dead agents
+//!    neither step nor send.
+//! 5. The world advances with everyone's action (dead agents take no-op).
+//!
+//! # Metrics (per episode in [`EpisodeStats`], summed in episode order by [`summarize`])
+//! - Win, timeout, return, length (SMAC semantics from the world).
+//! - COP error: squared error of every COP entry against [`World::ego_state_into`] of the same
+//!   agent and step, per element, split by the provenance of the entry's unit slot (seen this
+//!   step or tracked). Alive agents only.
+//! - Hallucinations: a unit slot `u != i` is *present* in agent `i`'s COP when its predicted
+//!   health is above [`SwarmConfig::health_threshold`] (default 0.1 of max health). A present
+//!   slot whose unit is dead (or was never spawned) is a hallucination, counted *within sight*
+//!   when the COP places it closer than the sight range to the agent (the agent could see that it
+//!   is not there) and *beyond sight* otherwise. The converse (alive unit absent from the COP) is
+//!   counted as `missed`.
+//! - Messages: the radio's statistics (on air, offered, delivered, drops by cause, corrupted),
+//!   and what the agents did with their inboxes ([`runtime::agent::InboxStats`]).
+//! - Inference time: wall clock of each `Agent::step`, as a histogram, and the time of the world,
+//!   the radio and the rest of the harness. These are the only non-deterministic outputs and live
+//!   in [`Timing`], apart from [`EpisodeStats`].
+//!
+//! # Determinism
+//! Episode `k` starts from `episode_seed(seed, laydown name, 0, k)` (the same episodes as the
+//! `scripted` evaluator) and its radio is reset with `splitmix64(episode seed ^ RADIO_SALT)`.
+//! Episodes are independent, run in parallel with rayon, and are collected in episode order, so
+//! [`EpisodeStats`] and the summary are identical for every thread count.
+//!
+//! ```no_run
+//! use firmware_sim::laydown::Laydown;
+//! use firmware_sim::radio::RadioConfig;
+//! use firmware_sim::swarm::{untrained_model, Swarm, SwarmConfig};
+//! use firmware_sim::world::{MapId, WorldConfig};
+//! use runtime::model::Model;
+//!
+//! let map = MapId::O1B10VsR1;
+//! let model = Model::new_checked(untrained_model(map)).unwrap();
+//! let cfg = SwarmConfig::new(WorldConfig::new(map), Laydown::builtin(map, "train").unwrap(),
+//!                            RadioConfig::default());
+//! let swarm = Swarm::new(&model, cfg).unwrap();
+//! let runs = swarm.run(8, 0, &|| {}).unwrap();
+//! let summary = firmware_sim::swarm::summarize(&runs);
+//! println!("win rate {:.3}", summary.outcome.win_rate);
+//! ```
+
+mod draw;
+mod stats;
+
+pub use draw::{line_plot, render_step, Series};
+pub use stats::{
+    summarize, CopError, Hallucinations, Histogram, InboxCounts, InferenceSummary, MessageStats,
+    SwarmSummary, TimingSummary,
+};
+
+use crate::env::{episode_seed, splitmix64, Env, EnvError};
+use crate::laydown::Laydown;
+use crate::radio::{Radio, RadioConfig, RadioError};
+use crate::world::{EgoField, EgoLayout, EgoUnit, MapId, World, WorldConfig};
+use rayon::prelude::*;
+use runtime::agent::{Agent, AgentError, Cop, Payload, Provenance, Received};
+use runtime::model::Model;
+use runtime::spec::{
+    heads_for, MergeEntry, MsgBits, ObsLayout, QuantScheme, Spec, MAX_AGENTS, NO_OBS,
+};
+use serde::Serialize;
+use std::time::Instant;
+
+/// Salt mixed into the episode seed for the episode's radio seed.
+pub const RADIO_SALT: u64 = 0x5241_4449_4F5F_5258; // "RADIO_RX"
+
+/// Seed of the shipped untrained models (`models/untrained/<map>.cop`).
+pub const UNTRAINED_SEED: u64 = 0xC0FF_EE00;
+
+/// Payload size of the shipped untrained models.
+pub const UNTRAINED_MSG_BYTES: u8 = 8;
+
+/// Message clip range of the shipped untrained models.
+pub const UNTRAINED_CLIP: f32 = 1.0;
+
+/// The shipped untrained (random-weight) model of `map`: plumbing only, its actions are
+/// meaningless. Generated by `COP_WRITE_UNTRAINED=1 cargo test -p firmware_sim --test
+/// swarm_untrained` from [`spec_for_map`] (8-byte, 8-bit messages, clip 1) and
+/// `runtime::testing::build_random_model(spec, UNTRAINED_SEED)`; that test also checks the
+/// shipped bytes are what the command makes.
+pub fn untrained_model(map: MapId) -> &'static [u8] {
+    match map {
+        MapId::O1B10VsR1 => include_bytes!("../../../models/untrained/1o_10b_vs_1r.cop"),
+        MapId::O1R2VsR4 => include_bytes!("../../../models/untrained/1o_2r_vs_4r.cop"),
+        MapId::S3VsZ5 => include_bytes!("../../../models/untrained/3s_vs_5z.cop"),
+    }
+}
+
+/// What can go wrong setting up or running the swarm.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum SwarmError {
+    /// Setup: the model's spec does not fit the world (map name or a dimension differs).
+    #[error(
+        "model does not match the world: {field} is {model} in the model, {world} in the world \
+         ({map}{preset}); use a model trained for this map and observation preset"
+    )]
+    ModelMismatch {
+        /// The differing field.
+        field: &'static str,
+        /// The model's value.
+        model: String,
+        /// The world's value.
+        world: String,
+        /// The world's map.
+        map: &'static str,
+        /// `""` or `" hard preset"`.
+        preset: &'static str,
+    },
+    /// Setup: the world config and laydown disagree, or a reset failed.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// Setup or step: the radio refused the config (e.g. the payload is over the profile's
+    /// limit) or an input.
+    #[error("radio: {0}")]
+    Radio(#[from] RadioError),
+    /// Step: the runtime agent returned an error (a harness bug: inputs come from the world).
+    #[error("agent {agent}: {error}")]
+    Agent {
+        /// Agent index.
+        agent: usize,
+        /// The runtime's error.
+        error: AgentError,
+    },
+    /// [`spec_for_map`]: the world's layout does not fit the runtime's capacities or its
+    /// observation block rule.
+    #[error("cannot build a runtime spec for {map}: {reason}")]
+    Spec {
+        /// Map.
+        map: &'static str,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Everything a swarm run needs besides the model.
+#[derive(Clone, Debug)]
+pub struct SwarmConfig {
+    /// The world (map, observation preset).
+    pub world: WorldConfig,
+    /// Initial-state distribution.
+    pub laydown: Laydown,
+    /// Radio profile, range and faults.
+    pub radio: RadioConfig,
+    /// Deliver nothing: every inbox is empty (the paper's message-dropping test). Payloads are
+    /// still computed (and counted as `suppressed`), but never go on air.
+    pub no_messages: bool,
+    /// Master seed of the episodes.
+    pub seed: u64,
+    /// A unit slot is present in a COP when its predicted health fraction exceeds this.
+    pub health_threshold: f32,
+}
+
+impl SwarmConfig {
+    /// Seed 0, messages on, health threshold 0.1.
+    pub fn new(world: WorldConfig, laydown: Laydown, radio: RadioConfig) -> SwarmConfig {
+        SwarmConfig {
+            world,
+            laydown,
+            radio,
+            no_messages: false,
+            seed: 0,
+            health_threshold: 0.1,
+        }
+    }
+}
+
+/// Deterministic results of one episode (identical for any thread count).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct EpisodeStats {
+    /// Episode index.
+    pub episode: u64,
+    /// Its seed.
+    pub seed: u64,
+    /// Won.
+    pub won: bool,
+    /// Ended at the step limit.
+    pub timeout: bool,
+    /// Sum of rewards.
+    pub ret: f64,
+    /// Env steps.
+    pub steps: u32,
+    /// Dead allies at the end.
+    pub dead_allies: usize,
+    /// Dead enemies at the end.
+    pub dead_enemies: usize,
+    /// Steps taken by alive agents (the denominator of per-agent-step rates).
+    pub agent_steps: u64,
+    /// COP error sums.
+    pub cop: CopError,
+    /// Hallucination counts.
+    pub hallucinations: Hallucinations,
+    /// Radio and inbox counters.
+    pub messages: MessageStats,
+    /// Sum over agent steps of the actions (a cheap fingerprint of the whole trajectory).
+    pub action_checksum: u64,
+}
+
+/// Wall-clock costs of one episode (not deterministic).
+#[derive(Clone, Debug, Default)]
+pub struct Timing {
+    /// Per `Agent::step` call, nanoseconds.
+    pub agent_step: Histogram,
+    /// Time in world calls (obs, masks, true ego state, step), nanoseconds.
+    pub world_ns: u64,
+    /// Time in the radio (inbox reading, `Radio::step`), nanoseconds.
+    pub radio_ns: u64,
+    /// The whole episode, nanoseconds.
+    pub total_ns: u64,
+}
+
+/// One episode's results.
+#[derive(Clone, Debug)]
+pub struct EpisodeRun {
+    /// Deterministic part.
+    pub stats: EpisodeStats,
+    /// Wall-clock part.
+    pub timing: Timing,
+}
+
+/// What an observer sees at each step (before the world advances): the world at step `t` and
+/// every agent's COP formed at `t`.
+pub struct StepView<'v, 'm, 'a> {
+    /// Step index.
+    pub step: u32,
+    /// The env (world at step `t`).
+    pub env: &'v Env,
+    /// The agents (their COPs are of step `t` for alive ones).
+    pub agents: &'v [Agent<'m, 'a>],
+    /// Alive at step `t` (dead agents did not step; their COPs are stale).
+    pub alive: &'v [bool],
+    /// Actions chosen at `t`.
+    pub actions: &'v [usize],
+}
+
+/// Which ego dims describe which unit slot, and where each slot's health and position are.
+#[derive(Clone, Debug)]
+struct UnitIndex {
+    /// Unit slot of every ego dim.
+    dim_unit: Vec<usize>,
+    /// Per unit slot: ego dims of health, dx, dy.
+    health: Vec<usize>,
+    dx: Vec<usize>,
+    dy: Vec<usize>,
+}
+
+impl UnitIndex {
+    fn new(lay: &EgoLayout, n_agents: usize, n_units: usize) -> UnitIndex {
+        let slot = |u: EgoUnit| match u {
+            EgoUnit::Ally(j) => j,
+            EgoUnit::Enemy(e) => n_agents + e,
+        };
+        let mut idx = UnitIndex {
+            dim_unit: lay.dims.iter().map(|d| slot(d.unit)).collect(),
+            health: vec![usize::MAX; n_units],
+            dx: vec![usize::MAX; n_units],
+            dy: vec![usize::MAX; n_units],
+        };
+        for (k, d) in lay.dims.iter().enumerate() {
+            let u = slot(d.unit);
+            match d.field {
+                EgoField::Health => idx.health[u] = k,
+                EgoField::Dx => idx.dx[u] = k,
+                EgoField::Dy => idx.dy[u] = k,
+                _ => {}
+            }
+        }
+        idx
+    }
+}
+
+/// The runtime model spec of the COP architecture for a world config (`docs/SWARM.md`): dims
+/// from the world, the observation layout and the COP merge table from its
+/// [`EgoLayout`], the architecture's layer sizes (LOP hidden 64, `z_lop` 32, GRU 64, head dim
+/// 32, Q hidden 64, [`heads_for`] heads), message clips all `clip`.
+pub fn spec_for_map(
+    world: &WorldConfig,
+    msg_bytes: u8,
+    bits: MsgBits,
+    clip: f32,
+) -> Result<Spec, SwarmError> {
+    let w = World::new(world.clone());
+    let lay = w.ego_layout();
+    let (na, ne) = (w.n_agents(), w.n_enemies());
+    let map = world.map.name();
+    let err = |reason: String| SwarmError::Spec { map, reason };
+    let slot = |u: EgoUnit| match u {
+        EgoUnit::Ally(j) => j,
+        EgoUnit::Enemy(e) => na + e,
+    };
+    // The observation block (start, width) of unit slot `u` in agent `i`'s observation, read
+    // from the layout's validity gates.
+    let gate = |i: usize, u: usize| -> Option<(usize, usize)> {
+        (0..lay.ego_dim)
+            .filter(|&d| slot(lay.dims[d].unit) == u)
+            .find_map(|d| lay.source(i, d).map(|s| (s.gate_start, s.gate_len)))
+    };
+    if na < 2 {
+        return Err(err("needs at least 2 agents".into()));
+    }
+    let (es, ew) = if ne > 0 {
+        gate(0, na).ok_or_else(|| err("no enemy block".into()))?
+    } else {
+        (0, 0)
+    };
+    let (as_, aw) = gate(0, 1).ok_or_else(|| err("no ally block".into()))?;
+    let (os, ow) = gate(0, 0).ok_or_else(|| err("no own block".into()))?;
+    let to16 = |v: usize| u16::try_from(v).map_err(|_| err(format!("{v} does not fit u16")));
+    let obs_layout = ObsLayout {
+        enemy_start: to16(es)?,
+        enemy_block: to16(ew)?,
+        ally_start: to16(as_)?,
+        ally_block: to16(aw)?,
+        own_start: to16(os)?,
+        own_block: to16(ow)?,
+    };
+    // The runtime's block rule (runtime::agent): own block, other allies in agent order
+    // skipping the agent itself, enemies.
+    let block = |i: usize, u: usize| -> (usize, usize) {
+        if u == i {
+            (os, ow)
+        } else if u < na {
+            let k = if u < i { u } else { u - 1 };
+            (as_ + k * aw, aw)
+        } else {
+            (es + (u - na) * ew, ew)
+        }
+    };
+    let to8 = |v: usize| u8::try_from(v).map_err(|_| err(format!("{v} does not fit u8")));
+    let mut spec = Spec {
+        map: Default::default(),
+        n_agents: to8(na)?,
+        n_enemies: to8(ne)?,
+        obs_dim: to16(lay.obs_dim)?,
+        ego_dim: to16(lay.ego_dim)?,
+        n_actions: to8(w.n_actions())?,
+        lop_hidden: 64,
+        z_lop: 32,
+        hidden: 64,
+        heads: heads_for(msg_bytes),
+        head_dim: 32,
+        q_hidden: 64,
+        msg_bytes,
+        msg_bits: bits,
+        quant: QuantScheme::Int8V1,
+        msg_clip: Default::default(),
+        obs_layout,
+        merge: Default::default(),
+    };
+    for d in 0..lay.ego_dim {
+        let u = slot(lay.dims[d].unit);
+        // (offset inside the block, scale) that agent i's observation gives for dim d.
+        let entry = |i: usize| -> Result<Option<(u16, f32)>, SwarmError> {
+            let Some(s) = lay.source(i, d) else {
+                return Ok(None);
+            };
+            let (bs, bw) = block(i, u);
+            if (s.gate_start, s.gate_len) != (bs, bw) {
+                return Err(err(format!(
+                    "ego dim {d}, agent {i}: the observation block differs from the runtime's rule"
+                )));
+            }
+            s.obs_index.map(|k| to16(k - bs).map(|o| (o, s.scale))).transpose()
+        };
+        let own = if u < na { entry(u)? } else { None };
+        let mut other: Option<Option<(u16, f32)>> = None;
+        for i in (0..na).filter(|&i| i != u) {
+            let e = entry(i)?;
+            match other {
+                None => other = Some(e),
+                Some(prev) if prev == e => {}
+                Some(_) => {
+                    return Err(err(format!(
+                        "ego dim {d}: observation offsets differ between agents"
+                    )))
+                }
+            }
+        }
+        let (other_offset, s_other) = other.flatten().unwrap_or((NO_OBS, 1.0));
+        let (own_offset, s_own) = own.unwrap_or((NO_OBS, s_other));
+        if other_offset != NO_OBS && own_offset != NO_OBS && s_other != s_own {
+            return Err(err(format!("ego dim {d}: own and other scales differ")));
+        }
+        let scale = if other_offset != NO_OBS { s_other } else { s_own };
+        spec.merge
+            .push(MergeEntry {
+                unit: u as u8,
+                other_offset,
+                own_offset,
+                scale,
+            })
+            .map_err(|_| err("ego state larger than the runtime's MAX_EGO".into()))?;
+    }
+    spec.map
+        .push_str(map)
+        .map_err(|_| err("map name too long".into()))?;
+    for _ in 0..spec.msg_elems() {
+        spec.msg_clip
+            .push(clip)
+            .map_err(|_| err("too many message elements".into()))?;
+    }
+    spec.validate()
+        .map_err(|e| err(format!("spec invalid: {e}")))?;
+    Ok(spec)
+}
+
+/// Checks that `spec` fits `world`: map name, agents, enemies, actions, observation and
+/// ego-state dims, and the observation layout. Returns warnings for differences that do not
+/// stop a run (a merge table that differs from [`spec_for_map`]'s).
+pub fn check_model(spec: &Spec, world: &WorldConfig) -> Result<Vec<String>, SwarmError> {
+    let w = World::new(world.clone());
+    let map = world.map.name();
+    let preset = if world.sight < 9.0 || !world.obs_all_health {
+        " hard preset"
+    } else {
+        ""
+    };
+    let mismatch = |field, model: String, world: String| SwarmError::ModelMismatch {
+        field,
+        model,
+        world,
+        map,
+        preset,
+    };
+    if spec.map.as_str() != map {
+        return Err(mismatch("map", spec.map.as_str().into(), map.into()));
+    }
+    let dims: [(&'static str, usize, usize); 5] = [
+        ("n_agents", spec.n_agents as usize, w.n_agents()),
+        ("n_enemies", spec.n_enemies as usize, w.n_enemies()),
+        ("n_actions", spec.n_actions as usize, w.n_actions()),
+        ("obs_dim", spec.obs_dim as usize, w.obs_dim()),
+        ("ego_dim", spec.ego_dim as usize, w.ego_state_dim()),
+    ];
+    for (field, m, wv) in dims {
+        if m != wv {
+            return Err(mismatch(field, m.to_string(), wv.to_string()));
+        }
+    }
+    let mut warnings = Vec::new();
+    match spec_for_map(world, spec.msg_bytes, spec.msg_bits, 1.0) {
+        Ok(reference) => {
+            if reference.obs_layout != spec.obs_layout {
+                return Err(mismatch(
+                    "obs_layout",
+                    format!("{:?}", spec.obs_layout),
+                    format!("{:?}", reference.obs_layout),
+                ));
+            }
+            if reference.merge != spec.merge {
+                let first = reference
+                    .merge
+                    .iter()
+                    .zip(spec.merge.iter())
+                    .position(|(a, b)| a != b)
+                    .unwrap_or(0);
+                warnings.push(format!(
+                    "the model's COP merge table differs from the world's layout (first at ego \
+                     dim {first}); the runtime uses the model's"
+                ));
+            }
+        }
+        Err(e) => warnings.push(format!("could not build the reference spec: {e}")),
+    }
+    Ok(warnings)
+}
+
+/// Per-worker buffers: an env, a radio and step scratch.
+struct Worker {
+    env: Env,
+    radio: Radio,
+}
+
+/// The swarm of one model in one world behind one radio config.
+pub struct Swarm<'m, 'a> {
+    model: &'m Model<'a>,
+    cfg: SwarmConfig,
+    index: UnitIndex,
+    warnings: Vec<String>,
+}
+
+impl<'m, 'a> Swarm<'m, 'a> {
+    /// Checks the model against the world ([`check_model`]) and the radio config against the
+    /// model's payload size (a payload over the profile's limit is
+    /// [`RadioError::PayloadOverProfileLimit`]).
+    pub fn new(model: &'m Model<'a>, cfg: SwarmConfig) -> Result<Self, SwarmError> {
+        let warnings = check_model(model.spec(), &cfg.world)?;
+        Env::new(cfg.world.clone(), cfg.laydown.clone())?;
+        let spec = model.spec();
+        Radio::new(
+            cfg.radio.clone(),
+            spec.msg_bytes as usize,
+            spec.n_agents as usize,
+            0,
+        )?;
+        let w = World::new(cfg.world.clone());
+        let index = UnitIndex::new(&w.ego_layout(), w.n_agents(), spec.n_units());
+        Ok(Swarm {
+            model,
+            cfg,
+            index,
+            warnings,
+        })
+    }
+
+    /// [`summarize`] with this swarm's health threshold filled in.
+    pub fn summarize(&self, runs: &[EpisodeRun]) -> SwarmSummary {
+        let mut s = summarize(runs);
+        s.hallucinations.health_threshold = self.cfg.health_threshold;
+        s
+    }
+
+    /// Non-fatal findings of [`check_model`].
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// The config.
+    pub fn config(&self) -> &SwarmConfig {
+        &self.cfg
+    }
+
+    /// The model.
+    pub fn model(&self) -> &'m Model<'a> {
+        self.model
+    }
+
+    /// The resolved radio config (range filled in).
+    pub fn radio_config(&self) -> RadioConfig {
+        let mut r = self.cfg.radio.clone();
+        r.range = Some(r.resolved_range());
+        r
+    }
+
+    fn worker(&self) -> Result<Worker, SwarmError> {
+        let spec = self.model.spec();
+        Ok(Worker {
+            env: Env::new(self.cfg.world.clone(), self.cfg.laydown.clone())?,
+            radio: Radio::new(
+                self.cfg.radio.clone(),
+                spec.msg_bytes as usize,
+                spec.n_agents as usize,
+                0,
+            )?,
+        })
+    }
+
+    /// Seed of episode `k`.
+    pub fn episode_seed(&self, k: u64) -> u64 {
+        episode_seed(self.cfg.seed, self.cfg.laydown.name(), 0, k)
+    }
+
+    /// Runs episodes `0..episodes` on `threads` threads (0: all cores), calling `progress`
+    /// after each. Results are in episode order; their [`EpisodeStats`] do not depend on
+    /// `threads`.
+    pub fn run(
+        &self,
+        episodes: usize,
+        threads: usize,
+        progress: &(dyn Fn() + Sync),
+    ) -> Result<Vec<EpisodeRun>, SwarmError> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("building a rayon pool without a custom spawn handler cannot fail");
+        self.worker()?;
+        pool.install(|| {
+            (0..episodes as u64)
+                .into_par_iter()
+                .map_init(
+                    || self.worker().expect("checked above"),
+                    |w, k| {
+                        let r = self.run_in(w, k, None);
+                        progress();
+                        r
+                    },
+                )
+                .collect()
+        })
+    }
+
+    /// Runs episode `k` alone, calling `observe` at every step (for pictures and tests).
+    pub fn run_episode(
+        &self,
+        k: u64,
+        observe: Option<&mut dyn FnMut(&StepView<'_, 'm, 'a>)>,
+    ) -> Result<EpisodeRun, SwarmError> {
+        let mut w = self.worker()?;
+        self.run_in(&mut w, k, observe)
+    }
+
+    fn run_in(
+        &self,
+        w: &mut Worker,
+        k: u64,
+        mut observe: Option<&mut dyn FnMut(&StepView<'_, 'm, 'a>)>,
+    ) -> Result<EpisodeRun, SwarmError> {
+        let t_start = Instant::now();
+        let model = self.model;
+        let spec = model.spec();
+        let n = spec.n_agents as usize;
+        let n_units = spec.n_units();
+        let ego_dim = spec.ego_dim as usize;
+        let seed = self.episode_seed(k);
+        let env = &mut w.env;
+        let radio = &mut w.radio;
+        let mut timing = Timing::default();
+        let t0 = Instant::now();
+        env.reset(seed)?;
+        timing.world_ns += t0.elapsed().as_nanos() as u64;
+        radio.reset(splitmix64(seed ^ RADIO_SALT));
+        let agent_err = |agent| move |error| SwarmError::Agent { agent, error };
+        let mut agents = (0..n)
+            .map(|i| Agent::new(model, i, env.world().ego_s0(i)).map_err(agent_err(i)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut obs = vec![0.0f32; env.obs_dim()];
+        let mut avail = vec![false; env.n_actions()];
+        let mut truth = vec![0.0f32; ego_dim];
+        let mut inbox: Vec<Received> = Vec::with_capacity(MAX_AGENTS);
+        let mut payloads: Vec<Option<Payload>> = vec![None; n];
+        let mut actions = vec![0usize; n];
+        let mut positions = vec![(0.0f32, 0.0f32); n];
+        let mut alive = vec![false; n];
+        let mut unit_alive = vec![false; n_units];
+        let sight = self.cfg.world.sight;
+        let thr = self.cfg.health_threshold;
+        let mut st = EpisodeStats {
+            episode: k,
+            seed,
+            ..EpisodeStats::default()
+        };
+        let mut t: u32 = 0;
+        loop {
+            let t0 = Instant::now();
+            for (u, v) in env.units().enumerate() {
+                if u < n {
+                    positions[u] = (v.x, v.y);
+                    alive[u] = v.alive;
+                }
+                unit_alive[u] = v.alive;
+            }
+            timing.world_ns += t0.elapsed().as_nanos() as u64;
+            for i in 0..n {
+                payloads[i] = None;
+                actions[i] = 0;
+                if !alive[i] {
+                    continue;
+                }
+                let t0 = Instant::now();
+                env.obs_into(i, &mut obs);
+                env.avail_actions_into(i, &mut avail);
+                let t1 = Instant::now();
+                timing.world_ns += (t1 - t0).as_nanos() as u64;
+                inbox.clear();
+                let mut senders = 0u32;
+                if !self.cfg.no_messages {
+                    for d in radio.inbox(i) {
+                        let bit = 1u32 << (d.sender % 32);
+                        if d.sender >= MAX_AGENTS || senders & bit != 0 {
+                            st.messages.inbox.harness_dropped += 1;
+                            continue;
+                        }
+                        let Ok(payload) = Payload::from_slice(d.payload) else {
+                            st.messages.inbox.harness_dropped += 1;
+                            continue;
+                        };
+                        senders |= bit;
+                        inbox.push(Received {
+                            sender: d.sender as u8,
+                            age: d.age_steps.min(255) as u8,
+                            payload,
+                        });
+                    }
+                }
+                let t2 = Instant::now();
+                timing.radio_ns += (t2 - t1).as_nanos() as u64;
+                let out = agents[i]
+                    .step(&obs, &avail, &inbox)
+                    .map_err(agent_err(i))?;
+                timing.agent_step.record((Instant::now() - t2).as_nanos() as u64);
+                st.agent_steps += 1;
+                st.action_checksum = st
+                    .action_checksum
+                    .wrapping_mul(31)
+                    .wrapping_add(u64::from(out.action) + 1);
+                actions[i] = out.action as usize;
+                let ib = &mut st.messages.inbox;
+                ib.received += inbox.len() as u64;
+                ib.empty += u64::from(inbox.is_empty());
+                ib.accepted += u64::from(out.inbox.accepted);
+                ib.wrong_len += u64::from(out.inbox.wrong_len);
+                ib.bad_sender += u64::from(out.inbox.bad_sender);
+                ib.duplicate += u64::from(out.inbox.duplicate);
+                payloads[i] = Some(out.payload);
+                // Score the COP against the truth.
+                let t3 = Instant::now();
+                env.ego_state_into(i, &mut truth);
+                timing.world_ns += t3.elapsed().as_nanos() as u64;
+                self.score(
+                    agents[i].cop(),
+                    i,
+                    &truth,
+                    &unit_alive,
+                    sight,
+                    thr,
+                    &mut st,
+                );
+            }
+            if let Some(f) = observe.as_mut() {
+                f(&StepView {
+                    step: t,
+                    env,
+                    agents: &agents,
+                    alive: &alive,
+                    actions: &actions,
+                });
+            }
+            let t4 = Instant::now();
+            let mut outgoing: [Option<&[u8]>; MAX_AGENTS] = [None; MAX_AGENTS];
+            for (o, p) in outgoing.iter_mut().zip(&payloads) {
+                if let Some(p) = p {
+                    if self.cfg.no_messages {
+                        st.messages.suppressed += 1;
+                    } else {
+                        *o = Some(p.as_slice());
+                    }
+                }
+            }
+            radio.step(t, &positions, &alive, &outgoing[..n])?;
+            let t5 = Instant::now();
+            timing.radio_ns += (t5 - t4).as_nanos() as u64;
+            let outcome = env.step(&actions);
+            timing.world_ns += t5.elapsed().as_nanos() as u64;
+            st.ret += f64::from(outcome.reward);
+            t += 1;
+            if outcome.terminated {
+                st.won = outcome.info.won;
+                st.timeout = outcome.info.timeout;
+                st.dead_allies = outcome.info.dead_allies;
+                st.dead_enemies = outcome.info.dead_enemies;
+                break;
+            }
+        }
+        st.steps = t;
+        st.messages.add_radio(radio.stats());
+        timing.total_ns = t_start.elapsed().as_nanos() as u64;
+        Ok(EpisodeRun { stats: st, timing })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn score(
+        &self,
+        cop: &Cop,
+        me: usize,
+        truth: &[f32],
+        unit_alive: &[bool],
+        sight: f32,
+        thr: f32,
+        st: &mut EpisodeStats,
+    ) {
+        let vals = cop.values();
+        let units = cop.units();
+        for (k, (&c, &tv)) in vals.iter().zip(truth).enumerate() {
+            let e = f64::from(c - tv).powi(2);
+            let u = self.index.dim_unit[k];
+            if units.get(u) == Some(&Provenance::Seen) {
+                st.cop.sum_sq_seen += e;
+                st.cop.n_seen += 1;
+            } else {
+                st.cop.sum_sq_tracked += e;
+                st.cop.n_tracked += 1;
+            }
+        }
+        let h = &mut st.hallucinations;
+        for (u, &is_alive) in unit_alive.iter().enumerate() {
+            if u == me {
+                continue;
+            }
+            let hd = self.index.health[u];
+            let Some(&health) = vals.get(hd) else {
+                continue;
+            };
+            let present = health > thr;
+            if present && !is_alive {
+                let dx = vals.get(self.index.dx[u]).copied().unwrap_or(0.0) * 32.0;
+                let dy = vals.get(self.index.dy[u]).copied().unwrap_or(0.0) * 32.0;
+                if (dx * dx + dy * dy).sqrt() < sight {
+                    h.within_sight += 1;
+                } else {
+                    h.beyond_sight += 1;
+                }
+            } else if !present && is_alive {
+                h.missed += 1;
+            }
+        }
+    }
+}

@@ -1,0 +1,483 @@
+//! Per-episode counters of the swarm and their summary over many episodes.
+
+use super::{EpisodeRun, EpisodeStats};
+use crate::radio::{DropCounts, RadioStats};
+use crate::scripted::wilson;
+use serde::Serialize;
+
+/// Sums of squared COP errors, per element, split by the provenance of the element's unit.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct CopError {
+    /// Sum of squared errors of entries of seen units.
+    pub sum_sq_seen: f64,
+    /// Entries of seen units.
+    pub n_seen: u64,
+    /// Sum of squared errors of entries of tracked units.
+    pub sum_sq_tracked: f64,
+    /// Entries of tracked units.
+    pub n_tracked: u64,
+}
+
+impl CopError {
+    fn add(&mut self, o: &CopError) {
+        self.sum_sq_seen += o.sum_sq_seen;
+        self.n_seen += o.n_seen;
+        self.sum_sq_tracked += o.sum_sq_tracked;
+        self.n_tracked += o.n_tracked;
+    }
+    /// MSE over all entries.
+    pub fn mse(&self) -> f64 {
+        ratio(self.sum_sq_seen + self.sum_sq_tracked, self.n_seen + self.n_tracked)
+    }
+    /// MSE over entries of seen units.
+    pub fn mse_seen(&self) -> f64 {
+        ratio(self.sum_sq_seen, self.n_seen)
+    }
+    /// MSE over entries of tracked units.
+    pub fn mse_tracked(&self) -> f64 {
+        ratio(self.sum_sq_tracked, self.n_tracked)
+    }
+}
+
+fn ratio(a: f64, b: u64) -> f64 {
+    if b == 0 {
+        0.0
+    } else {
+        a / b as f64
+    }
+}
+
+/// Hallucination counts (see the module docs of [`crate::swarm`]), over alive agent steps.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Hallucinations {
+    /// Dead or absent units present in a COP at a place within the agent's sight.
+    pub within_sight: u64,
+    /// Dead or absent units present in a COP beyond the agent's sight.
+    pub beyond_sight: u64,
+    /// Alive units absent from a COP.
+    pub missed: u64,
+}
+
+/// What agents did with their inboxes, summed over agent steps.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct InboxCounts {
+    /// Messages handed to `Agent::step`.
+    pub received: u64,
+    /// Agent steps with an empty inbox.
+    pub empty: u64,
+    /// Messages that took part in attention.
+    pub accepted: u64,
+    /// Rejected by the agent: wrong payload length.
+    pub wrong_len: u64,
+    /// Rejected by the agent: bad sender id.
+    pub bad_sender: u64,
+    /// Rejected by the agent: a second message of a sender.
+    pub duplicate: u64,
+    /// Frames the harness did not hand over: a duplicate copy, or an older frame of a sender
+    /// whose newer frame arrived in the same inbox.
+    pub harness_dropped: u64,
+}
+
+/// Radio and inbox counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct MessageStats {
+    /// Payloads computed but withheld by `no_messages`.
+    pub suppressed: u64,
+    /// Broadcast frames transmitted (one per alive sender and step).
+    pub frames_on_air: u64,
+    /// Payload bytes transmitted.
+    pub payload_bytes_on_air: u64,
+    /// Payload plus frame overhead transmitted.
+    pub bytes_on_air: u64,
+    /// Frames offered to links (one per frame and teammate).
+    pub offered: u64,
+    /// Frames delivered (first copies).
+    pub delivered: u64,
+    /// Frames not delivered, by cause.
+    pub drops: DropCounts,
+    /// Delivered frames with flipped bits (frame check off).
+    pub corrupted: u64,
+    /// Bits flipped in delivered frames.
+    pub bits_flipped: u64,
+    /// Extra copies delivered.
+    pub duplicates: u64,
+    /// Delivered frames held back a step.
+    pub reordered: u64,
+    /// Inbox handling.
+    pub inbox: InboxCounts,
+}
+
+impl MessageStats {
+    pub(super) fn add_radio(&mut self, r: &RadioStats) {
+        self.frames_on_air += r.frames_on_air;
+        self.payload_bytes_on_air += r.payload_bytes_on_air;
+        self.bytes_on_air += r.bytes_on_air;
+        let t = &r.total;
+        self.offered += t.offered;
+        self.delivered += t.delivered;
+        self.corrupted += t.corrupted;
+        self.bits_flipped += t.bits_flipped;
+        self.duplicates += t.duplicates;
+        self.reordered += t.reordered;
+        let d = &mut self.drops;
+        d.dead_sender += t.drops.dead_sender;
+        d.dead_receiver += t.drops.dead_receiver;
+        d.out_of_range += t.drops.out_of_range;
+        d.loss += t.drops.loss;
+        d.burst += t.drops.burst;
+        d.crc += t.drops.crc;
+    }
+
+    fn add(&mut self, o: &MessageStats) {
+        self.suppressed += o.suppressed;
+        self.frames_on_air += o.frames_on_air;
+        self.payload_bytes_on_air += o.payload_bytes_on_air;
+        self.bytes_on_air += o.bytes_on_air;
+        self.offered += o.offered;
+        self.delivered += o.delivered;
+        self.corrupted += o.corrupted;
+        self.bits_flipped += o.bits_flipped;
+        self.duplicates += o.duplicates;
+        self.reordered += o.reordered;
+        let (d, e) = (&mut self.drops, &o.drops);
+        d.dead_sender += e.dead_sender;
+        d.dead_receiver += e.dead_receiver;
+        d.out_of_range += e.out_of_range;
+        d.loss += e.loss;
+        d.burst += e.burst;
+        d.crc += e.crc;
+        let (a, b) = (&mut self.inbox, &o.inbox);
+        a.received += b.received;
+        a.empty += b.empty;
+        a.accepted += b.accepted;
+        a.wrong_len += b.wrong_len;
+        a.bad_sender += b.bad_sender;
+        a.duplicate += b.duplicate;
+        a.harness_dropped += b.harness_dropped;
+    }
+}
+
+const SUB: u32 = 16;
+const BUCKETS: usize = (16 + 60 * SUB + SUB) as usize;
+
+/// A log-linear histogram of nanosecond durations: exact below 16 ns, then 16 buckets per
+/// octave (about 4 % wide), plus exact count, sum, min and max.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Histogram {
+    counts: Vec<u64>,
+    /// Samples.
+    pub count: u64,
+    /// Sum of samples.
+    pub sum: u64,
+    /// Smallest sample (`u64::MAX` when empty).
+    pub min: u64,
+    /// Largest sample.
+    pub max: u64,
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Histogram {
+            counts: vec![0; BUCKETS],
+            count: 0,
+            sum: 0,
+            min: u64::MAX,
+            max: 0,
+        }
+    }
+}
+
+fn bucket(v: u64) -> usize {
+    if v < 16 {
+        return v as usize;
+    }
+    let e = 63 - v.leading_zeros();
+    let m = (v >> (e - 4)) & 15;
+    (16 + (e - 4) * SUB) as usize + m as usize
+}
+
+fn bucket_mid(b: usize) -> f64 {
+    if b < 16 {
+        return b as f64;
+    }
+    let e = (b - 16) / SUB as usize + 4;
+    let m = ((b - 16) % SUB as usize) as u64;
+    let lo = (16 + m) << (e - 4);
+    let width = 1u64 << (e - 4);
+    lo as f64 + width as f64 / 2.0
+}
+
+impl Histogram {
+    /// Adds one sample.
+    pub fn record(&mut self, v: u64) {
+        self.counts[bucket(v).min(BUCKETS - 1)] += 1;
+        self.count += 1;
+        self.sum += v;
+        self.min = self.min.min(v);
+        self.max = self.max.max(v);
+    }
+
+    /// Adds another histogram.
+    pub fn merge(&mut self, o: &Histogram) {
+        for (a, b) in self.counts.iter_mut().zip(&o.counts) {
+            *a += b;
+        }
+        self.count += o.count;
+        self.sum += o.sum;
+        self.min = self.min.min(o.min);
+        self.max = self.max.max(o.max);
+    }
+
+    /// Mean (0 when empty).
+    pub fn mean(&self) -> f64 {
+        ratio(self.sum as f64, self.count)
+    }
+
+    /// The `q` quantile (0..=1), to the bucket's middle, clamped to [min, max].
+    pub fn quantile(&self, q: f64) -> f64 {
+        if self.count == 0 {
+            return 0.0;
+        }
+        let rank = ((q * self.count as f64).ceil() as u64).clamp(1, self.count);
+        let mut seen = 0;
+        for (b, &c) in self.counts.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                return bucket_mid(b).clamp(self.min as f64, self.max as f64);
+            }
+        }
+        self.max as f64
+    }
+}
+
+/// Win, return and timeouts over the episodes.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Outcome {
+    /// Episodes.
+    pub episodes: usize,
+    /// Won.
+    pub wins: usize,
+    /// `wins / episodes`.
+    pub win_rate: f64,
+    /// 95 % Wilson interval, lower bound.
+    pub win_rate_lo: f64,
+    /// 95 % Wilson interval, upper bound.
+    pub win_rate_hi: f64,
+    /// Mean return.
+    pub mean_return: f64,
+    /// Standard deviation of the return (population).
+    pub std_return: f64,
+    /// Fraction of episodes ending at the step limit.
+    pub timeout_rate: f64,
+    /// Mean length in steps.
+    pub mean_steps: f64,
+}
+
+/// COP error summary.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct CopSummary {
+    /// MSE over all entries of all alive agents' COPs.
+    pub mse: f64,
+    /// MSE over entries of seen units.
+    pub mse_seen: f64,
+    /// MSE over entries of tracked units.
+    pub mse_tracked: f64,
+    /// Fraction of entries that belong to seen units.
+    pub seen_fraction: f64,
+    /// The sums.
+    pub sums: CopError,
+}
+
+/// Hallucination rates.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct HallucinationSummary {
+    /// Health threshold above which a COP unit counts as present.
+    pub health_threshold: f32,
+    /// Hallucinated units within sight, per alive agent step.
+    pub within_sight_per_agent_step: f64,
+    /// Hallucinated units beyond sight, per alive agent step.
+    pub beyond_sight_per_agent_step: f64,
+    /// Alive units missing from the COP, per alive agent step.
+    pub missed_per_agent_step: f64,
+    /// Hallucinated units (within + beyond) summed over the team, per env step.
+    pub per_env_step: f64,
+    /// The counts.
+    pub counts: Hallucinations,
+}
+
+/// Summary of the per-step inference times (`Agent::step`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct InferenceSummary {
+    /// `Agent::step` calls timed.
+    pub samples: u64,
+    /// Mean, microseconds.
+    pub mean_us: f64,
+    /// Median, microseconds (histogram bucket middle, ~4 % resolution).
+    pub p50_us: f64,
+    /// 90th percentile, microseconds.
+    pub p90_us: f64,
+    /// 99th percentile, microseconds.
+    pub p99_us: f64,
+    /// Smallest, microseconds.
+    pub min_us: f64,
+    /// Largest, microseconds.
+    pub max_us: f64,
+}
+
+/// Where the wall-clock time went (summed over episodes and threads).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct TimingSummary {
+    /// Seconds in `Agent::step`.
+    pub agent_step_s: f64,
+    /// Seconds in the world (obs, masks, true ego state, step, reset).
+    pub world_s: f64,
+    /// Seconds in the radio (inbox reading and `Radio::step`).
+    pub radio_s: f64,
+    /// Seconds in the rest of the harness (COP scoring, bookkeeping).
+    pub other_s: f64,
+    /// Seconds of all episodes (sum over episodes, so over threads).
+    pub total_s: f64,
+    /// `agent_step_s / total_s`.
+    pub agent_share: f64,
+    /// `(radio_s + other_s) / total_s`: the radio and harness overhead.
+    pub radio_harness_share: f64,
+    /// `world_s / total_s`.
+    pub world_share: f64,
+    /// Episodes per second of one core (`episodes / total_s`).
+    pub episodes_per_core_s: f64,
+    /// Per-call inference time.
+    pub inference: InferenceSummary,
+}
+
+/// Everything deterministic about a set of episodes, plus the timing.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct SwarmSummary {
+    /// Win, return, timeouts.
+    pub outcome: Outcome,
+    /// COP error.
+    pub cop: CopSummary,
+    /// Hallucinations.
+    pub hallucinations: HallucinationSummary,
+    /// Messages (sums).
+    pub messages: MessageStats,
+    /// Alive agent steps.
+    pub agent_steps: u64,
+    /// Env steps.
+    pub env_steps: u64,
+    /// Wall clock (not deterministic).
+    pub timing: TimingSummary,
+}
+
+/// Summarizes episodes, summing in their order (so the deterministic fields do not depend on
+/// the thread count). The hallucination threshold is taken from the caller's config and left
+/// 0 here; [`crate::swarm::Swarm`] users set it.
+pub fn summarize(runs: &[EpisodeRun]) -> SwarmSummary {
+    let stats: Vec<&EpisodeStats> = runs.iter().map(|r| &r.stats).collect();
+    let n = stats.len();
+    let nf = n.max(1) as f64;
+    let wins = stats.iter().filter(|s| s.won).count();
+    let mean = stats.iter().map(|s| s.ret).sum::<f64>() / nf;
+    let var = stats.iter().map(|s| (s.ret - mean).powi(2)).sum::<f64>() / nf;
+    let (lo, hi) = wilson(wins, n);
+    let outcome = Outcome {
+        episodes: n,
+        wins,
+        win_rate: wins as f64 / nf,
+        win_rate_lo: lo,
+        win_rate_hi: hi,
+        mean_return: mean,
+        std_return: var.sqrt(),
+        timeout_rate: stats.iter().filter(|s| s.timeout).count() as f64 / nf,
+        mean_steps: stats.iter().map(|s| f64::from(s.steps)).sum::<f64>() / nf,
+    };
+    let mut cop = CopError::default();
+    let mut h = Hallucinations::default();
+    let mut messages = MessageStats::default();
+    let (mut agent_steps, mut env_steps) = (0u64, 0u64);
+    for s in &stats {
+        cop.add(&s.cop);
+        h.within_sight += s.hallucinations.within_sight;
+        h.beyond_sight += s.hallucinations.beyond_sight;
+        h.missed += s.hallucinations.missed;
+        messages.add(&s.messages);
+        agent_steps += s.agent_steps;
+        env_steps += u64::from(s.steps);
+    }
+    let mut hist = Histogram::default();
+    let (mut agent_ns, mut world_ns, mut radio_ns, mut total_ns) = (0u64, 0u64, 0u64, 0u64);
+    for r in runs {
+        hist.merge(&r.timing.agent_step);
+        agent_ns += r.timing.agent_step.sum;
+        world_ns += r.timing.world_ns;
+        radio_ns += r.timing.radio_ns;
+        total_ns += r.timing.total_ns;
+    }
+    let s = |ns: u64| ns as f64 * 1e-9;
+    let us = |ns: f64| ns * 1e-3;
+    let other_ns = total_ns.saturating_sub(agent_ns + world_ns + radio_ns);
+    let share = |x: u64| ratio(x as f64, total_ns);
+    SwarmSummary {
+        outcome,
+        cop: CopSummary {
+            mse: cop.mse(),
+            mse_seen: cop.mse_seen(),
+            mse_tracked: cop.mse_tracked(),
+            seen_fraction: ratio(cop.n_seen as f64, cop.n_seen + cop.n_tracked),
+            sums: cop,
+        },
+        hallucinations: HallucinationSummary {
+            health_threshold: 0.0,
+            within_sight_per_agent_step: ratio(h.within_sight as f64, agent_steps),
+            beyond_sight_per_agent_step: ratio(h.beyond_sight as f64, agent_steps),
+            missed_per_agent_step: ratio(h.missed as f64, agent_steps),
+            per_env_step: ratio((h.within_sight + h.beyond_sight) as f64, env_steps),
+            counts: h,
+        },
+        messages,
+        agent_steps,
+        env_steps,
+        timing: TimingSummary {
+            agent_step_s: s(agent_ns),
+            world_s: s(world_ns),
+            radio_s: s(radio_ns),
+            other_s: s(other_ns),
+            total_s: s(total_ns),
+            agent_share: share(agent_ns),
+            radio_harness_share: share(radio_ns + other_ns),
+            world_share: share(world_ns),
+            episodes_per_core_s: if total_ns > 0 { n as f64 / s(total_ns) } else { 0.0 },
+            inference: InferenceSummary {
+                samples: hist.count,
+                mean_us: us(hist.mean()),
+                p50_us: us(hist.quantile(0.5)),
+                p90_us: us(hist.quantile(0.9)),
+                p99_us: us(hist.quantile(0.99)),
+                min_us: if hist.count > 0 { us(hist.min as f64) } else { 0.0 },
+                max_us: us(hist.max as f64),
+            },
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_quantiles_are_within_a_bucket() {
+        let mut h = Histogram::default();
+        for v in 1..=10_000u64 {
+            h.record(v * 100);
+        }
+        let p50 = h.quantile(0.5);
+        assert!((p50 - 500_000.0).abs() / 500_000.0 < 0.04, "{p50}");
+        let p99 = h.quantile(0.99);
+        assert!((p99 - 990_000.0).abs() / 990_000.0 < 0.04, "{p99}");
+        assert_eq!(h.quantile(1.0), 1_000_000.0);
+        assert_eq!(h.count, 10_000);
+        for v in [0u64, 1, 15, 16, 17, 1 << 20, u64::MAX / 2] {
+            let b = bucket(v);
+            assert!(b < BUCKETS, "{v}");
+        }
+    }
+}
