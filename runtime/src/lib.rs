@@ -28,6 +28,7 @@ pub mod arch;
 pub mod codec;
 pub mod kernels;
 pub mod model;
+pub mod model_static;
 pub mod quant;
 pub mod spec;
 #[cfg(feature = "test-util")]

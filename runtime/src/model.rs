@@ -717,6 +717,33 @@ impl<'a> Model<'a> {
     }
 }
 
+/// Construction from parts validated ahead of time (generated source, `model_static`).
+impl<'a> Model<'a> {
+    /// Builds a view from a spec, the dense layers' tensors (indexed by [`Layer`] code) and the
+    /// activation table, with no parsing and no checks. It is a `const fn`, so a generated
+    /// model can be a `static` that lives in flash and costs nothing at boot.
+    ///
+    /// The parts must describe a valid model: the ones `cop-codegen` emits from a file that
+    /// passed [`Model::new_checked`], or the output of
+    /// [`model_static::from_parts`](crate::model_static::from_parts), which checks them. Parts
+    /// of the wrong length make the agent panic on a slice index, never read out of bounds.
+    /// Such a model has no file: [`Model::bytes`] is empty and [`Model::tensors`] yields
+    /// nothing.
+    pub const fn from_static_parts(
+        spec: Spec,
+        layers: [DenseView<'a>; Layer::COUNT],
+        act: [ActQuant; ActPoint::COUNT],
+    ) -> Model<'a> {
+        Model {
+            spec,
+            bytes: &[],
+            table: 0,
+            layers,
+            act,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
