@@ -55,18 +55,17 @@ fn shipped_untrained_models_are_reproducible_and_valid() {
 fn spec_for_map_matches_the_runtime_reference_spec_on_1o_10b() {
     // runtime::spec::spec_1o_10b is the runtime's hand-written 1o_10b_vs_1r spec; its layout and
     // dims must agree with the one derived from the world.
-    let ours = spec_for_map(
-        &WorldConfig::new(MapId::O1B10VsR1),
-        8,
-        MsgBits::Eight,
-        1.0,
-    )
-    .unwrap();
+    let ours = spec_for_map(&WorldConfig::new(MapId::O1B10VsR1), 8, MsgBits::Eight, 1.0).unwrap();
     let theirs = runtime::spec::spec_1o_10b(8, MsgBits::Eight, 1.0);
     assert_eq!(ours.obs_layout, theirs.obs_layout);
     assert_eq!(
         (ours.obs_dim, ours.ego_dim, ours.n_agents, ours.n_actions),
-        (theirs.obs_dim, theirs.ego_dim, theirs.n_agents, theirs.n_actions)
+        (
+            theirs.obs_dim,
+            theirs.ego_dim,
+            theirs.n_agents,
+            theirs.n_actions
+        )
     );
     assert_eq!(ours.merge.len(), theirs.merge.len());
     for (k, (a, b)) in ours.merge.iter().zip(theirs.merge.iter()).enumerate() {

@@ -14,6 +14,11 @@ use firmware_sim::world::{BaneDamage, MapId, WorldConfig};
 use std::path::PathBuf;
 use std::time::Instant;
 
+// The swarm subcommands (`run`, `sweep-radio`) live in their own file.
+#[path = "cop-sim/swarm_cli.rs"]
+mod swarm_cli;
+use swarm_cli::{RunArgs, SweepArgs};
+
 /// Deterministic SMAC-like world of the COP paper's three maps: benchmark it, draw its
 /// states, and measure scripted baseline policies.
 ///
@@ -37,6 +42,13 @@ enum Command {
     Render(RenderArgs),
     /// Win rate, return and timeout rate of a scripted ally policy over many episodes.
     Scripted(ScriptedArgs),
+    /// The main job: run the deployed agents (one runtime instance per ally, from a model file)
+    /// in the world behind the radio emulator; report win rate, COP error, hallucinations,
+    /// message statistics and per-step inference time.
+    Run(RunArgs),
+    /// Win rate and COP error of the swarm against radio loss rate and range: a markdown
+    /// table, JSON and PNG plots in --out.
+    SweepRadio(SweepArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -189,6 +201,8 @@ fn main() -> std::process::ExitCode {
         Command::Bench(BenchCommand::World(a)) => run_bench_world(a),
         Command::Render(a) => run_render(a),
         Command::Scripted(a) => run_scripted(a),
+        Command::Run(a) => swarm_cli::run(a),
+        Command::SweepRadio(a) => swarm_cli::sweep(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -88,7 +88,14 @@ pub fn render_step(swarm: &Swarm<'_, '_>, view: &StepView<'_, '_, '_>, px: u32) 
             px,
         );
         let (cx, cy) = to_px(ox, oy, px);
-        img.fill_ring(cx, cy, sight * px as f32 - 1.0, sight * px as f32, Side::Ally.color(), 0.6);
+        img.fill_ring(
+            cx,
+            cy,
+            sight * px as f32 - 1.0,
+            sight * px as f32,
+            Side::Ally.color(),
+            0.6,
+        );
         for (x, y, r, tracked, me) in marks {
             let (mx, my) = to_px(x, y, px);
             let rr = (r * px as f32).max(4.0) + 2.0;
@@ -113,7 +120,7 @@ pub fn render_step(swarm: &Swarm<'_, '_>, view: &StepView<'_, '_, '_>, px: u32) 
     out.text(
         gap as i32,
         4,
-        "orange ring: tracked (not seen)   black ring: the agent   no ring: seen",
+        "orange ring: tracked (not seen)   black ring: the agent   no ring: seen   grey x: absent in the cop",
         1,
         INK,
     );
@@ -155,7 +162,14 @@ fn line(img: &mut Image, (x0, y0): (f32, f32), (x1, y1): (f32, f32), w: i32, col
         let t = s as f32 / steps as f32;
         let x = (x0 + (x1 - x0) * t).round() as i32;
         let y = (y0 + (y1 - y0) * t).round() as i32;
-        img.fill_rect(x - w / 2, y - w / 2, x - w / 2 + w, y - w / 2 + w, color, 1.0);
+        img.fill_rect(
+            x - w / 2,
+            y - w / 2,
+            x - w / 2 + w,
+            y - w / 2 + w,
+            color,
+            1.0,
+        );
     }
 }
 
@@ -225,18 +239,72 @@ pub fn line_plot(
         let f = k as f64 / 4.0;
         let (gx, _) = map(x0 + f * (x1 - x0), y0);
         let (_, gy) = map(x0, y0 + f * (y1 - y0));
-        img.fill_rect(gx as i32, top as i32, gx as i32 + 1, (top + ph) as i32, AXIS_GREY, 1.0);
-        img.fill_rect(left as i32, gy as i32, (left + pw) as i32, gy as i32 + 1, AXIS_GREY, 1.0);
-        img.fill_rect(gx as i32, (top + ph) as i32, gx as i32 + 1, (top + ph) as i32 + 5, INK, 1.0);
-        img.fill_rect(left as i32 - 5, gy as i32, left as i32, gy as i32 + 1, INK, 1.0);
+        img.fill_rect(
+            gx as i32,
+            top as i32,
+            gx as i32 + 1,
+            (top + ph) as i32,
+            AXIS_GREY,
+            1.0,
+        );
+        img.fill_rect(
+            left as i32,
+            gy as i32,
+            (left + pw) as i32,
+            gy as i32 + 1,
+            AXIS_GREY,
+            1.0,
+        );
+        img.fill_rect(
+            gx as i32,
+            (top + ph) as i32,
+            gx as i32 + 1,
+            (top + ph) as i32 + 5,
+            INK,
+            1.0,
+        );
+        img.fill_rect(
+            left as i32 - 5,
+            gy as i32,
+            left as i32,
+            gy as i32 + 1,
+            INK,
+            1.0,
+        );
         let xl = tick_label(x0 + f * (x1 - x0));
-        img.text(gx as i32 - 3 * xl.len() as i32, (top + ph) as i32 + 9, &xl, 1, INK);
+        img.text(
+            gx as i32 - 3 * xl.len() as i32,
+            (top + ph) as i32 + 9,
+            &xl,
+            1,
+            INK,
+        );
         let yl = tick_label(y0 + f * (y1 - y0));
-        img.text(left as i32 - 8 - 6 * yl.len() as i32, gy as i32 - 3, &yl, 1, INK);
+        img.text(
+            left as i32 - 8 - 6 * yl.len() as i32,
+            gy as i32 - 3,
+            &yl,
+            1,
+            INK,
+        );
     }
     // Axes.
-    img.fill_rect(left as i32, top as i32, left as i32 + 1, (top + ph) as i32 + 1, INK, 1.0);
-    img.fill_rect(left as i32, (top + ph) as i32, (left + pw) as i32 + 1, (top + ph) as i32 + 1, INK, 1.0);
+    img.fill_rect(
+        left as i32,
+        top as i32,
+        left as i32 + 1,
+        (top + ph) as i32 + 1,
+        INK,
+        1.0,
+    );
+    img.fill_rect(
+        left as i32,
+        (top + ph) as i32,
+        (left + pw) as i32 + 1,
+        (top + ph) as i32 + 1,
+        INK,
+        1.0,
+    );
     // Labels.
     img.text(left as i32, 8, title, 2, INK);
     img.text(

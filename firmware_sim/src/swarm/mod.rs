@@ -130,7 +130,7 @@ pub enum SwarmError {
     Env(#[from] EnvError),
     /// Setup or step: the radio refused the config (e.g. the payload is over the profile's
     /// limit) or an input.
-    #[error("radio: {0}")]
+    #[error(transparent)]
     Radio(#[from] RadioError),
     /// Step: the runtime agent returned an error (a harness bug: inputs come from the world).
     #[error("agent {agent}: {error}")]
@@ -378,7 +378,9 @@ pub fn spec_for_map(
                     "ego dim {d}, agent {i}: the observation block differs from the runtime's rule"
                 )));
             }
-            s.obs_index.map(|k| to16(k - bs).map(|o| (o, s.scale))).transpose()
+            s.obs_index
+                .map(|k| to16(k - bs).map(|o| (o, s.scale)))
+                .transpose()
         };
         let own = if u < na { entry(u)? } else { None };
         let mut other: Option<Option<(u16, f32)>> = None;
@@ -399,7 +401,11 @@ pub fn spec_for_map(
         if other_offset != NO_OBS && own_offset != NO_OBS && s_other != s_own {
             return Err(err(format!("ego dim {d}: own and other scales differ")));
         }
-        let scale = if other_offset != NO_OBS { s_other } else { s_own };
+        let scale = if other_offset != NO_OBS {
+            s_other
+        } else {
+            s_own
+        };
         spec.merge
             .push(MergeEntry {
                 unit: u as u8,
@@ -692,10 +698,10 @@ impl<'m, 'a> Swarm<'m, 'a> {
                 }
                 let t2 = Instant::now();
                 timing.radio_ns += (t2 - t1).as_nanos() as u64;
-                let out = agents[i]
-                    .step(&obs, &avail, &inbox)
-                    .map_err(agent_err(i))?;
-                timing.agent_step.record((Instant::now() - t2).as_nanos() as u64);
+                let out = agents[i].step(&obs, &avail, &inbox).map_err(agent_err(i))?;
+                timing
+                    .agent_step
+                    .record((Instant::now() - t2).as_nanos() as u64);
                 st.agent_steps += 1;
                 st.action_checksum = st
                     .action_checksum
@@ -714,15 +720,7 @@ impl<'m, 'a> Swarm<'m, 'a> {
                 let t3 = Instant::now();
                 env.ego_state_into(i, &mut truth);
                 timing.world_ns += t3.elapsed().as_nanos() as u64;
-                self.score(
-                    agents[i].cop(),
-                    i,
-                    &truth,
-                    &unit_alive,
-                    sight,
-                    thr,
-                    &mut st,
-                );
+                self.score(agents[i].cop(), i, &truth, &unit_alive, sight, thr, &mut st);
             }
             if let Some(f) = observe.as_mut() {
                 f(&StepView {

@@ -27,7 +27,10 @@ impl CopError {
     }
     /// MSE over all entries.
     pub fn mse(&self) -> f64 {
-        ratio(self.sum_sq_seen + self.sum_sq_tracked, self.n_seen + self.n_tracked)
+        ratio(
+            self.sum_sq_seen + self.sum_sq_tracked,
+            self.n_seen + self.n_tracked,
+        )
     }
     /// MSE over entries of seen units.
     pub fn mse_seen(&self) -> f64 {
@@ -445,14 +448,22 @@ pub fn summarize(runs: &[EpisodeRun]) -> SwarmSummary {
             agent_share: share(agent_ns),
             radio_harness_share: share(radio_ns + other_ns),
             world_share: share(world_ns),
-            episodes_per_core_s: if total_ns > 0 { n as f64 / s(total_ns) } else { 0.0 },
+            episodes_per_core_s: if total_ns > 0 {
+                n as f64 / s(total_ns)
+            } else {
+                0.0
+            },
             inference: InferenceSummary {
                 samples: hist.count,
                 mean_us: us(hist.mean()),
                 p50_us: us(hist.quantile(0.5)),
                 p90_us: us(hist.quantile(0.9)),
                 p99_us: us(hist.quantile(0.99)),
-                min_us: if hist.count > 0 { us(hist.min as f64) } else { 0.0 },
+                min_us: if hist.count > 0 {
+                    us(hist.min as f64)
+                } else {
+                    0.0
+                },
                 max_us: us(hist.max as f64),
             },
         },

@@ -1,0 +1,866 @@
+//! `cop-sim run` and `cop-sim sweep-radio`: the deployed swarm in the world behind the radio.
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use firmware_sim::laydown::Laydown;
+use firmware_sim::radio::{GilbertElliott, Profile, RadioConfig};
+use firmware_sim::render::{Image, Rgb};
+use firmware_sim::swarm::{
+    line_plot, render_step, untrained_model, Series, Swarm, SwarmConfig, SwarmSummary,
+};
+use firmware_sim::world::{BaneDamage, MapId, WorldConfig};
+use runtime::model::Model;
+use serde::Serialize;
+use std::borrow::Cow;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// World settings of the swarm commands.
+#[derive(Args, Debug, Clone)]
+pub struct SwarmWorldArgs {
+    /// Map: 1o_10b_vs_1r, 1o_2r_vs_4r or 3s_vs_5z. Default: the model's map, or 1o_10b_vs_1r
+    /// when no --model is given.
+    #[arg(long, value_parser = super::parse_map)]
+    map: Option<MapId>,
+    /// Baneling damage stats: 16 (SC2 4.10, as SMAC; default) or 20 (current game).
+    #[arg(long, default_value = "16", value_parser = super::parse_bane)]
+    bane_damage: BaneDamage,
+    /// Use the `hard` observation preset (sight 2, shoot range 2, no health of other units);
+    /// the model must have been trained for it (its observation size differs).
+    #[arg(long)]
+    hard: bool,
+}
+
+/// Radio settings of the swarm commands.
+#[derive(Args, Debug, Clone)]
+pub struct RadioArgs {
+    /// Radio profile: nrf24 (32 B payload, range 16), ble-adv (24 B, 8), lora-us915-sf10 (11 B,
+    /// 64), ieee802154 (116 B, 12) or ideal (no limit, everyone hears everyone). A model whose
+    /// message is larger than the profile's payload is refused at start-up.
+    #[arg(long, default_value = "ideal")]
+    radio: Profile,
+    /// Radio range rho in map cells (a teammate hears a message iff d < rho); default: the
+    /// profile's.
+    #[arg(long)]
+    range: Option<f32>,
+    /// Independent frame loss probability per link and frame, in [0, 1].
+    #[arg(long, default_value_t = 0.0)]
+    loss: f64,
+    /// Gilbert-Elliott burst loss `p_gb,p_bg[,loss_bad]`: per-step probabilities of a link going
+    /// bad and of recovering, and the loss probability in the bad state (default 1); the good
+    /// state loses nothing.
+    #[arg(long, value_parser = parse_burst)]
+    burst: Option<GilbertElliott>,
+    /// Steps from sending to delivery (at least 1; 1 is the paper's setting).
+    #[arg(long, default_value_t = 1)]
+    latency: u32,
+    /// Bit error rate on payload bits, in [0, 1]. With the frame check on (default) a frame
+    /// with any flipped bit is dropped.
+    #[arg(long, default_value_t = 0.0)]
+    ber: f64,
+    /// Turn the frame check off: frames with bit errors are delivered garbled to the decoder.
+    #[arg(long)]
+    no_frame_check: bool,
+    /// Probability that a delivered frame arrives twice.
+    #[arg(long, default_value_t = 0.0)]
+    duplicate: f64,
+    /// Probability that a delivered frame is held back one extra step.
+    #[arg(long, default_value_t = 0.0)]
+    reorder: f64,
+}
+
+impl RadioArgs {
+    fn config(&self) -> RadioConfig {
+        RadioConfig {
+            profile: self.radio,
+            range: self.range,
+            loss: self.loss,
+            burst: self.burst,
+            latency_steps: self.latency,
+            duplicate_prob: self.duplicate,
+            reorder_prob: self.reorder,
+            ber: self.ber,
+            frame_check: !self.no_frame_check,
+        }
+    }
+}
+
+fn parse_burst(s: &str) -> Result<GilbertElliott, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("--burst {s:?}: {e}; expected p_gb,p_bg[,loss_bad]"))?;
+    if !(2..=3).contains(&v.len()) {
+        return Err(format!(
+            "--burst {s:?}: expected 2 or 3 numbers p_gb,p_bg[,loss_bad]"
+        ));
+    }
+    Ok(GilbertElliott {
+        p_gb: v[0],
+        p_bg: v[1],
+        loss_good: 0.0,
+        loss_bad: v.get(2).copied().unwrap_or(1.0),
+    })
+}
+
+fn parse_list(name: &str, s: &str) -> Result<Vec<f64>> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("{name} {s:?}: expected comma-separated numbers"))?;
+    if v.is_empty() || v.iter().any(|x| !x.is_finite()) {
+        bail!("{name} {s:?}: expected comma-separated finite numbers");
+    }
+    Ok(v)
+}
+
+/// `cop-sim run`.
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    /// Model file (.cop, from the trainer's export). Default: models/<map>.cop if it exists
+    /// (looked up in ./models and in the repository's models/), else the shipped untrained model
+    /// (random weights, reported as UNTRAINED: its numbers are plumbing only).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    #[command(flatten)]
+    world: SwarmWorldArgs,
+    /// Laydown episodes start from: train, test1, test2, test3, or a laydown file.
+    #[arg(long, default_value = "train")]
+    laydown: String,
+    /// Number of episodes (episode k starts from `episode_seed(seed, laydown, 0, k)`, the same
+    /// episodes `scripted` plays).
+    #[arg(long, default_value_t = 200)]
+    episodes: usize,
+    #[command(flatten)]
+    radio: RadioArgs,
+    /// Deliver no messages at all (every inbox empty): the paper's message-dropping test.
+    #[arg(long)]
+    no_messages: bool,
+    /// Master seed of the episodes (the radio of each episode is seeded from its episode seed).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Worker threads (0: all cores). Results other than timings do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// A unit counts as present in a COP when its predicted health fraction is above this
+    /// (for the hallucination counts and the pictures).
+    #[arg(long, default_value_t = 0.1)]
+    health_threshold: f32,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Also write PNGs of episode K (the true state beside every agent's COP, one file per
+    /// step) into --out.
+    #[arg(long, requires = "out")]
+    render_episode: Option<u64>,
+    /// Output directory for --render-episode.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Pixels per map cell in the pictures.
+    #[arg(long, default_value_t = 8)]
+    px: u32,
+}
+
+/// `cop-sim sweep-radio`.
+#[derive(Args, Debug)]
+pub struct SweepArgs {
+    /// Model file; default as for `run`.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    #[command(flatten)]
+    world: SwarmWorldArgs,
+    /// Laydown: train, test1, test2, test3, or a laydown file.
+    #[arg(long, default_value = "train")]
+    laydown: String,
+    /// Episodes per sweep point (the same episode seeds at every point).
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Radio profile of every point (its payload limit applies).
+    #[arg(long, default_value = "ideal")]
+    radio: Profile,
+    /// Loss rates of the loss sweep (at --range).
+    #[arg(long, default_value = "0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9")]
+    losses: String,
+    /// Range of the loss sweep; default: the profile's.
+    #[arg(long)]
+    range: Option<f32>,
+    /// Ranges (map cells) of the range sweep (at loss 0). The maps are 32 x 32 cells; sight is
+    /// 9 by default.
+    #[arg(long, default_value = "1,2,4,6,9,12,16,24,32,46")]
+    ranges: String,
+    /// Master seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Worker threads (0: all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Output directory: sweep.md, sweep.json, sweep_loss.png, sweep_range.png.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// A loaded model file and where it came from.
+struct LoadedModel {
+    bytes: Cow<'static, [u8]>,
+    source: String,
+    untrained: bool,
+    map: MapId,
+}
+
+/// The default model file of `map`, if one is shipped.
+fn default_model_path(map: MapId) -> Option<PathBuf> {
+    let name = format!("{}.cop", map.name());
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("models");
+    [PathBuf::from("models"), repo]
+        .into_iter()
+        .map(|d| d.join(&name))
+        .find(|p| p.is_file())
+}
+
+fn load_model(path: Option<&Path>, map: Option<MapId>) -> Result<LoadedModel> {
+    let (bytes, source, untrained, default_map) = match path {
+        Some(p) => {
+            let b = std::fs::read(p).with_context(|| format!("reading model {}", p.display()))?;
+            (Cow::Owned(b), p.display().to_string(), false, None)
+        }
+        None => {
+            let m = map.unwrap_or(MapId::O1B10VsR1);
+            match default_model_path(m) {
+                Some(p) => {
+                    let b = std::fs::read(&p)
+                        .with_context(|| format!("reading model {}", p.display()))?;
+                    (Cow::Owned(b), p.display().to_string(), false, Some(m))
+                }
+                None => (
+                    Cow::Borrowed(untrained_model(m)),
+                    format!("models/untrained/{}.cop (built in)", m.name()),
+                    true,
+                    Some(m),
+                ),
+            }
+        }
+    };
+    let model = Model::new_checked(&bytes)
+        .map_err(|e| anyhow::anyhow!("model {source} is not a valid model file: {e}"))?;
+    // A copy of a shipped untrained model is still untrained.
+    let untrained = untrained
+        || MapId::ALL
+            .into_iter()
+            .any(|m| untrained_model(m) == &bytes[..]);
+    let spec_map = model.spec().map.as_str().to_string();
+    let map = match map.or(default_map) {
+        Some(m) => m,
+        None => MapId::from_name(&spec_map).with_context(|| {
+            format!("model {source} is for map {spec_map:?}, which this build does not know; pass --map")
+        })?,
+    };
+    Ok(LoadedModel {
+        bytes,
+        source,
+        untrained,
+        map,
+    })
+}
+
+fn world_config(w: &SwarmWorldArgs, map: MapId) -> WorldConfig {
+    let mut cfg = if w.hard {
+        WorldConfig::hard(map)
+    } else {
+        WorldConfig::new(map)
+    };
+    cfg.bane_damage = w.bane_damage;
+    cfg
+}
+
+#[derive(Serialize)]
+struct ModelInfo {
+    source: String,
+    untrained: bool,
+    label: &'static str,
+    file_bytes: usize,
+    msg_bytes: u8,
+    msg_bits: u32,
+    heads: u8,
+    hidden: u16,
+}
+
+impl ModelInfo {
+    fn new(m: &LoadedModel, model: &Model<'_>) -> ModelInfo {
+        let s = model.spec();
+        ModelInfo {
+            source: m.source.clone(),
+            untrained: m.untrained,
+            label: if m.untrained {
+                "UNTRAINED (random weights: numbers are plumbing only)"
+            } else {
+                "trained"
+            },
+            file_bytes: m.bytes.len(),
+            msg_bytes: s.msg_bytes,
+            msg_bits: s.msg_bits.bits(),
+            heads: s.heads,
+            hidden: s.hidden,
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct RunReport<'a> {
+    command: &'static str,
+    map: &'static str,
+    laydown: &'a str,
+    model: ModelInfo,
+    radio: RadioConfig,
+    no_messages: bool,
+    seed: u64,
+    episodes: usize,
+    threads: usize,
+    seconds: f64,
+    episodes_per_s: f64,
+    warnings: &'a [String],
+    #[serde(flatten)]
+    summary: SwarmSummary,
+}
+
+/// A progress line on stderr (only when stderr is a terminal).
+struct Progress {
+    done: AtomicUsize,
+    total: usize,
+    label: String,
+    on: bool,
+    start: Instant,
+}
+
+impl Progress {
+    fn new(label: String, total: usize) -> Progress {
+        Progress {
+            done: AtomicUsize::new(0),
+            total,
+            label,
+            on: std::io::stderr().is_terminal(),
+            start: Instant::now(),
+        }
+    }
+    fn tick(&self) {
+        let d = self.done.fetch_add(1, Ordering::Relaxed) + 1;
+        let step = (self.total / 100).max(1);
+        if self.on && (d.is_multiple_of(step) || d == self.total) {
+            let rate = d as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
+            eprint!(
+                "\r{}: {d}/{} episodes ({rate:.1}/s)   ",
+                self.label, self.total
+            );
+            if d == self.total {
+                eprintln!();
+            }
+        }
+    }
+}
+
+fn threads_used(t: usize) -> usize {
+    if t == 0 {
+        rayon::current_num_threads()
+    } else {
+        t
+    }
+}
+
+/// `cop-sim run`.
+pub fn run(a: RunArgs) -> Result<()> {
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    if !(2..=64).contains(&a.px) {
+        bail!("--px must be between 2 and 64");
+    }
+    if !a.health_threshold.is_finite() {
+        bail!("--health-threshold must be a finite number");
+    }
+    let lm = load_model(a.model.as_deref(), a.world.map)?;
+    let model = Model::new_checked(&lm.bytes).expect("validated in load_model");
+    let cfg_world = world_config(&a.world, lm.map);
+    let laydown = Laydown::resolve(lm.map, &a.laydown)?;
+    let mut cfg = SwarmConfig::new(cfg_world, laydown, a.radio.config());
+    cfg.no_messages = a.no_messages;
+    cfg.seed = a.seed;
+    cfg.health_threshold = a.health_threshold;
+    let swarm = Swarm::new(&model, cfg)?;
+    for w in swarm.warnings() {
+        eprintln!("cop-sim: warning: {w}");
+    }
+    if lm.untrained && !a.json {
+        eprintln!(
+            "cop-sim: UNTRAINED model (no models/{}.cop found): random weights, the numbers below are plumbing only",
+            lm.map.name()
+        );
+    }
+    let progress = Progress::new(format!("run {}", lm.map.name()), a.episodes);
+    let t0 = Instant::now();
+    let runs = swarm.run(a.episodes, a.threads, &|| progress.tick())?;
+    let seconds = t0.elapsed().as_secs_f64();
+    let summary = swarm.summarize(&runs);
+    if let (Some(k), Some(dir)) = (a.render_episode, a.out.as_ref()) {
+        render_episode(&swarm, k, dir, a.px)?;
+    }
+    let threads = threads_used(a.threads);
+    let report = RunReport {
+        command: "run",
+        map: lm.map.name(),
+        laydown: swarm.config().laydown.name(),
+        model: ModelInfo::new(&lm, &model),
+        radio: swarm.radio_config(),
+        no_messages: a.no_messages,
+        seed: a.seed,
+        episodes: a.episodes,
+        threads,
+        seconds,
+        episodes_per_s: a.episodes as f64 / seconds.max(1e-9),
+        warnings: swarm.warnings(),
+        summary,
+    };
+    if cfg!(debug_assertions) {
+        eprintln!("cop-sim: warning: debug build; timings need --release");
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string(&report).context("serializing the report")?
+        );
+    } else {
+        print_table(&report);
+    }
+    Ok(())
+}
+
+fn render_episode(swarm: &Swarm<'_, '_>, k: u64, dir: &Path, px: u32) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut written = 0usize;
+    let mut failure: Option<anyhow::Error> = None;
+    let mut observe = |v: &firmware_sim::swarm::StepView<'_, '_, '_>| {
+        if failure.is_some() {
+            return;
+        }
+        let img = render_step(swarm, v, px);
+        let path = dir.join(format!("episode{k}_t{:03}.png", v.step));
+        match img.write_png(&path) {
+            Ok(()) => written += 1,
+            Err(e) => failure = Some(e.into()),
+        }
+    };
+    swarm.run_episode(k, Some(&mut observe))?;
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    eprintln!(
+        "wrote {written} PNGs of episode {k} to {} (true state beside each agent's COP)",
+        dir.display()
+    );
+    Ok(())
+}
+
+fn radio_line(r: &RadioConfig, no_messages: bool) -> String {
+    let mut s = format!(
+        "{} range {} loss {} latency {}",
+        r.profile,
+        r.resolved_range(),
+        r.loss,
+        r.latency_steps
+    );
+    if let Some(b) = r.burst {
+        s.push_str(&format!(
+            " burst p_gb {} p_bg {} loss_bad {}",
+            b.p_gb, b.p_bg, b.loss_bad
+        ));
+    }
+    if r.ber > 0.0 {
+        s.push_str(&format!(
+            " ber {} frame check {}",
+            r.ber,
+            if r.frame_check { "on" } else { "off" }
+        ));
+    }
+    if r.duplicate_prob > 0.0 || r.reorder_prob > 0.0 {
+        s.push_str(&format!(
+            " duplicate {} reorder {}",
+            r.duplicate_prob, r.reorder_prob
+        ));
+    }
+    if no_messages {
+        s.push_str("; --no-messages: nothing delivered");
+    }
+    s
+}
+
+fn print_table(r: &RunReport<'_>) {
+    let s = &r.summary;
+    let o = &s.outcome;
+    let m = &s.messages;
+    let h = &s.hallucinations;
+    let t = &s.timing;
+    let inf = &t.inference;
+    println!(
+        "swarm run: {} / {}, {} episodes, seed {}, {} threads, {:.2} s ({:.1} episodes/s)",
+        r.map, r.laydown, r.episodes, r.seed, r.threads, r.seconds, r.episodes_per_s
+    );
+    println!(
+        "model:          {} [{}], {} B messages x {} bit, {} heads",
+        r.model.source, r.model.label, r.model.msg_bytes, r.model.msg_bits, r.model.heads
+    );
+    println!("radio:          {}", radio_line(&r.radio, r.no_messages));
+    println!(
+        "win rate:       {:.4}  (95% Wilson [{:.4}, {:.4}], {} of {})",
+        o.win_rate, o.win_rate_lo, o.win_rate_hi, o.wins, o.episodes
+    );
+    println!(
+        "return:         {:.3} +- {:.3}   timeouts {:.4}   mean length {:.1} steps",
+        o.mean_return, o.std_return, o.timeout_rate, o.mean_steps
+    );
+    println!(
+        "COP MSE:        all {:.5}   seen {:.5}   tracked {:.5}   (seen entries {:.1}%)",
+        s.cop.mse,
+        s.cop.mse_seen,
+        s.cop.mse_tracked,
+        100.0 * s.cop.seen_fraction
+    );
+    println!(
+        "hallucinations: {:.4} within sight, {:.4} beyond sight per agent step ({:.3} per env step, team); missed {:.4} per agent step (health > {})",
+        h.within_sight_per_agent_step,
+        h.beyond_sight_per_agent_step,
+        h.per_env_step,
+        h.missed_per_agent_step,
+        h.health_threshold
+    );
+    let d = &m.drops;
+    println!(
+        "messages:       {} frames on air ({} B payload, {} B with frame overhead); {} offered to links, {} delivered, {} dropped (range {}, loss {}, burst {}, crc {}, dead {}); {} corrupted ({} bits), {} duplicates, {} reordered{}",
+        m.frames_on_air,
+        m.payload_bytes_on_air,
+        m.bytes_on_air,
+        m.offered,
+        m.delivered,
+        d.total(),
+        d.out_of_range,
+        d.loss,
+        d.burst,
+        d.crc,
+        d.dead_sender + d.dead_receiver,
+        m.corrupted,
+        m.bits_flipped,
+        m.duplicates,
+        m.reordered,
+        if m.suppressed > 0 {
+            format!("; {} payloads withheld (--no-messages)", m.suppressed)
+        } else {
+            String::new()
+        }
+    );
+    let ib = &m.inbox;
+    println!(
+        "inboxes:        {} messages to agents, {} accepted, {} rejected (length {}, sender {}, repeat {}), {} dropped by the harness (stale/duplicate); {} of {} agent steps with an empty inbox",
+        ib.received,
+        ib.accepted,
+        ib.wrong_len + ib.bad_sender + ib.duplicate,
+        ib.wrong_len,
+        ib.bad_sender,
+        ib.duplicate,
+        ib.harness_dropped,
+        ib.empty,
+        s.agent_steps
+    );
+    println!(
+        "inference:      Agent::step mean {:.2} us, p50 {:.2}, p90 {:.2}, p99 {:.2}, max {:.2} ({} calls)",
+        inf.mean_us, inf.p50_us, inf.p90_us, inf.p99_us, inf.max_us, inf.samples
+    );
+    println!(
+        "time split:     Agent::step {:.1}%, world {:.1}%, radio + harness {:.1}%; {:.2} episodes/s per core",
+        100.0 * t.agent_share,
+        100.0 * t.world_share,
+        100.0 * t.radio_harness_share,
+        t.episodes_per_core_s
+    );
+    for w in r.warnings {
+        println!("warning:        {w}");
+    }
+}
+
+#[derive(Serialize)]
+struct SweepPoint {
+    loss: f64,
+    range: f32,
+    no_messages: bool,
+    win_rate: f64,
+    win_rate_lo: f64,
+    win_rate_hi: f64,
+    mean_return: f64,
+    cop_mse: f64,
+    cop_mse_seen: f64,
+    cop_mse_tracked: f64,
+    hallucinations_within_sight_per_agent_step: f64,
+    hallucinations_beyond_sight_per_agent_step: f64,
+    delivered: u64,
+    offered: u64,
+}
+
+impl SweepPoint {
+    fn new(loss: f64, range: f32, no_messages: bool, s: &SwarmSummary) -> SweepPoint {
+        SweepPoint {
+            loss,
+            range,
+            no_messages,
+            win_rate: s.outcome.win_rate,
+            win_rate_lo: s.outcome.win_rate_lo,
+            win_rate_hi: s.outcome.win_rate_hi,
+            mean_return: s.outcome.mean_return,
+            cop_mse: s.cop.mse,
+            cop_mse_seen: s.cop.mse_seen,
+            cop_mse_tracked: s.cop.mse_tracked,
+            hallucinations_within_sight_per_agent_step: s
+                .hallucinations
+                .within_sight_per_agent_step,
+            hallucinations_beyond_sight_per_agent_step: s
+                .hallucinations
+                .beyond_sight_per_agent_step,
+            delivered: s.messages.delivered,
+            offered: s.messages.offered,
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct SweepReport<'a> {
+    command: &'static str,
+    map: &'static str,
+    laydown: &'a str,
+    model: ModelInfo,
+    profile: Profile,
+    episodes_per_point: usize,
+    seed: u64,
+    no_messages: SweepPoint,
+    loss_sweep: Vec<SweepPoint>,
+    range_sweep: Vec<SweepPoint>,
+    seconds: f64,
+}
+
+/// `cop-sim sweep-radio`.
+pub fn sweep(a: SweepArgs) -> Result<()> {
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let losses = parse_list("--losses", &a.losses)?;
+    if let Some(l) = losses.iter().find(|l| !(0.0..=1.0).contains(*l)) {
+        bail!("--losses: {l} is not a probability in [0, 1]");
+    }
+    let ranges = parse_list("--ranges", &a.ranges)?;
+    if let Some(r) = ranges.iter().find(|r| **r <= 0.0) {
+        bail!("--ranges: {r} must be > 0");
+    }
+    let lm = load_model(a.model.as_deref(), a.world.map)?;
+    let model = Model::new_checked(&lm.bytes).expect("validated in load_model");
+    let world = world_config(&a.world, lm.map);
+    let laydown = Laydown::resolve(lm.map, &a.laydown)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    if lm.untrained {
+        eprintln!(
+            "cop-sim: UNTRAINED model (no models/{}.cop found): random weights, the sweep is plumbing only",
+            lm.map.name()
+        );
+    }
+    let t0 = Instant::now();
+    let base = RadioConfig {
+        range: a.range,
+        ..RadioConfig::for_profile(a.radio)
+    };
+    let point = |radio: RadioConfig, no_messages: bool, label: String| -> Result<SwarmSummary> {
+        let mut cfg = SwarmConfig::new(world.clone(), laydown.clone(), radio);
+        cfg.no_messages = no_messages;
+        cfg.seed = a.seed;
+        let swarm = Swarm::new(&model, cfg)?;
+        let progress = Progress::new(label, a.episodes);
+        let runs = swarm.run(a.episodes, a.threads, &|| progress.tick())?;
+        Ok(swarm.summarize(&runs))
+    };
+    let base_range = base.resolved_range();
+    let silent = SweepPoint::new(
+        0.0,
+        base_range,
+        true,
+        &point(base.clone(), true, "no messages".into())?,
+    );
+    let mut loss_sweep = Vec::new();
+    for &l in &losses {
+        let cfg = RadioConfig {
+            loss: l,
+            ..base.clone()
+        };
+        let s = point(cfg, false, format!("loss {l}"))?;
+        loss_sweep.push(SweepPoint::new(l, base_range, false, &s));
+    }
+    let mut range_sweep = Vec::new();
+    for &r in &ranges {
+        let cfg = RadioConfig {
+            range: Some(r as f32),
+            ..base.clone()
+        };
+        let s = point(cfg, false, format!("range {r}"))?;
+        range_sweep.push(SweepPoint::new(0.0, r as f32, false, &s));
+    }
+    let report = SweepReport {
+        command: "sweep-radio",
+        map: lm.map.name(),
+        laydown: laydown.name(),
+        model: ModelInfo::new(&lm, &model),
+        profile: a.radio,
+        episodes_per_point: a.episodes,
+        seed: a.seed,
+        no_messages: silent,
+        loss_sweep,
+        range_sweep,
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    let json = serde_json::to_string_pretty(&report).context("serializing the sweep")?;
+    write(&a.out.join("sweep.json"), json.as_bytes())?;
+    let md = sweep_markdown(&report);
+    write(&a.out.join("sweep.md"), md.as_bytes())?;
+    let tag = if lm.untrained { " UNTRAINED" } else { "" };
+    plots(
+        &report.loss_sweep,
+        |p| p.loss,
+        &report.no_messages,
+        &format!("vs loss{tag}"),
+        "loss rate",
+    )
+    .write_png(a.out.join("sweep_loss.png"))?;
+    plots(
+        &report.range_sweep,
+        |p| f64::from(p.range),
+        &report.no_messages,
+        &format!("vs range{tag}"),
+        "range (cells)",
+    )
+    .write_png(a.out.join("sweep_range.png"))?;
+    print!("{md}");
+    eprintln!(
+        "wrote sweep.md, sweep.json, sweep_loss.png, sweep_range.png to {}",
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn write(path: &Path, bytes: &[u8]) -> Result<()> {
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+fn sweep_markdown(r: &SweepReport<'_>) -> String {
+    let mut s = format!(
+        "# Radio sweep: {} / {}, model {} [{}]\n\n{} episodes per point, seed {}, profile {}. \
+         COP MSE is per element against the true egocentric state.\n\n",
+        r.map, r.laydown, r.model.source, r.model.label, r.episodes_per_point, r.seed, r.profile
+    );
+    let header = "| win rate [95% CI] | return | COP MSE | seen | tracked | halluc. in sight / step | beyond / step | delivered / offered |\n";
+    let row = |p: &SweepPoint| {
+        format!(
+            "| {:.3} [{:.3}, {:.3}] | {:.3} | {:.5} | {:.5} | {:.5} | {:.4} | {:.4} | {} / {} |\n",
+            p.win_rate,
+            p.win_rate_lo,
+            p.win_rate_hi,
+            p.mean_return,
+            p.cop_mse,
+            p.cop_mse_seen,
+            p.cop_mse_tracked,
+            p.hallucinations_within_sight_per_agent_step,
+            p.hallucinations_beyond_sight_per_agent_step,
+            p.delivered,
+            p.offered
+        )
+    };
+    s.push_str(&format!(
+        "## Loss rate (range {})\n\n| loss {header}|---|---|---|---|---|---|---|---|---|\n",
+        r.no_messages.range
+    ));
+    s.push_str(&format!(
+        "| none delivered (--no-messages) {}",
+        row(&r.no_messages)
+    ));
+    for p in &r.loss_sweep {
+        s.push_str(&format!("| {} {}", p.loss, row(p)));
+    }
+    s.push_str(&format!(
+        "\n## Range (loss 0)\n\n| range {header}|---|---|---|---|---|---|---|---|---|\n"
+    ));
+    for p in &r.range_sweep {
+        s.push_str(&format!("| {} {}", p.range, row(p)));
+    }
+    s
+}
+
+const BLUE: Rgb = [38, 92, 214];
+const RED: Rgb = [208, 48, 38];
+const GREEN: Rgb = [40, 150, 60];
+const GREY: Rgb = [140, 140, 140];
+
+fn plots(
+    pts: &[SweepPoint],
+    x: impl Fn(&SweepPoint) -> f64,
+    silent: &SweepPoint,
+    what: &str,
+    x_label: &str,
+) -> Image {
+    let xs: Vec<f64> = pts.iter().map(&x).collect();
+    let flat = |v: f64| xs.iter().map(|&x| (x, v)).collect::<Vec<_>>();
+    let win = line_plot(
+        &format!("win rate {what}"),
+        x_label,
+        "win rate",
+        &[
+            Series {
+                label: "messages".into(),
+                color: BLUE,
+                points: pts.iter().map(|p| (x(p), p.win_rate)).collect(),
+            },
+            Series {
+                label: "none".into(),
+                color: GREY,
+                points: flat(silent.win_rate),
+            },
+        ],
+        Some((0.0, 1.0)),
+    );
+    let cop = line_plot(
+        &format!("cop mse {what}"),
+        x_label,
+        "mse",
+        &[
+            Series {
+                label: "all".into(),
+                color: BLUE,
+                points: pts.iter().map(|p| (x(p), p.cop_mse)).collect(),
+            },
+            Series {
+                label: "tracked".into(),
+                color: RED,
+                points: pts.iter().map(|p| (x(p), p.cop_mse_tracked)).collect(),
+            },
+            Series {
+                label: "seen".into(),
+                color: GREEN,
+                points: pts.iter().map(|p| (x(p), p.cop_mse_seen)).collect(),
+            },
+            Series {
+                label: "all, none".into(),
+                color: GREY,
+                points: flat(silent.cop_mse),
+            },
+        ],
+        None,
+    );
+    let mut img = Image::new(win.width + cop.width, win.height.max(cop.height), [255; 3]);
+    img.blit(&win, 0, 0);
+    img.blit(&cop, win.width, 0);
+    img
+}
