@@ -6,8 +6,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::codec;
 use crate::kernels::{
-    argmax_available, dense_dequant, dense_hybrid, dense_requant, gru_update, tanh,
-    OnlineAttention, Values,
+    argmax_available, dense_dequant, dense_hybrid_quantized, dense_hybrid_with, dense_requant,
+    gru_update, quantize_dynamic, tanh, OnlineAttention, ZeroBias,
 };
 use crate::model::{DenseView, Model};
 use crate::quant::{dequantize_i8, quantize_i8};
@@ -237,16 +237,28 @@ pub struct Agent<'m, 'a> {
 }
 
 fn hybrid(view: &DenseView<'_>, x: &[f32], with_bias: bool, xq: &mut [i8], out: &mut [f32]) {
-    let bias = view.bias_f32();
-    let bias: Option<&dyn Values<f32>> = if with_bias { Some(&bias) } else { None };
     let rows = view.rows.min(out.len());
-    dense_hybrid(
+    let out = &mut out[..rows];
+    if with_bias {
+        let bias = view.bias_f32();
+        dense_hybrid_with(view.weight, view.cols, x, view.scale(), bias, xq, out);
+    } else {
+        dense_hybrid_with(view.weight, view.cols, x, view.scale(), ZeroBias, xq, out);
+    }
+}
+
+/// A bias-free hybrid layer on an input already quantized by `quantize_dynamic` (the
+/// attention key and value layers share one quantized message).
+fn hybrid_quantized(view: &DenseView<'_>, xq: &[i8], s_x: f32, out: &mut [f32]) {
+    let rows = view.rows.min(out.len());
+    let n = view.cols.min(xq.len());
+    dense_hybrid_quantized(
         view.weight,
         view.cols,
-        x,
+        &xq[..n],
+        s_x,
         view.scale(),
-        bias,
-        xq,
+        ZeroBias,
         &mut out[..rows],
     );
 }
@@ -436,20 +448,11 @@ impl<'m, 'a> Agent<'m, 'a> {
             }
             senders |= 1 << s;
             stats.accepted = stats.accepted.saturating_add(1);
-            hybrid(
-                model.layer(Layer::AttK),
-                &sc.msg[..m],
-                false,
-                &mut sc.xq,
-                &mut sc.k,
-            );
-            hybrid(
-                model.layer(Layer::AttV),
-                &sc.msg[..m],
-                false,
-                &mut sc.xq,
-                &mut sc.v,
-            );
+            // K and V read the same message: quantize it once (what each layer would do).
+            let mq = m.min(sc.xq.len());
+            let s_m = quantize_dynamic(&sc.msg[..mq], &mut sc.xq[..mq]);
+            hybrid_quantized(model.layer(Layer::AttK), &sc.xq[..mq], s_m, &mut sc.k);
+            hybrid_quantized(model.layer(Layer::AttV), &sc.xq[..mq], s_m, &mut sc.v);
             att.push(&sc.query[..d], &sc.k[..d], &sc.v[..d]);
         }
 

@@ -36,6 +36,64 @@ pub fn dot_i8_portable(a: &[i8], b: &[i8]) -> i32 {
         .fold(0i32, |acc, (&x, &y)| acc.wrapping_add(x as i32 * y as i32))
 }
 
+/// Most columns [`matvec_i8`] handles with the DSP kernel (longer inputs take the per-row
+/// path, with the same results): the longest layer input of any valid spec.
+pub const MATVEC_MAX_COLS: usize = crate::spec::MAX_LAYER_IN;
+
+/// Rows per block of [`matvec_i8`]: its sums go to a stack array of this many `i32`.
+pub const MATVEC_BLOCK: usize = 32;
+
+/// Matrix-vector product of an int8 row-major matrix (`cols` per row) with an int8 vector,
+/// int32 accumulation (wrapping), in blocks: for rows `first..first + n` (`n <=`
+/// [`MATVEC_BLOCK`], blocks in order, covering rows `0..min(rows, w.len() / cols)`) it calls
+/// `f(first, sums)` with `sums[j] = dot_i8(&w[(first + j) * cols..][..cols], x)`.
+///
+/// Same results as [`matvec_i8_portable`] on every target. On DSP-capable Arm targets the
+/// input is sign-extended once into halfword pairs and rows are processed two at a time in
+/// one asm loop, sharing those activation loads (about 1.45 instructions per MAC on 64-wide
+/// rows instead of 2.1 for [`dot_i8`] per row).
+#[inline]
+pub fn matvec_i8(w: &[i8], cols: usize, x: &[i8], rows: usize, f: impl FnMut(usize, &[i32])) {
+    #[cfg(cop_arm_dsp)]
+    {
+        dsp::matvec_i8(w, cols, x, rows, f)
+    }
+    #[cfg(not(cop_arm_dsp))]
+    {
+        matvec_i8_portable(w, cols, x, rows, f)
+    }
+}
+
+/// Portable matrix-vector product: the reference definition of [`matvec_i8`] (one
+/// [`dot_i8_portable`] per row, the same blocks).
+#[inline]
+pub fn matvec_i8_portable(
+    w: &[i8],
+    cols: usize,
+    x: &[i8],
+    rows: usize,
+    mut f: impl FnMut(usize, &[i32]),
+) {
+    if cols == 0 {
+        return;
+    }
+    let mut acc = [0i32; MATVEC_BLOCK];
+    let mut first = 0;
+    let rows = rows.min(w.len() / cols);
+    while first < rows {
+        let n = (rows - first).min(MATVEC_BLOCK);
+        let block = &mut acc[..n];
+        for (j, a) in block.iter_mut().enumerate() {
+            let r = first + j;
+            *a = w
+                .get(r * cols..(r + 1) * cols)
+                .map_or(0, |row| dot_i8_portable(row, x));
+        }
+        f(first, block);
+        first += n;
+    }
+}
+
 #[cfg(cop_arm_dsp)]
 mod dsp {
     //! SXTB16 + SMLAD kernel. Per 4 byte pairs: two word loads, four SXTB16 (bytes 0 and 2,
@@ -45,6 +103,7 @@ mod dsp {
     //! three scalar products.
 
     use core::arch::asm;
+    use core::mem::MaybeUninit;
 
     #[inline]
     pub(super) fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
@@ -132,6 +191,493 @@ mod dsp {
         }
         acc
     }
+
+    /// Words of the packed input: two per 4 input bytes.
+    const PACKED_WORDS: usize = 2 * super::MATVEC_MAX_COLS.div_ceil(4);
+
+    /// `SXTB16` of one word: bytes 0 and 2 sign-extended into the low and high halfwords.
+    #[inline]
+    fn sxtb16(w: u32) -> u32 {
+        let lo = (w as u8 as i8 as i16 as u16) as u32;
+        let hi = ((w >> 16) as u8 as i8 as i16 as u16) as u32;
+        lo | (hi << 16)
+    }
+
+    /// The input of a matrix-vector product, sign-extended and reordered so that one `LDRD`
+    /// gives the two SMLAD operands of 4 columns: word `2j` holds `x[4j]` and `x[4j + 2]`,
+    /// word `2j + 1` holds `x[4j + 1]` and `x[4j + 3]` (the order `SXTB16` and
+    /// `SXTB16 ..., ROR #8` give the weights). Columns past the input are zero.
+    /// Only the first `2 * groups` words (as returned by [`Packed::fill`]) are initialized
+    /// and only those are read (not zeroing the rest saves a memset per layer).
+    #[repr(C, align(8))]
+    struct Packed {
+        words: MaybeUninit<[u32; PACKED_WORDS]>,
+    }
+
+    impl Packed {
+        /// Packs `x` (at most `MATVEC_MAX_COLS` bytes; longer input is cut) and returns the
+        /// number of 4-column groups written (`ceil(len / 4)`): words `0..2 * groups` are
+        /// initialized.
+        #[inline]
+        fn fill(&mut self, x: &[i8]) -> usize {
+            let n = x.len().min(super::MATVEC_MAX_COLS);
+            let full = n / 4;
+            let base = self.words.as_mut_ptr() as *mut u32;
+            if full > 0 {
+                // SAFETY: reads `4 * full <= x.len()` bytes from `x` (word loads at any
+                // alignment, allowed on Armv7E-M / Armv8-M Mainline) and writes `2 * full <=
+                // PACKED_WORDS` words from `base` with STRD, which needs 4-byte alignment:
+                // `Packed` is 8-byte aligned. Only the named registers and the flags are
+                // touched; no stack.
+                unsafe {
+                    asm!(
+                        "2:",
+                        "ldr {w}, [{px}], #4",
+                        "sxtb16 {t}, {w}",
+                        "sxtb16 {w}, {w}, ror #8",
+                        "strd {t}, {w}, [{pb}], #8",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        px = inout(reg) x.as_ptr() => _,
+                        pb = inout(reg) base => _,
+                        n = inout(reg) full => _,
+                        w = out(reg) _,
+                        t = out(reg) _,
+                        options(nostack),
+                    );
+                }
+            }
+            let rest = &x[4 * full..n];
+            if rest.is_empty() {
+                return full;
+            }
+            let mut b = [0u8; 4];
+            for (d, &s) in b.iter_mut().zip(rest) {
+                *d = s as u8;
+            }
+            let word = u32::from_le_bytes(b);
+            // SAFETY: `rest` is non-empty, so `n > 4 * full` and `2 * full + 2 <= 2 *
+            // ceil(n / 4) <= PACKED_WORDS`: both writes are inside the buffer.
+            unsafe {
+                base.add(2 * full).write(sxtb16(word));
+                base.add(2 * full + 1).write(sxtb16(word >> 8));
+            }
+            full + 1
+        }
+    }
+
+    /// Two rows at `pw` and `pw + stride` against `groups` packed 4-column groups at `px`:
+    /// returns `(acc0 + dot(row0), acc1 + dot(row1))` over `4 * groups` columns.
+    ///
+    /// # Safety
+    /// `4 * groups` bytes must be readable at `pw` and at `pw + stride`, and `2 * groups`
+    /// words at `px` (8-byte aligned).
+    #[inline(always)]
+    unsafe fn pair(
+        pw: *const i8,
+        stride: usize,
+        px: *const u32,
+        groups: usize,
+        mut acc0: i32,
+        mut acc1: i32,
+    ) -> (i32, i32) {
+        // Per group: one LDRD of the packed input, per row one LDR, two SXTB16 and two SMLAD
+        // (11 instructions per 8 MACs); four groups per iteration of the main loop.
+        // SAFETY: the caller guarantees the reads; the loads are LDR at any alignment
+        // (Armv7E-M / Armv8-M Mainline) and LDRD at 8-byte aligned addresses. SMLAD may set
+        // the sticky Q flag, which nothing reads; flags are clobbered; no stack.
+        unsafe {
+            asm!(
+                "subs {n}, {n}, #4",
+                "blt 3f",
+                "2:",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "subs {n}, {n}, #4",
+                "bge 2b",
+                "3:",
+                "adds {n}, {n}, #4",
+                "beq 5f",
+                "4:",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "subs {n}, {n}, #1",
+                "bne 4b",
+                "5:",
+                pw = inout(reg) pw => _,
+                stride = in(reg) stride,
+                px = inout(reg) px => _,
+                n = inout(reg) groups => _,
+                a0 = inout(reg) acc0,
+                a1 = inout(reg) acc1,
+                xl = out(reg) _,
+                xh = out(reg) _,
+                w = out(reg) _,
+                t = out(reg) _,
+                options(readonly, nostack),
+            );
+        }
+        (acc0, acc1)
+    }
+
+    /// One row at `pw` against `groups` packed groups at `px`: `acc + dot(row)`.
+    ///
+    /// # Safety
+    /// `4 * groups` bytes must be readable at `pw`, and `2 * groups` words at `px` (8-byte
+    /// aligned).
+    #[inline(always)]
+    unsafe fn single(pw: *const i8, px: *const u32, groups: usize, mut acc: i32) -> i32 {
+        if groups == 0 {
+            return acc;
+        }
+        // SAFETY: as for `pair`, one row.
+        unsafe {
+            asm!(
+                "2:",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a}, {t}, {xl}, {a}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a}, {w}, {xh}, {a}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                pw = inout(reg) pw => _,
+                px = inout(reg) px => _,
+                n = inout(reg) groups => _,
+                a = inout(reg) acc,
+                xl = out(reg) _,
+                xh = out(reg) _,
+                w = out(reg) _,
+                t = out(reg) _,
+                options(readonly, nostack),
+            );
+        }
+        acc
+    }
+
+    /// Scalar products of the row starting at `w[start]` and `x` over columns
+    /// `from..x.len()`, added to `acc`.
+    #[inline(always)]
+    fn tail(w: &[i8], start: usize, x: &[i8], from: usize, acc: i32) -> i32 {
+        let (Some(r), Some(v)) = (w.get(start + from..start + x.len()), x.get(from..)) else {
+            return acc;
+        };
+        r.iter()
+            .zip(v)
+            .fold(acc, |a, (&p, &q)| a.wrapping_add(p as i32 * q as i32))
+    }
+
+    // Not inlined: the packed input and the block of sums live in this frame only while a
+    // layer runs, instead of in every caller's frame (the agent step calls several layers).
+    #[inline(never)]
+    pub(super) fn matvec_i8(
+        w: &[i8],
+        cols: usize,
+        x: &[i8],
+        rows: usize,
+        mut f: impl FnMut(usize, &[i32]),
+    ) {
+        if cols == 0 {
+            return;
+        }
+        let k = cols.min(x.len());
+        if k > super::MATVEC_MAX_COLS {
+            return super::matvec_i8_portable(w, cols, x, rows, f);
+        }
+        let rows = rows.min(w.len() / cols);
+        let x = x.get(..k).unwrap_or(&[]);
+        let mut packed = Packed {
+            words: MaybeUninit::uninit(),
+        };
+        let groups = packed.fill(x);
+        let mut acc = [0i32; super::MATVEC_BLOCK];
+        let mut first = 0;
+        while first < rows {
+            let n = (rows - first).min(super::MATVEC_BLOCK);
+            let block = &mut acc[..n];
+            dots(w, cols, x, &packed, groups, first, block);
+            f(first, block);
+            first += n;
+        }
+    }
+
+    /// What the pair loop keeps in memory (it has no free register for it).
+    #[repr(C)]
+    struct PairLoop {
+        /// Packed input (group 0).
+        px: *const u32,
+        /// Groups per row.
+        groups: usize,
+        /// Added to the weight pointer after a pair: `2 * cols - 4 * groups`.
+        advance: usize,
+        /// Where the next pair's two sums go.
+        out: *mut i32,
+        /// Pairs left (at least 1 on entry).
+        pairs: usize,
+    }
+
+    /// `pairs` row pairs starting at `pw` (rows `2p` and `2p + 1` at `pw + 2p * stride` and
+    /// one `stride` further), each against `groups` packed groups; the two sums of pair `p`
+    /// go to `out[2p]` and `out[2p + 1]`.
+    ///
+    /// # Safety
+    /// For every pair, `4 * groups` bytes must be readable at both row starts;
+    /// `2 * groups` initialized words at `px` (8-byte aligned); `2 * pairs` writable `i32`
+    /// at `out`; `pairs >= 1`.
+    #[inline(always)]
+    unsafe fn pairs_kernel(
+        pw: *const i8,
+        stride: usize,
+        px: *const u32,
+        groups: usize,
+        pairs: usize,
+        out: *mut i32,
+    ) {
+        let mut ctl = PairLoop {
+            px,
+            groups,
+            // May be "negative" (wraps) for 1-column rows; the asm adds it modulo 2^32.
+            advance: (2 * stride).wrapping_sub(4 * groups),
+            out,
+            pairs,
+        };
+        // Per pair: 6 setup, per group one LDRD of the packed input and per row one LDR, two
+        // SXTB16 and two SMLAD (11 per 8 MACs, four groups per main-loop iteration), 9 to
+        // store and advance.
+        // SAFETY: the caller guarantees every load (LDR at any alignment, allowed on
+        // Armv7E-M / Armv8-M Mainline; LDRD at 8-byte aligned addresses) and the stores to
+        // `out`; `ctl` is a live local the asm reads and writes through `ctl` (word
+        // accesses at its field offsets 0, 4, 8, 12, 16 on this 32-bit target). SMLAD may
+        // set the sticky Q flag, which nothing reads; flags are clobbered; no stack.
+        unsafe {
+            asm!(
+                "1:",
+                "ldr {px}, [{ctl}]",
+                "ldr {n}, [{ctl}, #4]",
+                "mov {a0}, #0",
+                "mov {a1}, #0",
+                "subs {n}, {n}, #4",
+                "blt 3f",
+                "2:",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "subs {n}, {n}, #4",
+                "bge 2b",
+                "3:",
+                "adds {n}, {n}, #4",
+                "beq 5f",
+                "4:",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "subs {n}, {n}, #1",
+                "bne 4b",
+                "5:",
+                "ldr {t}, [{ctl}, #12]",
+                "strd {a0}, {a1}, [{t}], #8",
+                "str {t}, [{ctl}, #12]",
+                "ldr {t}, [{ctl}, #8]",
+                "add {pw}, {pw}, {t}",
+                "ldr {t}, [{ctl}, #16]",
+                "subs {t}, {t}, #1",
+                "str {t}, [{ctl}, #16]",
+                "bne 1b",
+                ctl = in(reg) &mut ctl as *mut PairLoop,
+                pw = inout(reg) pw => _,
+                stride = in(reg) stride,
+                px = out(reg) _,
+                n = out(reg) _,
+                a0 = out(reg) _,
+                a1 = out(reg) _,
+                xl = out(reg) _,
+                xh = out(reg) _,
+                w = out(reg) _,
+                t = out(reg) _,
+                options(nostack),
+            );
+        }
+    }
+
+    /// `acc[j] = dot(row first + j, x)` for every `j` (rows past `w.len() / cols` are left
+    /// alone). `packed` holds `groups = ceil(x.len() / 4)` initialized groups of `x`;
+    /// `x.len() <= cols`.
+    #[inline(never)]
+    fn dots(
+        w: &[i8],
+        cols: usize,
+        x: &[i8],
+        packed: &Packed,
+        groups: usize,
+        first: usize,
+        acc: &mut [i32],
+    ) {
+        let k = x.len();
+        if cols == 0 || k > cols || groups != k.div_ceil(4) {
+            return;
+        }
+        let full = k / 4;
+        let rows = (w.len() / cols).saturating_sub(first);
+        let n = acc.len().min(rows);
+        let px = packed.words.as_ptr() as *const u32;
+        let start = first * cols;
+        let pairs = n / 2;
+        // Whole groups of a row read `4 * groups` bytes from its start: with a partial last
+        // group that runs up to 3 bytes past the row (into the next row, times zero-padded
+        // input), allowed only while inside `w`. Pair `p` reads up to `start + (2p + 1) *
+        // cols + 4 * groups`, so the first `fast` pairs fit when `start + (2 fast - 1) cols +
+        // 4 groups <= w.len()`.
+        let fit = (w.len() + cols).saturating_sub(start + 4 * groups) / (2 * cols);
+        let fast = pairs.min(fit);
+        if fast > 0 {
+            // SAFETY: rows `first..first + n` exist (`n <= w.len() / cols - first`), so the
+            // row starts are in `w`; by the choice of `fast`, every pair's reads of `4 *
+            // groups` bytes from both its row starts end at or before `start + (2 * fast -
+            // 1) * cols + 4 * groups <= w.len()`. `packed` has `2 * groups` initialized
+            // words, 8-byte aligned; `acc` has `2 * fast <= n` elements. `fast >= 1`.
+            unsafe {
+                pairs_kernel(
+                    w.as_ptr().add(start),
+                    cols,
+                    px,
+                    groups,
+                    fast,
+                    acc.as_mut_ptr(),
+                );
+            }
+        }
+        for p in fast..pairs {
+            let s = start + 2 * p * cols;
+            // SAFETY: rows at `s` and `s + cols` exist; the kernel reads `4 * full <= k <=
+            // cols` bytes from each. `packed` has `2 * groups >= 2 * full` initialized words.
+            let (a0, a1) = unsafe { pair(w.as_ptr().add(s), cols, px, full, 0, 0) };
+            let a0 = tail(w, s, x, 4 * full, a0);
+            let a1 = tail(w, s + cols, x, 4 * full, a1);
+            if let Some([o0, o1]) = acc.get_mut(2 * p..2 * p + 2) {
+                *o0 = a0;
+                *o1 = a1;
+            }
+        }
+        if n % 2 == 1 {
+            let s = start + (n - 1) * cols;
+            let g = if s + 4 * groups <= w.len() {
+                groups
+            } else {
+                full
+            };
+            // SAFETY: this row exists, so `s + cols <= w.len()`; the kernel reads `4 * g`
+            // bytes from `s`: `4 * full <= cols`, or `s + 4 * groups <= w.len()` as checked.
+            // `packed` has `2 * groups >= 2 * g` initialized words, 8-byte aligned.
+            let mut a = unsafe { single(w.as_ptr().add(s), px, g, 0) };
+            if g < groups {
+                a = tail(w, s, x, 4 * g, a);
+            }
+            if let Some(o) = acc.get_mut(n - 1) {
+                *o = a;
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -185,6 +731,52 @@ mod tests {
     fn dot_ignores_extra_elements_of_longer_slice() {
         assert_eq!(dot_i8(&[1, 2, 3, 4, 5], &[1, 1]), 3);
         assert_eq!(dot_i8(&[2], &[3, 100, 100]), 6);
+    }
+
+    /// Runs `matvec_i8` and returns the sums it reported, checking the block protocol.
+    fn matvec_all(w: &[i8], cols: usize, x: &[i8], rows: usize) -> std::vec::Vec<i32> {
+        let mut got = std::vec::Vec::new();
+        matvec_i8(w, cols, x, rows, |first, sums| {
+            assert_eq!(first, got.len(), "blocks in order, none skipped");
+            assert!(!sums.is_empty() && sums.len() <= MATVEC_BLOCK);
+            got.extend_from_slice(sums);
+        });
+        got
+    }
+
+    #[test]
+    fn matvec_matches_row_dots_for_all_shapes() {
+        let w = pattern(300, 53, 9);
+        let x = pattern(300, 29, 200);
+        for cols in [1usize, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 33, 64, 71, 135] {
+            let avail = 300 / cols;
+            for rows in [0, 1, 2, 3, avail.min(40), avail, avail + 5] {
+                for k in [cols, cols.saturating_sub(1), cols + 2] {
+                    let got = matvec_all(&w, cols, &x[..k], rows);
+                    let want: std::vec::Vec<i32> = w
+                        .chunks_exact(cols)
+                        .take(rows)
+                        .map(|row| reference(row, &x[..k]))
+                        .collect();
+                    assert_eq!(got, want, "cols {cols} rows {rows} k {k}");
+                    let mut portable = std::vec::Vec::new();
+                    matvec_i8_portable(&w, cols, &x[..k], rows, |_, s| {
+                        portable.extend_from_slice(s)
+                    });
+                    assert_eq!(portable, want);
+                }
+            }
+        }
+        assert!(matvec_all(&w, 0, &x, 10).is_empty());
+    }
+
+    #[test]
+    fn matvec_wraps_like_int32() {
+        static BIG: [i8; 1 << 17] = [-128; 1 << 17];
+        let got = matvec_all(&BIG, 1 << 16, &BIG, 2);
+        assert_eq!(got, [1 << 30, 1 << 30]);
+        let got = matvec_all(&BIG, 1 << 17, &BIG, 1);
+        assert_eq!(got, [i32::MIN]);
     }
 
     #[test]

@@ -1,11 +1,12 @@
 //! Compute kernels: int8 dense (integer requantized and dequantizing), the hybrid dense
 //! (f32 activations quantized per call, int8 weights), activations, attention, GRU, argmax.
 //!
-//! Every MAC of every dense layer goes through [`crate::arch::dot_i8`], so a DSP version of it
-//! speeds all of them up with identical results. Kernels never panic: mismatched lengths make
+//! Every MAC of every dense layer goes through [`crate::arch::matvec_i8`] (the DSP two-row
+//! kernel on Armv7E-M, one [`crate::arch::dot_i8_portable`] per row elsewhere), with
+//! identical results on every target. Kernels never panic: mismatched lengths make
 //! them process the common prefix (the model loader guarantees the lengths match).
 
-use crate::arch::dot_i8;
+use crate::arch::matvec_i8;
 use crate::quant::{requantize, round_i32};
 
 /// Read access to a vector of numbers stored in some layout (a plain slice, or little-endian
@@ -13,6 +14,23 @@ use crate::quant::{requantize, round_i32};
 pub trait Values<T> {
     /// Element `i`, or zero when `i` is out of range.
     fn at(&self, i: usize) -> T;
+
+    /// Elements `first..first + n` as little-endian 4-byte words, when the values are stored
+    /// that way and all of them are in range (the kernels' fast path: one slice check per
+    /// block of rows instead of one per element). `None` otherwise; then the kernels use
+    /// [`Values::at`]. Either way the values are the same.
+    #[inline]
+    fn words(&self, first: usize, n: usize) -> Option<&[[u8; 4]]> {
+        let _ = (first, n);
+        None
+    }
+}
+
+/// The words `first..first + n` of little-endian bytes, if all are in range.
+#[inline]
+fn le_words(bytes: &[u8], first: usize, n: usize) -> Option<&[[u8; 4]]> {
+    let (words, _) = bytes.as_chunks::<4>();
+    words.get(first..first.checked_add(n)?)
 }
 
 impl Values<i32> for &[i32] {
@@ -37,13 +55,12 @@ pub struct LeI32<'a>(pub &'a [u8]);
 #[derive(Clone, Copy, Debug)]
 pub struct LeF32<'a>(pub &'a [u8]);
 
+/// The 4 bytes of element `i`, or zeros when out of range. One bounds check and (on
+/// little-endian targets with unaligned loads, like Armv7E-M) one word load.
 #[inline]
 fn le4(bytes: &[u8], i: usize) -> [u8; 4] {
-    let mut out = [0u8; 4];
-    if let Some(chunk) = bytes.get(i.saturating_mul(4)..i.saturating_mul(4).saturating_add(4)) {
-        out.copy_from_slice(chunk);
-    }
-    out
+    let (words, _) = bytes.as_chunks::<4>();
+    words.get(i).copied().unwrap_or([0; 4])
 }
 
 impl LeI32<'_> {
@@ -73,12 +90,20 @@ impl Values<i32> for LeI32<'_> {
     fn at(&self, i: usize) -> i32 {
         i32::from_le_bytes(le4(self.0, i))
     }
+    #[inline]
+    fn words(&self, first: usize, n: usize) -> Option<&[[u8; 4]]> {
+        le_words(self.0, first, n)
+    }
 }
 
 impl Values<f32> for LeF32<'_> {
     #[inline]
     fn at(&self, i: usize) -> f32 {
         f32::from_le_bytes(le4(self.0, i))
+    }
+    #[inline]
+    fn words(&self, first: usize, n: usize) -> Option<&[[u8; 4]]> {
+        le_words(self.0, first, n)
     }
 }
 
@@ -104,11 +129,37 @@ pub fn dense_requant(
         return;
     }
     let lo = if relu { out_zp.clamp(-128, 127) } else { -128 };
-    for (c, (row, o)) in w.chunks_exact(cols).zip(out.iter_mut()).enumerate() {
-        let acc = dot_i8(row, x).wrapping_add(bias.at(c));
-        let y = requantize(acc, mult.at(c), shift.at(c)).saturating_add(out_zp);
-        *o = y.clamp(lo, 127) as i8;
-    }
+    let row = |dot: i32, b: i32, m: i32, s: i32| -> i8 {
+        let acc = dot.wrapping_add(b);
+        let y = requantize(acc, m, s).saturating_add(out_zp);
+        y.clamp(lo, 127) as i8
+    };
+    let rows = out.len();
+    matvec_i8(w, cols, x, rows, |first, dots| {
+        let n = dots.len();
+        let Some(out) = out.get_mut(first..first + n) else {
+            return;
+        };
+        if let (Some(bw), Some(mw), Some(sw)) = (
+            bias.words(first, n),
+            mult.words(first, n),
+            shift.words(first, n),
+        ) {
+            for ((o, &d), ((b, m), s)) in out.iter_mut().zip(dots).zip(bw.iter().zip(mw).zip(sw)) {
+                *o = row(
+                    d,
+                    i32::from_le_bytes(*b),
+                    i32::from_le_bytes(*m),
+                    i32::from_le_bytes(*s),
+                );
+            }
+        } else {
+            for (j, (o, &d)) in out.iter_mut().zip(dots).enumerate() {
+                let c = first + j;
+                *o = row(d, bias.at(c), mult.at(c), shift.at(c));
+            }
+        }
+    });
 }
 
 /// Integer dense layer, int8 in, f32 out: `out[c] = (dot(w[c], x) + bias[c]) * scale[c]`,
@@ -124,16 +175,59 @@ pub fn dense_dequant(
     if cols == 0 {
         return;
     }
-    for (c, (row, o)) in w.chunks_exact(cols).zip(out.iter_mut()).enumerate() {
-        let acc = dot_i8(row, x).wrapping_add(bias.at(c));
-        *o = acc as f32 * scale.at(c);
+    let rows = out.len();
+    matvec_i8(w, cols, x, rows, |first, dots| {
+        let Some(out) = out.get_mut(first..first + dots.len()) else {
+            return;
+        };
+        for (j, (o, &d)) in out.iter_mut().zip(dots).enumerate() {
+            let c = first + j;
+            *o = d.wrapping_add(bias.at(c)) as f32 * scale.at(c);
+        }
+    });
+}
+
+/// A bias of zeros: `+ 0.0` is kept in the arithmetic (it turns `-0.0` into `0.0`), so a
+/// layer without bias computes exactly what it computed with an explicit zero bias.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ZeroBias;
+
+/// `MATVEC_BLOCK` words of zero bytes (`0.0f32` and `0i32`), the [`ZeroBias`] fast path.
+static ZERO_WORDS: [[u8; 4]; crate::arch::MATVEC_BLOCK] = [[0; 4]; crate::arch::MATVEC_BLOCK];
+
+impl Values<f32> for ZeroBias {
+    #[inline]
+    fn at(&self, _i: usize) -> f32 {
+        0.0
+    }
+    #[inline]
+    fn words(&self, _first: usize, n: usize) -> Option<&[[u8; 4]]> {
+        ZERO_WORDS.get(..n)
+    }
+}
+
+/// A `dyn` bias as a [`Values`] (the public [`dense_hybrid`] takes one).
+struct DynValues<'b>(&'b dyn Values<f32>);
+
+impl Values<f32> for DynValues<'_> {
+    #[inline]
+    fn at(&self, i: usize) -> f32 {
+        self.0.at(i)
     }
 }
 
 /// Symmetric per-call int8 quantization of an f32 vector: returns the scale `max|x| / 127`
-/// (0 when `x` is all zero or not finite, then `xq` is all zero).
+/// (0 when `x` is all zero or not finite, then `xq` is all zero). NaN elements are skipped by
+/// the maximum (as `f32::max` does), with a plain comparison instead of a `fmaxf` call.
 pub fn quantize_dynamic(x: &[f32], xq: &mut [i8]) -> f32 {
-    let amax = x.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let amax = x.iter().fold(0.0f32, |m, v| {
+        let a = v.abs();
+        if a > m {
+            a
+        } else {
+            m
+        }
+    });
     if !(amax.is_finite() && amax > 0.0) {
         xq.iter_mut().for_each(|q| *q = 0);
         return 0.0;
@@ -158,6 +252,23 @@ pub fn dense_hybrid(
     xq: &mut [i8],
     out: &mut [f32],
 ) {
+    match bias {
+        Some(b) => dense_hybrid_with(w, cols, x, w_scale, DynValues(b), xq, out),
+        None => dense_hybrid_with(w, cols, x, w_scale, ZeroBias, xq, out),
+    }
+}
+
+/// [`dense_hybrid`] with a statically known bias type (no dynamic call per row); a layer
+/// without bias passes [`ZeroBias`]. Same results as [`dense_hybrid`].
+pub fn dense_hybrid_with(
+    w: &[i8],
+    cols: usize,
+    x: &[f32],
+    w_scale: impl Values<f32>,
+    bias: impl Values<f32>,
+    xq: &mut [i8],
+    out: &mut [f32],
+) {
     if cols == 0 {
         return;
     }
@@ -165,11 +276,41 @@ pub fn dense_hybrid(
     let (xq, _) = xq.split_at_mut(n);
     let (x, _) = x.split_at(n);
     let s_x = quantize_dynamic(x, xq);
-    for (c, (row, o)) in w.chunks_exact(cols).zip(out.iter_mut()).enumerate() {
-        let acc = dot_i8(row, xq);
-        let b = bias.map_or(0.0, |b| b.at(c));
-        *o = acc as f32 * (s_x * w_scale.at(c)) + b;
+    dense_hybrid_quantized(w, cols, xq, s_x, w_scale, bias, out);
+}
+
+/// The part of [`dense_hybrid_with`] after the input quantization: `xq` is the input already
+/// quantized by [`quantize_dynamic`] with scale `s_x` (so two layers reading the same input
+/// quantize it once). `out[c] = dot(w[c], xq) * (s_x * w_scale[c]) + bias[c]`.
+pub fn dense_hybrid_quantized(
+    w: &[i8],
+    cols: usize,
+    xq: &[i8],
+    s_x: f32,
+    w_scale: impl Values<f32>,
+    bias: impl Values<f32>,
+    out: &mut [f32],
+) {
+    if cols == 0 {
+        return;
     }
+    let rows = out.len();
+    matvec_i8(w, cols, xq, rows, |first, dots| {
+        let n = dots.len();
+        let Some(out) = out.get_mut(first..first + n) else {
+            return;
+        };
+        if let (Some(sw), Some(bw)) = (w_scale.words(first, n), bias.words(first, n)) {
+            for ((o, &d), (sc, b)) in out.iter_mut().zip(dots).zip(sw.iter().zip(bw)) {
+                *o = d as f32 * (s_x * f32::from_le_bytes(*sc)) + f32::from_le_bytes(*b);
+            }
+        } else {
+            for (j, (o, &d)) in out.iter_mut().zip(dots).enumerate() {
+                let c = first + j;
+                *o = d as f32 * (s_x * w_scale.at(c)) + bias.at(c);
+            }
+        }
+    });
 }
 
 /// In-place ReLU on f32.

@@ -118,7 +118,7 @@ fn main() -> ! {
 
     let dot = fw_common::dotcheck::check(DOT_BIN);
     let bench = fw_common::dotcheck::bench(&meter, fw_common::data::as_i8(BENCH_BIN));
-    let (fast, portable) = bench.unwrap_or((0, 0));
+    let (fast, portable, matvec) = bench.unwrap_or((0, 0, 0));
     let macs = (fw_common::dotcheck::BENCH_DIM * fw_common::dotcheck::BENCH_DIM) as u64;
     let probe = Probe(core::cell::Cell::new(usize::MAX));
     let ep = fw_common::episode::run(&meter, &probe, &MODEL_COP.0, EPISODE_BIN);
@@ -133,6 +133,8 @@ fn main() -> ! {
         && dot.cases > 0
         && dot.mismatches == 0
         && dot.portable_mismatches == 0
+        && dot.matvec_cases > 0
+        && dot.matvec_mismatches == 0
         && ep.well_formed
         && ep.steps > 0
         && ep.action_mismatches == 0
@@ -145,15 +147,19 @@ fn main() -> ! {
         r.str("target", "riscv32imac-unknown-none-elf")?
             .str("machine", "virt")?
             .str("counter", meter.method())?
-            .str("regions", "bench64,bench64_portable")?
+            .str("regions", "bench64,bench64_portable,bench64_matvec")?
             .bool("dsp_kernels", runtime::arch::DSP_KERNELS)?
             .int("dot_cases", dot.cases)?
             .int("dot_mismatches", dot.mismatches)?
             .int("dot_portable_mismatches", dot.portable_mismatches)?
+            .int("matvec_cases", dot.matvec_cases)?
+            .int("matvec_mismatches", dot.matvec_mismatches)?
             .int("bench64_instr", fast as i64)?
             .ratio("bench64_instr_per_mac", fast, macs)?
             .int("bench64_portable_instr", portable as i64)?
             .ratio("bench64_portable_instr_per_mac", portable, macs)?
+            .int("bench64_matvec_instr", matvec as i64)?
+            .ratio("bench64_matvec_instr_per_mac", matvec, macs)?
             .int("records", ep.records)?
             .int("agent_steps", ep.steps)?
             .int("action_mismatches", ep.action_mismatches)?
