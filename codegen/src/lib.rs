@@ -1,2 +1,193 @@
-//! Model file to Rust/C source (work in progress: see issue 6).
+//! Model file (`docs/FORMAT.md`) to source code with static weights, plus a resource report.
+//!
+//! - [`rust::generate`]: Rust source defining the model as `static` tensors with exact `const`
+//!   dims and a `static MODEL: runtime::model::Model<'static>` built at compile time by
+//!   `Model::from_static_parts` (no parsing, no CRC at boot; the view itself is in flash).
+//! - [`build::embed`]: the same from a user's `build.rs`, writing `$OUT_DIR/cop_model.rs` and
+//!   printing `cargo:rerun-if-changed` for the model file, so the crate rebuilds when the model
+//!   changes.
+//! - [`c::generate`]: a C header with the weights, dims and a tensor table, plus the C API
+//!   header (`cop.h`) implemented by the `cop-capi` staticlib (`firmware/capi`).
+//! - [`report::Report`]: flash and RAM bytes, MACs per step by layer, message bytes, and which
+//!   of a few named chips the model fits.
+//!
+//! Every generator validates the file with `runtime::model::Model::new_checked` first and is
+//! deterministic: the same file gives the same bytes. The `cop-codegen` binary (feature `cli`)
+//! wraps them and writes outputs atomically ([`write_atomic`]).
 #![deny(missing_docs)]
+
+use std::io;
+use std::path::{Path, PathBuf};
+
+use runtime::model::{Model, ModelError};
+use sha2::{Digest, Sha256};
+
+pub mod build;
+pub mod c;
+pub mod report;
+pub mod rust;
+
+/// Why code generation failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CodegenError {
+    /// The model file could not be read.
+    #[error("reading {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: io::Error,
+    },
+    /// The model file was rejected by the runtime's parser.
+    #[error("invalid model file: {0}")]
+    Model(#[from] ModelError),
+    /// An output could not be written.
+    #[error("writing {path}: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: io::Error,
+    },
+    /// [`build::embed`] was called outside a build script (`OUT_DIR` is not set).
+    #[error("OUT_DIR is not set: codegen::build::embed must run in a build script")]
+    NoOutDir,
+}
+
+/// A validated model file with the facts every generator prints.
+#[derive(Debug)]
+pub struct Loaded<'a> {
+    /// The validated view.
+    pub model: Model<'a>,
+    /// The whole file.
+    pub bytes: &'a [u8],
+    /// SHA-256 of the file, lowercase hex.
+    pub sha256: String,
+    /// The CRC-32 trailer.
+    pub crc32: u32,
+}
+
+impl<'a> Loaded<'a> {
+    /// Validates `bytes` with `Model::new_checked`.
+    pub fn new(bytes: &'a [u8]) -> Result<Self, CodegenError> {
+        let model = Model::new_checked(bytes)?;
+        let sha256 = Sha256::digest(bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        let n = bytes.len();
+        let crc32 = u32::from_le_bytes([bytes[n - 4], bytes[n - 3], bytes[n - 2], bytes[n - 1]]);
+        Ok(Loaded {
+            model,
+            bytes,
+            sha256,
+            crc32,
+        })
+    }
+
+    /// The spec section's postcard bytes (the C API decodes them).
+    pub fn spec_bytes(&self) -> &'a [u8] {
+        let len = u32::from_le_bytes([
+            self.bytes[16],
+            self.bytes[17],
+            self.bytes[18],
+            self.bytes[19],
+        ]);
+        &self.bytes[runtime::model::HEADER_LEN..runtime::model::HEADER_LEN + len as usize]
+    }
+
+    /// One line naming the spec, for header comments.
+    pub fn spec_line(&self) -> String {
+        let s = self.model.spec();
+        format!(
+            "map `{}`, agents {}, enemies {}, obs {}, ego {}, actions {}, LOP {}x{}, hidden {}, \
+             heads {}x{}, Q hidden {}, message {} B at {} bit ({} elements), {:?}",
+            s.map,
+            s.n_agents,
+            s.n_enemies,
+            s.obs_dim,
+            s.ego_dim,
+            s.n_actions,
+            s.lop_hidden,
+            s.z_lop,
+            s.hidden,
+            s.heads,
+            s.head_dim,
+            s.q_hidden,
+            s.msg_bytes,
+            s.msg_bits.bits(),
+            s.msg_elems(),
+            s.quant
+        )
+    }
+}
+
+/// Reads a model file.
+pub fn read_model(path: &Path) -> Result<Vec<u8>, CodegenError> {
+    std::fs::read(path).map_err(|source| CodegenError::Read {
+        path: path.to_owned(),
+        source,
+    })
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same directory, flushed, then
+/// renamed over `path`. On any error the temporary file is removed and `path` is untouched.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CodegenError> {
+    use std::io::Write;
+    let err = |source| CodegenError::Write {
+        path: path.to_owned(),
+        source,
+    };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_owned(),
+        _ => PathBuf::from("."),
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| err(io::Error::new(io::ErrorKind::InvalidInput, "no file name")))?;
+    let tmp = dir.join(format!(
+        ".{}.tmp-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        drop(f);
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(err(e));
+    }
+    Ok(())
+}
+
+/// `LopEnc1` -> `LOP_ENC1`: an upper-case identifier from a `CamelCase` name.
+pub(crate) fn screaming(name: &str) -> String {
+    let mut out = String::new();
+    let mut prev_lower = false;
+    for ch in name.chars() {
+        if ch.is_ascii_uppercase() && prev_lower {
+            out.push('_');
+        }
+        prev_lower = ch.is_ascii_lowercase() || ch.is_ascii_digit();
+        out.push(ch.to_ascii_uppercase());
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn screaming_names() {
+        assert_eq!(screaming("LopEnc1"), "LOP_ENC1");
+        assert_eq!(screaming("Q1"), "Q1");
+        assert_eq!(screaming("AttQ"), "ATT_Q");
+        assert_eq!(screaming("StateDec"), "STATE_DEC");
+    }
+}

@@ -1,0 +1,110 @@
+//! Shared test helpers: the small fixture spec, a deterministic swarm run.
+#![allow(dead_code)]
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use runtime::agent::{Agent, Payload, Received};
+use runtime::model::Model;
+use runtime::spec::{MergeEntry, MsgBits, ObsLayout, QuantScheme, Spec, NO_OBS};
+use runtime::testing::{random_avail, random_ego, random_obs};
+
+/// Seed of the checked-in small fixture (`tests/data/small.cop`).
+pub const SMALL_SEED: u64 = 0x5A11;
+
+/// The small fixture's spec: 3 agents, 1 enemy, obs 13, ego 12, 4 actions, 4-byte 8-bit
+/// messages, 2 attention heads.
+pub fn small_spec() -> Spec {
+    let mut merge = heapless::Vec::new();
+    for unit in 0..4u8 {
+        for k in 0..3u16 {
+            let own = if unit == 0 && k < 2 { k } else { NO_OBS };
+            let other = if k < 3 { k } else { NO_OBS };
+            merge
+                .push(MergeEntry {
+                    unit,
+                    other_offset: other,
+                    own_offset: own,
+                    scale: if k == 2 { 0.5 } else { 1.0 },
+                })
+                .unwrap();
+        }
+    }
+    Spec {
+        map: heapless::String::try_from("small_fixture").unwrap(),
+        n_agents: 3,
+        n_enemies: 1,
+        obs_dim: 13,
+        ego_dim: 12,
+        n_actions: 4,
+        lop_hidden: 8,
+        z_lop: 4,
+        hidden: 8,
+        heads: 2,
+        head_dim: 3,
+        q_hidden: 8,
+        msg_bytes: 4,
+        msg_bits: MsgBits::Eight,
+        quant: QuantScheme::Int8V1,
+        msg_clip: heapless::Vec::from_slice(&[1.0, 0.5, 2.0, 1.5]).unwrap(),
+        obs_layout: ObsLayout {
+            enemy_start: 2,
+            enemy_block: 3,
+            ally_start: 5,
+            ally_block: 3,
+            own_start: 11,
+            own_block: 2,
+        },
+        merge,
+    }
+}
+
+/// One agent step's outputs, with floats as bits.
+#[derive(Debug, PartialEq, Eq)]
+pub struct StepRecord {
+    pub agent: usize,
+    pub action: u8,
+    pub payload: Vec<u8>,
+    pub q_bits: Vec<u32>,
+    pub cop_bits: Vec<u32>,
+}
+
+/// Runs all agents of `model` for `steps` steps on random inputs from `seed`, every payload
+/// delivered to every teammate the next step, and records everything.
+pub fn swarm(model: &Model<'_>, seed: u64, steps: usize) -> Vec<StepRecord> {
+    let spec = model.spec().clone();
+    let n = spec.n_agents as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut agents: Vec<Agent<'_, '_>> = (0..n)
+        .map(|i| Agent::new(model, i, &random_ego(&spec, &mut rng)).unwrap())
+        .collect();
+    let mut last: Vec<Option<Payload>> = vec![None; n];
+    let mut out = Vec::new();
+    for _ in 0..steps {
+        let mut next = vec![None; n];
+        for (i, agent) in agents.iter_mut().enumerate() {
+            let obs = random_obs(&spec, &mut rng);
+            let avail = random_avail(&spec, &mut rng);
+            let inbox: Vec<Received> = (0..n)
+                .filter(|&j| j != i && rng.random_bool(0.8))
+                .filter_map(|j| {
+                    last[j].clone().map(|payload| Received {
+                        sender: j as u8,
+                        age: 1,
+                        payload,
+                    })
+                })
+                .collect();
+            let st = agent.step(&obs, &avail, &inbox).unwrap();
+            out.push(StepRecord {
+                agent: i,
+                action: st.action,
+                payload: st.payload.to_vec(),
+                q_bits: agent.q_values().iter().map(|q| q.to_bits()).collect(),
+                cop_bits: agent.cop().values().iter().map(|v| v.to_bits()).collect(),
+            });
+            next[i] = Some(st.payload);
+        }
+        last = next;
+    }
+    out
+}

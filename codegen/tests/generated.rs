@@ -1,0 +1,120 @@
+//! Generated Rust source: compiles warning-free (this file denies warnings and includes the
+//! fixture's generated source), is bit-identical to the parsed file, and its agents produce
+//! the same outputs as agents over the parsed model. Also determinism and rustfmt.
+#![deny(warnings)]
+
+mod common;
+
+use runtime::model::Model;
+use runtime::spec::{spec_1o_10b, ActPoint, Layer, MsgBits};
+use runtime::testing::build_random_model;
+
+include!("data/small_model.rs");
+
+const SMALL_COP: &[u8] = include_bytes!("data/small.cop");
+
+#[test]
+fn static_model_equals_parsed_file_bit_for_bit() {
+    let parsed = Model::new_checked(SMALL_COP).unwrap();
+    let st = &cop_model::MODEL;
+    assert_eq!(st.spec(), parsed.spec());
+    for l in Layer::ALL {
+        let (a, b) = (st.layer(l), parsed.layer(l));
+        assert_eq!((a.rows, a.cols), (b.rows, b.cols), "{l:?} dims");
+        assert_eq!(a.weight, b.weight, "{l:?} weight");
+        assert_eq!(a.bias, b.bias, "{l:?} bias");
+        assert_eq!(a.multiplier, b.multiplier, "{l:?} multiplier");
+        assert_eq!(a.shift, b.shift, "{l:?} shift");
+        assert_eq!(a.scale, b.scale, "{l:?} scale");
+    }
+    for p in [
+        ActPoint::Obs,
+        ActPoint::LopEnc1,
+        ActPoint::ZLop,
+        ActPoint::LopDec1,
+        ActPoint::ObsHat,
+        ActPoint::QIn,
+        ActPoint::Q1,
+    ] {
+        let (a, b) = (st.act(p), parsed.act(p));
+        assert_eq!(a.scale.to_bits(), b.scale.to_bits(), "{p:?}");
+        assert_eq!(a.zero_point, b.zero_point, "{p:?}");
+    }
+    assert_eq!(cop_model::TENSOR_BYTES, parsed.tensor_bytes());
+    assert_eq!(cop_model::MODEL_FILE_BYTES, SMALL_COP.len());
+    assert_eq!(cop_model::OBS_DIM, parsed.spec().obs_dim as usize);
+    assert_eq!(cop_model::LOP_ENC1_WEIGHT.len(), 8 * 13);
+    assert_eq!(cop_model::GRU_IH_ROWS, 3 * 8);
+}
+
+#[test]
+fn static_agents_match_parsed_agents() {
+    let parsed = Model::new_checked(SMALL_COP).unwrap();
+    for seed in 0..4 {
+        let a = common::swarm(&parsed, seed, 25);
+        let b = common::swarm(&cop_model::MODEL, seed, 25);
+        assert_eq!(a.len(), 3 * 25);
+        assert_eq!(a, b, "seed {seed}");
+    }
+}
+
+#[test]
+fn generation_is_deterministic() {
+    for (spec, seed) in [
+        (common::small_spec(), 1),
+        (spec_1o_10b(8, MsgBits::Eight, 1.0), 2),
+        (spec_1o_10b(16, MsgBits::Four, 1.5), 3),
+    ] {
+        let (bytes, _) = build_random_model(&spec, seed);
+        let a = codegen::rust::generate(&bytes).unwrap();
+        let b = codegen::rust::generate(&bytes).unwrap();
+        assert!(a == b, "Rust source differs between two runs");
+        let c1 = codegen::c::generate(&bytes).unwrap();
+        let c2 = codegen::c::generate(&bytes).unwrap();
+        assert!(c1 == c2, "C headers differ between two runs");
+        // Another model gives another source (the hash is in it).
+        let (other, _) = build_random_model(&spec, seed + 100);
+        assert_ne!(codegen::rust::generate(&other).unwrap(), a);
+    }
+}
+
+#[test]
+fn generated_source_is_rustfmt_clean() {
+    let (bytes, _) = build_random_model(&spec_1o_10b(8, MsgBits::Eight, 1.0), 5);
+    let src = codegen::rust::generate(&bytes).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.rs");
+    std::fs::write(&path, &src).unwrap();
+    let out = match std::process::Command::new("rustfmt")
+        .args(["--edition", "2021", "--check"])
+        .arg(&path)
+        .output()
+    {
+        Ok(out) => out,
+        Err(e) => {
+            eprintln!("SKIPPED: rustfmt not runnable ({e})");
+            return;
+        }
+    };
+    assert!(
+        out.status.success(),
+        "rustfmt --check failed:\n{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    // The fixture too.
+    let fixture = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/small_model.rs");
+    let st = std::process::Command::new("rustfmt")
+        .args(["--edition", "2021", "--check", fixture])
+        .status()
+        .unwrap();
+    assert!(st.success());
+}
+
+#[test]
+fn header_names_hash_and_spec() {
+    let src = codegen::rust::generate(SMALL_COP).unwrap();
+    let head: String = src.lines().take(8).collect::<Vec<_>>().join("\n");
+    assert!(head.contains(cop_model::MODEL_SHA256), "{head}");
+    assert!(head.contains("map `small_fixture`"), "{head}");
+    assert!(head.contains("obs 13"), "{head}");
+}
