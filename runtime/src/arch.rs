@@ -468,6 +468,201 @@ mod dsp {
         pairs: usize,
     }
 
+    /// `quads` groups of four rows starting at `pw` (row `4q + i` at `pw + (4q + i) *
+    /// stride`), each against `groups` packed groups; the four sums of group `q` go to
+    /// `out[4q..4q + 4]`.
+    ///
+    /// # Safety
+    /// For every row, `4 * groups` bytes must be readable at its start; `2 * groups`
+    /// initialized words at `px` (8-byte aligned); `4 * quads` writable `i32` at `out`;
+    /// `quads >= 1`.
+    #[inline(always)]
+    unsafe fn quads_kernel(
+        pw: *const i8,
+        stride: usize,
+        px: *const u32,
+        groups: usize,
+        quads: usize,
+        out: *mut i32,
+    ) {
+        // Four rows use all twelve allocatable registers, so the loop's other state lives
+        // in a 24-byte frame the asm pushes: [sp] packed start, [sp, #4] end of the groups
+        // done four at a time, [sp, #8] end of all groups, [sp, #12] output pointer,
+        // [sp, #16] weight pointer advance per quad (`4 * stride - 4 * groups`, wrapping),
+        // [sp, #20] quads left. Per group of 4 columns: one LDRD of the packed input and
+        // per row one LDR, two SXTB16 and two SMLAD (21 instructions per 16 MACs).
+        let full4 = groups & !3;
+        // SAFETY: the caller guarantees every load (LDR at any alignment, allowed on
+        // Armv7E-M / Armv8-M Mainline; LDRD at 8-byte aligned addresses, at most `groups`
+        // per row) and the `4 * quads` stores to `out`. The asm moves `sp` down by 24 (a
+        // multiple of 8, so the stack stays 8-byte aligned) for its own frame and restores
+        // it before the end. SMLAD may set the sticky Q flag, which nothing reads; flags are
+        // clobbered.
+        unsafe {
+            asm!(
+                "sub sp, sp, #24",
+                "str {px}, [sp]",
+                "str {xl}, [sp, #4]",
+                "str {xh}, [sp, #8]",
+                "str {w}, [sp, #12]",
+                "str {t}, [sp, #16]",
+                "str {a0}, [sp, #20]",
+                "1:",
+                "ldr {px}, [sp]",
+                "mov {a0}, #0",
+                "mov {a1}, #0",
+                "mov {a2}, #0",
+                "mov {a3}, #0",
+                "ldr {t}, [sp, #4]",
+                "cmp {px}, {t}",
+                "beq 3f",
+                "2:",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldr {w}, [{pw2}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a3}, {t}, {xl}, {a3}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a3}, {w}, {xh}, {a3}",
+                "ldr {w}, [{pw2}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a2}, {t}, {xl}, {a2}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a2}, {w}, {xh}, {a2}",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldr {w}, [{pw2}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a3}, {t}, {xl}, {a3}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a3}, {w}, {xh}, {a3}",
+                "ldr {w}, [{pw2}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a2}, {t}, {xl}, {a2}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a2}, {w}, {xh}, {a2}",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldr {w}, [{pw2}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a3}, {t}, {xl}, {a3}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a3}, {w}, {xh}, {a3}",
+                "ldr {w}, [{pw2}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a2}, {t}, {xl}, {a2}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a2}, {w}, {xh}, {a2}",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldr {w}, [{pw2}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a3}, {t}, {xl}, {a3}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a3}, {w}, {xh}, {a3}",
+                "ldr {w}, [{pw2}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a2}, {t}, {xl}, {a2}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a2}, {w}, {xh}, {a2}",
+                "ldr {t}, [sp, #4]",
+                "cmp {px}, {t}",
+                "bne 2b",
+                "3:",
+                "ldr {t}, [sp, #8]",
+                "cmp {px}, {t}",
+                "beq 5f",
+                "4:",
+                "ldrd {xl}, {xh}, [{px}], #8",
+                "ldr {w}, [{pw}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a1}, {t}, {xl}, {a1}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {w}, {xh}, {a1}",
+                "ldr {w}, [{pw}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a0}, {t}, {xl}, {a0}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {w}, {xh}, {a0}",
+                "ldr {w}, [{pw2}, {stride}]",
+                "sxtb16 {t}, {w}",
+                "smlad {a3}, {t}, {xl}, {a3}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a3}, {w}, {xh}, {a3}",
+                "ldr {w}, [{pw2}], #4",
+                "sxtb16 {t}, {w}",
+                "smlad {a2}, {t}, {xl}, {a2}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a2}, {w}, {xh}, {a2}",
+                "ldr {t}, [sp, #8]",
+                "cmp {px}, {t}",
+                "bne 4b",
+                "5:",
+                "ldr {t}, [sp, #12]",
+                "strd {a0}, {a1}, [{t}]",
+                "strd {a2}, {a3}, [{t}, #8]",
+                "adds {t}, {t}, #16",
+                "str {t}, [sp, #12]",
+                "ldr {t}, [sp, #16]",
+                "add {pw}, {pw}, {t}",
+                "add {pw2}, {pw2}, {t}",
+                "ldr {t}, [sp, #20]",
+                "subs {t}, {t}, #1",
+                "str {t}, [sp, #20]",
+                "bne 1b",
+                "add sp, sp, #24",
+                pw = inout(reg) pw => _,
+                pw2 = inout(reg) pw.wrapping_add(2 * stride) => _,
+                stride = in(reg) stride,
+                px = inout(reg) px => _,
+                xl = inout(reg) px.wrapping_add(2 * full4) => _,
+                xh = inout(reg) px.wrapping_add(2 * groups) => _,
+                w = inout(reg) out => _,
+                t = inout(reg) (4 * stride).wrapping_sub(4 * groups) => _,
+                a0 = inout(reg) quads => _,
+                a1 = out(reg) _,
+                a2 = out(reg) _,
+                a3 = out(reg) _,
+            );
+        }
+    }
+
     /// `pairs` row pairs starting at `pw` (rows `2p` and `2p + 1` at `pw + 2p * stride` and
     /// one `stride` further), each against `groups` packed groups; the two sums of pair `p`
     /// go to `out[2p]` and `out[2p + 1]`.
@@ -622,20 +817,43 @@ mod dsp {
         let n = acc.len().min(rows);
         let px = packed.words.as_ptr() as *const u32;
         let start = first * cols;
-        let pairs = n / 2;
         // Whole groups of a row read `4 * groups` bytes from its start: with a partial last
         // group that runs up to 3 bytes past the row (into the next row, times zero-padded
-        // input), allowed only while inside `w`. Pair `p` reads up to `start + (2p + 1) *
-        // cols + 4 * groups`, so the first `fast` pairs fit when `start + (2 fast - 1) cols +
-        // 4 groups <= w.len()`.
-        let fit = (w.len() + cols).saturating_sub(start + 4 * groups) / (2 * cols);
-        let fast = pairs.min(fit);
-        if fast > 0 {
+        // input), allowed only while inside `w`. The `m` rows from `s` fit when the last one
+        // does: `s + (m - 1) * cols + 4 * groups <= w.len()`; so the number of whole
+        // `m`-row groups that fit is `(w.len() + cols - s - 4 * groups) / (m * cols)`.
+        let fits =
+            |s: usize, m: usize| (w.len() + cols).saturating_sub(s + 4 * groups) / (m * cols);
+        let quads = (n / 4).min(fits(start, 4));
+        if quads > 0 {
             // SAFETY: rows `first..first + n` exist (`n <= w.len() / cols - first`), so the
-            // row starts are in `w`; by the choice of `fast`, every pair's reads of `4 *
-            // groups` bytes from both its row starts end at or before `start + (2 * fast -
-            // 1) * cols + 4 * groups <= w.len()`. `packed` has `2 * groups` initialized
-            // words, 8-byte aligned; `acc` has `2 * fast <= n` elements. `fast >= 1`.
+            // row starts are in `w`; by `fits`, the reads of `4 * groups` bytes from every
+            // row start of the first `quads` quads end at or before `start + (4 * quads - 1)
+            // * cols + 4 * groups <= w.len()`. `packed` has `2 * groups` initialized words,
+            // 8-byte aligned; `acc` has `4 * quads <= n` elements. `quads >= 1`.
+            unsafe {
+                quads_kernel(
+                    w.as_ptr().add(start),
+                    cols,
+                    px,
+                    groups,
+                    quads,
+                    acc.as_mut_ptr(),
+                );
+            }
+        }
+        let done = 4 * quads;
+        let start = start + done * cols;
+        let n = n - done;
+        let Some(acc) = acc.get_mut(done..) else {
+            return;
+        };
+        let pairs = n / 2;
+        let fast = pairs.min(fits(start, 2));
+        if fast > 0 {
+            // SAFETY: as above for the rows after the quads: they exist, and by `fits` the
+            // first `fast` pairs' reads end at or before `start + (2 * fast - 1) * cols + 4 *
+            // groups <= w.len()`. `acc` has `2 * fast <= n` elements. `fast >= 1`.
             unsafe {
                 pairs_kernel(
                     w.as_ptr().add(start),
