@@ -92,6 +92,10 @@ pub struct LearnerConfig {
     /// Double Q: the online network picks the next action, the target network values it.
     /// Default true.
     pub double_q: bool,
+    /// Bootstrap from the last state when an episode ends by the time limit (PyMARL's
+    /// treatment: a timeout is not a terminal). `false` treats every episode end as terminal.
+    /// Default true.
+    pub bootstrap_timeouts: bool,
 }
 
 /// Agent network settings.
@@ -184,37 +188,56 @@ impl Default for LearnerConfig {
             grad_norm_clip: 10.0,
             target_update_episodes: 200,
             double_q: true,
+            bootstrap_timeouts: true,
         }
     }
 }
 
 impl Default for AgentConfig {
     fn default() -> Self {
-        AgentConfig { hidden: 64, agent_id: true, last_action: true }
+        AgentConfig {
+            hidden: 64,
+            agent_id: true,
+            last_action: true,
+        }
     }
 }
 
 impl Default for MixerConfig {
     fn default() -> Self {
-        MixerConfig { embed: 32, hypernet_hidden: 64 }
+        MixerConfig {
+            embed: 32,
+            hypernet_hidden: 64,
+        }
     }
 }
 
 impl Default for EpsilonConfig {
     fn default() -> Self {
-        EpsilonConfig { start: 1.0, finish: 0.05, anneal_steps: 50_000 }
+        EpsilonConfig {
+            start: 1.0,
+            finish: 0.05,
+            anneal_steps: 50_000,
+        }
     }
 }
 
 impl Default for ScheduleConfig {
     fn default() -> Self {
-        ScheduleConfig { test_interval: 10_000, test_episodes: 32, checkpoint_interval: 100_000 }
+        ScheduleConfig {
+            test_interval: 10_000,
+            test_episodes: 32,
+            checkpoint_interval: 100_000,
+        }
     }
 }
 
 impl Default for AuxConfig {
     fn default() -> Self {
-        AuxConfig { w_lop: 1.0, w_cop: 1.0 }
+        AuxConfig {
+            w_lop: 1.0,
+            w_cop: 1.0,
+        }
     }
 }
 
@@ -311,8 +334,10 @@ impl EpsilonConfig {
 impl TrainConfig {
     /// Parses a (possibly partial) TOML text over the defaults.
     pub fn from_toml_str(text: &str, path: &str) -> Result<Self, ConfigError> {
-        let cfg: TrainConfig = toml::from_str(text)
-            .map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
+        let cfg: TrainConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.into(),
+            message: e.to_string(),
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -320,8 +345,10 @@ impl TrainConfig {
     /// Loads a (possibly partial) TOML file over the defaults.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let p = path.display().to_string();
-        let text =
-            std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: p.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: p.clone(),
+            source,
+        })?;
         Self::from_toml_str(&text, &p)
     }
 
@@ -332,8 +359,10 @@ impl TrainConfig {
 
     /// Writes the resolved config as TOML.
     pub fn save(&self, path: &Path) -> Result<(), ConfigError> {
-        std::fs::write(path, self.to_toml())
-            .map_err(|source| ConfigError::Io { path: path.display().to_string(), source })
+        std::fs::write(path, self.to_toml()).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })
     }
 
     /// Checks ranges that would otherwise fail deep inside training.
@@ -357,7 +386,8 @@ impl TrainConfig {
         if self.agent.hidden <= 0 || self.mixer.embed <= 0 || self.mixer.hypernet_hidden <= 0 {
             return bad("network widths must be > 0");
         }
-        if !(0.0..=1.0).contains(&self.epsilon.start) || !(0.0..=1.0).contains(&self.epsilon.finish) {
+        if !(0.0..=1.0).contains(&self.epsilon.start) || !(0.0..=1.0).contains(&self.epsilon.finish)
+        {
             return bad("epsilon values must be in [0, 1]");
         }
         if self.learner.target_update_episodes == 0 {
@@ -409,7 +439,8 @@ mod tests {
         let c = TrainConfig::default();
         let back = TrainConfig::from_toml_str(&c.to_toml(), "x").unwrap();
         assert_eq!(c, back);
-        let partial = TrainConfig::from_toml_str("seed = 7\n[learner]\nbatch_size = 4\n", "x").unwrap();
+        let partial =
+            TrainConfig::from_toml_str("seed = 7\n[learner]\nbatch_size = 4\n", "x").unwrap();
         assert_eq!(partial.seed, 7);
         assert_eq!(partial.learner.batch_size, 4);
         assert_eq!(partial.learner.buffer_size, 5000);

@@ -145,7 +145,11 @@ impl MarlEnv for ToyEnv {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.t = 0;
         // Half the episodes end early: exercises padding.
-        self.len = if self.rng.random_bool(0.5) { self.limit } else { self.rng.random_range(2..=self.limit) };
+        self.len = if self.rng.random_bool(0.5) {
+            self.limit
+        } else {
+            self.rng.random_range(2..=self.limit)
+        };
         self.done = false;
         self.draw_cues();
         Ok(())
@@ -156,7 +160,11 @@ impl MarlEnv for ToyEnv {
             return Err(EnvError::Step("episode is over".into()));
         }
         if actions.len() != self.n_agents {
-            return Err(EnvError::Step(format!("{} actions for {} agents", actions.len(), self.n_agents)));
+            return Err(EnvError::Step(format!(
+                "{} actions for {} agents",
+                actions.len(),
+                self.n_agents
+            )));
         }
         let mut avail = vec![false; self.n_actions];
         let mut hits = 0usize;
@@ -164,7 +172,9 @@ impl MarlEnv for ToyEnv {
         for (i, &a) in actions.iter().enumerate() {
             self.avail_into(i, &mut avail);
             if a >= self.n_actions || !avail[a] {
-                return Err(EnvError::Step(format!("agent {i}: action {a} not available")));
+                return Err(EnvError::Step(format!(
+                    "agent {i}: action {a} not available"
+                )));
             }
             if self.agent_alive(i) {
                 alive += 1;
@@ -177,7 +187,12 @@ impl MarlEnv for ToyEnv {
         let timeout = done && self.len == self.limit;
         self.done = done;
         self.draw_cues();
-        Ok(StepResult { reward, done, timeout, won: done && !timeout })
+        Ok(StepResult {
+            reward,
+            done,
+            timeout,
+            won: done && !timeout,
+        })
     }
 
     fn obs_into(&self, agent: usize, out: &mut [f32]) {

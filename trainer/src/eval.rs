@@ -55,17 +55,26 @@ pub fn evaluate(
     n_envs: usize,
     seed: u64,
 ) -> Result<Vec<LaydownEval>, TrainError> {
-    let cfg = TrainConfig::load(&run_dir.join("config.toml")).map_err(|e| TrainError::Run(e.to_string()))?;
-    let ck = find_checkpoint(run_dir)
-        .ok_or_else(|| TrainError::Run(format!("{}: no checkpoint (not a finished run?)", run_dir.display())))?;
+    let cfg = TrainConfig::load(&run_dir.join("config.toml"))
+        .map_err(|e| TrainError::Run(e.to_string()))?;
+    let ck = find_checkpoint(run_dir).ok_or_else(|| {
+        TrainError::Run(format!(
+            "{}: no checkpoint (not a finished run?)",
+            run_dir.display()
+        ))
+    })?;
     tch::set_num_threads(cfg.torch_threads as i32);
     let mut results = Vec::new();
     for (name, make) in laydowns {
-        let envs = (0..n_envs.max(1)).map(|w| make(w)).collect::<Result<Vec<_>, _>>()?;
+        let envs = (0..n_envs.max(1))
+            .map(make)
+            .collect::<Result<Vec<_>, _>>()?;
         let mut runner = Runner::new(envs, Device::Cpu)?;
         let nets = Nets::new(&runner.dims(), &cfg, Device::Cpu)?;
         Learner::load_online(&nets, &ck.join("params.safetensors"))?;
-        let seeds: Vec<u64> = (0..episodes as u64).map(|i| episode_seed(seed, name, 0, i)).collect();
+        let seeds: Vec<u64> = (0..episodes as u64)
+            .map(|i| episode_seed(seed, name, 0, i))
+            .collect();
         let r = greedy_test(&mut runner, nets.method.as_ref(), &seeds)?;
         let wins = (r.win_rate * r.episodes as f64).round() as usize;
         let (lo, hi) = wilson(wins, r.episodes);
@@ -128,7 +137,10 @@ mod tests {
     fn wilson_matches_known_values() {
         // 8/10: Wilson 95% = [0.490, 0.943].
         let (lo, hi) = wilson(8, 10);
-        assert!((lo - 0.4902).abs() < 1e-3 && (hi - 0.9433).abs() < 1e-3, "{lo} {hi}");
+        assert!(
+            (lo - 0.4902).abs() < 1e-3 && (hi - 0.9433).abs() < 1e-3,
+            "{lo} {hi}"
+        );
         let (lo, hi) = wilson(0, 20);
         assert_eq!(lo, 0.0);
         assert!((hi - 0.1611).abs() < 1e-3);

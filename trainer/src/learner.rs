@@ -104,7 +104,15 @@ impl Adam {
     /// Zero state for `params`.
     pub fn new(params: &[(String, Tensor)], lr: f64, beta1: f64, beta2: f64, eps: f64) -> Self {
         let zeros = || params.iter().map(|(_, p)| p.zeros_like()).collect();
-        Adam { lr, beta1, beta2, eps, steps: 0, m: zeros(), v: zeros() }
+        Adam {
+            lr,
+            beta1,
+            beta2,
+            eps,
+            steps: 0,
+            m: zeros(),
+            v: zeros(),
+        }
     }
 
     /// Applies one update from the gradients of `params` (same order as at creation).
@@ -155,12 +163,19 @@ fn zero_grads(params: &[(String, Tensor)]) {
 
 /// Scales all gradients so their global L2 norm is at most `max`; returns the norm before.
 pub fn clip_global_grad_norm(params: &[(String, Tensor)], max: f64) -> f64 {
-    let grads: Vec<Tensor> = params.iter().map(|(_, p)| p.grad()).filter(|g| g.defined()).collect();
+    let grads: Vec<Tensor> = params
+        .iter()
+        .map(|(_, p)| p.grad())
+        .filter(|g| g.defined())
+        .collect();
     if grads.is_empty() {
         return 0.0;
     }
     let sq: Vec<Tensor> = grads.iter().map(|g| g.square().sum(Kind::Float)).collect();
-    let total = Tensor::stack(&sq, 0).sum(Kind::Float).sqrt().double_value(&[]);
+    let total = Tensor::stack(&sq, 0)
+        .sum(Kind::Float)
+        .sqrt()
+        .double_value(&[]);
     let coef = max / (total + 1e-6);
     if coef < 1.0 {
         tch::no_grad(|| {
@@ -198,7 +213,14 @@ impl Learner {
         let params = online.named_params();
         let l = &cfg.learner;
         let opt = Adam::new(&params, l.lr, l.adam_beta1, l.adam_beta2, l.adam_eps);
-        Ok(Learner { online, target, opt, params, cfg: cfg.clone(), train_steps: 0 })
+        Ok(Learner {
+            online,
+            target,
+            opt,
+            params,
+            cfg: cfg.clone(),
+            train_steps: 0,
+        })
     }
 
     /// Copies the online parameters into the target networks.
@@ -208,28 +230,60 @@ impl Learner {
     }
 
     /// The loss of a batch: `(total, td, aux, q_taken_mean, target_mean)`.
-    fn loss(&self, batch: &EpisodeBatch) -> (Tensor, Tensor, Vec<(&'static str, Tensor)>, f64, f64) {
+    fn loss(
+        &self,
+        batch: &EpisodeBatch,
+    ) -> (Tensor, Tensor, Vec<(&'static str, Tensor)>, f64, f64) {
         let t = batch.dims.episode_limit as i64;
         let gamma = self.cfg.learner.gamma;
         let (q_all, aux) = self.online.unroll(batch);
         // Q of the actions taken at t = 0..T-1: [B, T, N].
-        let chosen =
-            q_all.narrow(1, 0, t).gather(3, &batch.actions.unsqueeze(3), false).squeeze_dim(3);
+        let chosen = q_all
+            .narrow(1, 0, t)
+            .gather(3, &batch.actions.unsqueeze(3), false)
+            .squeeze_dim(3);
         let target_max = tch::no_grad(|| {
             let (tq, _) = self.target.unroll(batch);
             let next_avail = batch.avail.narrow(1, 1, t);
             let tq_next = tq.narrow(1, 1, t);
             if self.cfg.learner.double_q {
-                let online_next = q_all.detach().narrow(1, 1, t).masked_fill(&next_avail.logical_not(), -1e9);
+                let online_next = q_all
+                    .detach()
+                    .narrow(1, 1, t)
+                    .masked_fill(&next_avail.logical_not(), -1e9);
                 let best = online_next.argmax(3, true);
                 tq_next.gather(3, &best, false).squeeze_dim(3)
             } else {
-                tq_next.masked_fill(&next_avail.logical_not(), -1e9).amax([3], false)
+                tq_next
+                    .masked_fill(&next_avail.logical_not(), -1e9)
+                    .amax([3], false)
             }
         });
-        let q_tot = self.online.mixer.forward(&chosen, &batch.state.narrow(1, 0, t));
-        let target_tot = tch::no_grad(|| self.target.mixer.forward(&target_max, &batch.state.narrow(1, 1, t)));
-        let not_done: Tensor = 1.0 - &batch.terminated;
+        let q_tot = self
+            .online
+            .mixer
+            .forward(&chosen, &batch.state.narrow(1, 0, t));
+        let target_tot = tch::no_grad(|| {
+            self.target
+                .mixer
+                .forward(&target_max, &batch.state.narrow(1, 1, t))
+        });
+        let terminal: Tensor = if self.cfg.learner.bootstrap_timeouts {
+            batch.terminated.shallow_clone()
+        } else {
+            // The last real transition of every episode is terminal.
+            let next_filled = Tensor::cat(
+                &[
+                    batch.filled.narrow(1, 1, t - 1),
+                    batch.filled.narrow(1, 0, 1).zeros_like(),
+                ],
+                1,
+            );
+            let not_next: Tensor = 1.0 - next_filled;
+            let last: Tensor = &batch.filled * not_next;
+            last.maximum(&batch.terminated)
+        };
+        let not_done: Tensor = 1.0 - terminal;
         let y: Tensor = &batch.reward + gamma * not_done * target_tot;
         let mask = &batch.filled;
         let n_real = mask.sum(Kind::Float).clamp_min(1.0);
@@ -240,7 +294,7 @@ impl Learner {
         let aux_losses = self.online.method.aux_losses(&aux, batch);
         let mut total = td_loss.shallow_clone();
         for (_, l) in &aux_losses {
-            total = total + l;
+            total += l;
         }
         (total, td_loss, aux_losses, q_mean, y_mean)
     }
@@ -261,7 +315,10 @@ impl Learner {
         TrainStats {
             loss: total.double_value(&[]),
             td_loss: td.double_value(&[]),
-            aux: aux.into_iter().map(|(n, l)| (n.to_string(), l.double_value(&[]))).collect(),
+            aux: aux
+                .into_iter()
+                .map(|(n, l)| (n.to_string(), l.double_value(&[])))
+                .collect(),
             grad_norm,
             q_taken_mean,
             target_mean,
@@ -270,14 +327,23 @@ impl Learner {
 
     /// Writes online, target and optimiser tensors to one safetensors file.
     pub fn save_params(&self, path: &Path) -> Result<(), LearnerError> {
-        let mut all: Vec<(String, Tensor)> =
-            self.params.iter().map(|(n, p)| (format!("online.{n}"), p.shallow_clone())).collect();
+        let mut all: Vec<(String, Tensor)> = self
+            .params
+            .iter()
+            .map(|(n, p)| (format!("online.{n}"), p.shallow_clone()))
+            .collect();
         for (n, p) in self.target.named_params() {
             all.push((format!("target.{n}"), p));
         }
         all.extend(self.opt.named_state(&self.params));
-        all.push(("adam.steps".into(), Tensor::from_slice(&[self.opt.steps as i64])));
-        all.push(("learner.train_steps".into(), Tensor::from_slice(&[self.train_steps as i64])));
+        all.push((
+            "adam.steps".into(),
+            Tensor::from_slice(&[self.opt.steps as i64]),
+        ));
+        all.push((
+            "learner.train_steps".into(),
+            Tensor::from_slice(&[self.train_steps as i64]),
+        ));
         Tensor::write_safetensors(&all, path)?;
         Ok(())
     }
@@ -286,7 +352,10 @@ impl Learner {
     pub fn load_params(&mut self, path: &Path) -> Result<(), LearnerError> {
         let map: std::collections::HashMap<String, Tensor> =
             Tensor::read_safetensors(path)?.into_iter().collect();
-        let get = |k: &str| map.get(k).ok_or_else(|| LearnerError::Params(format!("missing tensor {k}")));
+        let get = |k: &str| {
+            map.get(k)
+                .ok_or_else(|| LearnerError::Params(format!("missing tensor {k}")))
+        };
         let copy_into = |dst: &Tensor, src: &Tensor, k: &str| -> Result<(), LearnerError> {
             if dst.size() != src.size() {
                 return Err(LearnerError::Params(format!(

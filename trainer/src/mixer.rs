@@ -45,7 +45,11 @@ impl QmixMixer {
         let bs = b * t;
         let s = states.reshape([bs, -1]);
         let q = qs.reshape([bs, 1, self.n_agents]);
-        let w1 = self.hyper_w1.forward(&s).abs().reshape([bs, self.n_agents, self.embed]);
+        let w1 = self
+            .hyper_w1
+            .forward(&s)
+            .abs()
+            .reshape([bs, self.n_agents, self.embed]);
         let b1 = self.hyper_b1.forward(&s).reshape([bs, 1, self.embed]);
         let hidden = (q.bmm(&w1) + b1).elu();
         let w2 = self.hyper_w2.forward(&s).abs().reshape([bs, self.embed, 1]);

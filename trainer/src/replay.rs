@@ -86,10 +86,23 @@ impl Episode {
     }
 
     fn write_to(&self, w: &mut impl Write) -> std::io::Result<()> {
-        for v in [&self.obs, &self.state, &self.reward, &self.ego, &self.ego_s0, &self.pos] {
+        for v in [
+            &self.obs,
+            &self.state,
+            &self.reward,
+            &self.ego,
+            &self.ego_s0,
+            &self.pos,
+        ] {
             write_f32s(w, v)?;
         }
-        for v in [&self.avail, &self.terminated, &self.filled, &self.alive, &self.vis] {
+        for v in [
+            &self.avail,
+            &self.terminated,
+            &self.filled,
+            &self.alive,
+            &self.vis,
+        ] {
             w.write_all(v)?;
         }
         for a in &self.actions {
@@ -101,10 +114,23 @@ impl Episode {
 
     fn read_from(d: &EnvDims, r: &mut impl Read) -> std::io::Result<Self> {
         let mut e = Episode::empty(d);
-        for v in [&mut e.obs, &mut e.state, &mut e.reward, &mut e.ego, &mut e.ego_s0, &mut e.pos] {
+        for v in [
+            &mut e.obs,
+            &mut e.state,
+            &mut e.reward,
+            &mut e.ego,
+            &mut e.ego_s0,
+            &mut e.pos,
+        ] {
             read_f32s(r, v)?;
         }
-        for v in [&mut e.avail, &mut e.terminated, &mut e.filled, &mut e.alive, &mut e.vis] {
+        for v in [
+            &mut e.avail,
+            &mut e.terminated,
+            &mut e.filled,
+            &mut e.alive,
+            &mut e.vis,
+        ] {
             r.read_exact(v)?;
         }
         let mut b2 = [0u8; 2];
@@ -155,7 +181,13 @@ impl ReplayBuffer {
     /// An empty buffer holding at most `capacity` episodes of `dims`.
     pub fn new(dims: EnvDims, capacity: usize) -> Self {
         assert!(capacity > 0);
-        ReplayBuffer { dims, capacity, episodes: Vec::new(), next: 0, total_inserted: 0 }
+        ReplayBuffer {
+            dims,
+            capacity,
+            episodes: Vec::new(),
+            next: 0,
+            total_inserted: 0,
+        }
     }
 
     /// Episodes held.
@@ -241,7 +273,13 @@ impl ReplayBuffer {
         for _ in 0..count {
             episodes.push(Episode::read_from(&dims, r)?);
         }
-        Ok(ReplayBuffer { dims, capacity, episodes, next, total_inserted })
+        Ok(ReplayBuffer {
+            dims,
+            capacity,
+            episodes,
+            next,
+            total_inserted,
+        })
     }
 }
 
@@ -301,7 +339,10 @@ impl EpisodeBatch {
         let t = dims.episode_limit as i64;
         let n = dims.n_agents as i64;
         let fl = Kind::Float;
-        let acts: Vec<i64> = eps.iter().flat_map(|e| e.actions.iter().map(|&a| a as i64)).collect();
+        let acts: Vec<i64> = eps
+            .iter()
+            .flat_map(|e| e.actions.iter().map(|&a| a as i64))
+            .collect();
         EpisodeBatch {
             dims,
             b,
@@ -310,14 +351,24 @@ impl EpisodeBatch {
             avail: u8s(eps, |e| &e.avail, &[b, t + 1, n, dims.n_actions as i64])
                 .to_kind(Kind::Bool)
                 .to_device(device),
-            actions: Tensor::from_slice(&acts).reshape([b, t, n]).to_device(device),
+            actions: Tensor::from_slice(&acts)
+                .reshape([b, t, n])
+                .to_device(device),
             reward: f32s(eps, |e| &e.reward, &[b, t]).to_device(device),
-            terminated: u8s(eps, |e| &e.terminated, &[b, t]).to_kind(fl).to_device(device),
-            filled: u8s(eps, |e| &e.filled, &[b, t]).to_kind(fl).to_device(device),
-            alive: u8s(eps, |e| &e.alive, &[b, t + 1, n]).to_kind(fl).to_device(device),
+            terminated: u8s(eps, |e| &e.terminated, &[b, t])
+                .to_kind(fl)
+                .to_device(device),
+            filled: u8s(eps, |e| &e.filled, &[b, t])
+                .to_kind(fl)
+                .to_device(device),
+            alive: u8s(eps, |e| &e.alive, &[b, t + 1, n])
+                .to_kind(fl)
+                .to_device(device),
             ego: f32s(eps, |e| &e.ego, &[b, t + 1, n, dims.ego_dim as i64]).to_device(device),
             ego_s0: f32s(eps, |e| &e.ego_s0, &[b, n, dims.ego_dim as i64]).to_device(device),
-            vis: u8s(eps, |e| &e.vis, &[b, t + 1, n, dims.n_units as i64]).to_kind(fl).to_device(device),
+            vis: u8s(eps, |e| &e.vis, &[b, t + 1, n, dims.n_units as i64])
+                .to_kind(fl)
+                .to_device(device),
             pos: f32s(eps, |e| &e.pos, &[b, t + 1, n, 2]).to_device(device),
         }
     }
@@ -367,10 +418,16 @@ mod tests {
         let mut held: Vec<f32> = rb.episodes.iter().map(|e| e.obs[0]).collect();
         held.sort_by(f32::total_cmp);
         assert_eq!(held, vec![2.0, 3.0, 4.0]);
-        let s1: Vec<f32> =
-            rb.sample(2, &mut ChaCha8Rng::seed_from_u64(1)).iter().map(|e| e.obs[0]).collect();
-        let s2: Vec<f32> =
-            rb.sample(2, &mut ChaCha8Rng::seed_from_u64(1)).iter().map(|e| e.obs[0]).collect();
+        let s1: Vec<f32> = rb
+            .sample(2, &mut ChaCha8Rng::seed_from_u64(1))
+            .iter()
+            .map(|e| e.obs[0])
+            .collect();
+        let s2: Vec<f32> = rb
+            .sample(2, &mut ChaCha8Rng::seed_from_u64(1))
+            .iter()
+            .map(|e| e.obs[0])
+            .collect();
         assert_eq!(s1, s2);
         assert_ne!(s1[0], s1[1]);
     }
@@ -385,7 +442,10 @@ mod tests {
         rb.write_to(&mut bytes).unwrap();
         let back = ReplayBuffer::read_from(&mut bytes.as_slice()).unwrap();
         assert_eq!(back.episodes, rb.episodes);
-        assert_eq!((back.next, back.total_inserted, back.capacity), (rb.next, 4, 3));
+        assert_eq!(
+            (back.next, back.total_inserted, back.capacity),
+            (rb.next, 4, 3)
+        );
         bytes[0] = b'X';
         assert!(ReplayBuffer::read_from(&mut bytes.as_slice()).is_err());
         assert!(ReplayBuffer::read_from(&mut &bytes[..20]).is_err());

@@ -48,7 +48,10 @@ pub fn greedy_action(q: &[f32], avail: &[bool]) -> Option<usize> {
 impl Runner {
     /// A runner over these environments (all with the same dims).
     pub fn new(envs: Vec<Box<dyn MarlEnv>>, device: Device) -> Result<Self, EnvError> {
-        let dims = envs.first().ok_or_else(|| EnvError::Setup("no environments".into()))?.dims();
+        let dims = envs
+            .first()
+            .ok_or_else(|| EnvError::Setup("no environments".into()))?
+            .dims();
         if envs.iter().any(|e| e.dims() != dims) {
             return Err(EnvError::Setup("environments differ in dims".into()));
         }
@@ -74,12 +77,17 @@ impl Runner {
         policy: Policy,
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<(Episode, RolloutExtra)>, EnvError> {
-        assert!(seeds.len() <= self.envs.len(), "more seeds than environments");
+        assert!(
+            seeds.len() <= self.envs.len(),
+            "more seeds than environments"
+        );
         let d = self.dims;
         let device = self.device;
         let k = seeds.len();
         let envs = &mut self.envs[..k];
-        envs.par_iter_mut().zip(seeds.par_iter()).try_for_each(|(e, &s)| e.reset(s))?;
+        envs.par_iter_mut()
+            .zip(seeds.par_iter())
+            .try_for_each(|(e, &s)| e.reset(s))?;
         let mut eps: Vec<Episode> = (0..k).map(|_| Episode::empty(&d)).collect();
         let mut extra = vec![RolloutExtra::default(); k];
         let mut active = vec![true; k];
@@ -89,18 +97,25 @@ impl Runner {
             }
         }
         let (n, a) = (d.n_agents, d.n_actions);
-        let ego_s0 = Tensor::from_slice(&eps.iter().flat_map(|e| e.ego_s0.clone()).collect::<Vec<f32>>())
-            .reshape([k as i64, n as i64, d.ego_dim as i64])
-            .to_device(device);
+        let ego_s0 = Tensor::from_slice(
+            &eps.iter()
+                .flat_map(|e| e.ego_s0.clone())
+                .collect::<Vec<f32>>(),
+        )
+        .reshape([k as i64, n as i64, d.ego_dim as i64])
+        .to_device(device);
         let mut carry = tch::no_grad(|| method.initial_carry(&ego_s0));
         let mut last_actions = vec![usize::MAX; k * n];
         for t in 0..d.episode_limit {
             // Record step t of every active episode.
-            envs.par_iter_mut().zip(eps.par_iter_mut()).zip(active.par_iter()).for_each(|((e, ep), &on)| {
-                if on {
-                    record_step(e.as_ref(), ep, t, &d);
-                }
-            });
+            envs.par_iter_mut()
+                .zip(eps.par_iter_mut())
+                .zip(active.par_iter())
+                .for_each(|((e, ep), &on)| {
+                    if on {
+                        record_step(e.as_ref(), ep, t, &d);
+                    }
+                });
             let inp = step_inputs(&d, device, &eps, t, &last_actions);
             let out = tch::no_grad(|| method.step(&inp, &carry));
             if let Some((s, c)) = method.step_metric(&out, &inp) {
@@ -177,18 +192,27 @@ impl Runner {
         }
         Ok(eps.into_iter().zip(extra).collect())
     }
-
 }
 
 /// Step `t`'s inputs of the episodes being recorded, with their last actions.
-fn step_inputs(d: &EnvDims, dev: Device, eps: &[Episode], t: usize, last_actions: &[usize]) -> StepInputs {
+fn step_inputs(
+    d: &EnvDims,
+    dev: Device,
+    eps: &[Episode],
+    t: usize,
+    last_actions: &[usize],
+) -> StepInputs {
     {
         let (k, n, a) = (eps.len() as i64, d.n_agents as i64, d.n_actions as i64);
         let gather_f = |f: &dyn Fn(&Episode) -> &[f32], per: usize| -> Vec<f32> {
-            eps.iter().flat_map(|e| f(e)[t * per..(t + 1) * per].iter().copied()).collect()
+            eps.iter()
+                .flat_map(|e| f(e)[t * per..(t + 1) * per].iter().copied())
+                .collect()
         };
         let gather_u = |f: &dyn Fn(&Episode) -> &[u8], per: usize| -> Vec<u8> {
-            eps.iter().flat_map(|e| f(e)[t * per..(t + 1) * per].iter().copied()).collect()
+            eps.iter()
+                .flat_map(|e| f(e)[t * per..(t + 1) * per].iter().copied())
+                .collect()
         };
         let nn_ = d.n_agents;
         let obs = Tensor::from_slice(&gather_f(&|e| &e.obs, nn_ * d.obs_dim)).reshape([k, n, -1]);
@@ -201,7 +225,9 @@ fn step_inputs(d: &EnvDims, dev: Device, eps: &[Episode], t: usize, last_actions
         let vis = Tensor::from_slice(&gather_u(&|e| &e.vis, nn_ * d.n_units))
             .reshape([k, n, -1])
             .to_kind(Kind::Float);
-        let alive = Tensor::from_slice(&gather_u(&|e| &e.alive, nn_)).reshape([k, n]).to_kind(Kind::Float);
+        let alive = Tensor::from_slice(&gather_u(&|e| &e.alive, nn_))
+            .reshape([k, n])
+            .to_kind(Kind::Float);
         let mut la = vec![0f32; (k * n * a) as usize];
         for (j, &act) in last_actions.iter().enumerate() {
             if act != usize::MAX {
@@ -233,11 +259,17 @@ fn record_step(e: &dyn MarlEnv, ep: &mut Episode, t: usize, d: &EnvDims) {
         e.obs_into(i, &mut ep.obs[r * d.obs_dim..(r + 1) * d.obs_dim]);
         e.ego_state_into(i, &mut ep.ego[r * d.ego_dim..(r + 1) * d.ego_dim]);
         e.avail_into(i, &mut avail);
-        for (dst, &v) in ep.avail[r * d.n_actions..(r + 1) * d.n_actions].iter_mut().zip(&avail) {
+        for (dst, &v) in ep.avail[r * d.n_actions..(r + 1) * d.n_actions]
+            .iter_mut()
+            .zip(&avail)
+        {
             *dst = u8::from(v);
         }
         e.visibility_into(i, &mut vis);
-        for (dst, &v) in ep.vis[r * d.n_units..(r + 1) * d.n_units].iter_mut().zip(&vis) {
+        for (dst, &v) in ep.vis[r * d.n_units..(r + 1) * d.n_units]
+            .iter_mut()
+            .zip(&vis)
+        {
             *dst = u8::from(v);
         }
         ep.alive[r] = u8::from(e.alive(i));
@@ -256,19 +288,34 @@ mod tests {
 
     #[test]
     fn greedy_respects_availability_and_ties() {
-        assert_eq!(greedy_action(&[1.0, 5.0, 5.0], &[true, true, true]), Some(1));
-        assert_eq!(greedy_action(&[1.0, 5.0, 0.0], &[true, false, true]), Some(0));
+        assert_eq!(
+            greedy_action(&[1.0, 5.0, 5.0], &[true, true, true]),
+            Some(1)
+        );
+        assert_eq!(
+            greedy_action(&[1.0, 5.0, 0.0], &[true, false, true]),
+            Some(0)
+        );
         assert_eq!(greedy_action(&[1.0], &[false]), None);
     }
 
     #[test]
     fn rollouts_fill_episodes_consistently() {
         tch::manual_seed(0);
-        let envs: Vec<Box<dyn MarlEnv>> = (0..3).map(|_| Box::new(ToyEnv::new(3, 4, 6)) as _).collect();
+        let envs: Vec<Box<dyn MarlEnv>> = (0..3)
+            .map(|_| Box::new(ToyEnv::new(3, 4, 6)) as _)
+            .collect();
         let mut r = Runner::new(envs, Device::Cpu).unwrap();
         let nets = Nets::new(&r.dims(), &TrainConfig::default(), Device::Cpu).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let out = r.run(nets.method.as_ref(), &[1, 2, 3], Policy::EpsGreedy(0.5), &mut rng).unwrap();
+        let out = r
+            .run(
+                nets.method.as_ref(),
+                &[1, 2, 3],
+                Policy::EpsGreedy(0.5),
+                &mut rng,
+            )
+            .unwrap();
         assert_eq!(out.len(), 3);
         for (ep, _) in &out {
             assert!(ep.len >= 1 && ep.len <= 6);
@@ -276,7 +323,11 @@ mod tests {
             for t in 0..ep.len {
                 for i in 0..3 {
                     let a = ep.actions[t * 3 + i] as usize;
-                    assert_eq!(ep.avail[(t * 3 + i) * 4 + a], 1, "chosen action must be available");
+                    assert_eq!(
+                        ep.avail[(t * 3 + i) * 4 + a],
+                        1,
+                        "chosen action must be available"
+                    );
                 }
             }
             // Terminal flag only on the last real transition, never on a timeout.
@@ -285,7 +336,14 @@ mod tests {
         }
         // Same seeds and RNG: same episodes.
         let mut rng2 = ChaCha8Rng::seed_from_u64(5);
-        let again = r.run(nets.method.as_ref(), &[1, 2, 3], Policy::EpsGreedy(0.5), &mut rng2).unwrap();
+        let again = r
+            .run(
+                nets.method.as_ref(),
+                &[1, 2, 3],
+                Policy::EpsGreedy(0.5),
+                &mut rng2,
+            )
+            .unwrap();
         assert_eq!(out[0].0, again[0].0);
     }
 }

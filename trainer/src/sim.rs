@@ -37,7 +37,12 @@ impl SimEnv {
             episode_limit: map.limit() as usize,
         };
         let vis = vec![false; dims.n_agents * n_units];
-        SimEnv { env, dims, vis, done: true }
+        SimEnv {
+            env,
+            dims,
+            vis,
+            done: true,
+        }
     }
 
     /// The wrapped world.
@@ -52,7 +57,9 @@ impl MarlEnv for SimEnv {
     }
 
     fn reset(&mut self, seed: u64) -> Result<(), EnvError> {
-        self.env.reset(seed).map_err(|e| EnvError::Reset(e.to_string()))?;
+        self.env
+            .reset(seed)
+            .map_err(|e| EnvError::Reset(e.to_string()))?;
         self.env.world().visibility_into(&mut self.vis);
         self.done = false;
         Ok(())
@@ -65,7 +72,12 @@ impl MarlEnv for SimEnv {
         let o = self.env.step(actions);
         self.env.world().visibility_into(&mut self.vis);
         self.done = o.terminated;
-        Ok(StepResult { reward: o.reward, done: o.terminated, timeout: o.info.timeout, won: o.info.won })
+        Ok(StepResult {
+            reward: o.reward,
+            done: o.terminated,
+            timeout: o.info.timeout,
+            won: o.info.won,
+        })
     }
 
     fn obs_into(&self, agent: usize, out: &mut [f32]) {
@@ -109,8 +121,14 @@ impl MarlEnv for SimEnv {
 pub fn factory(map: &str, laydown: &str) -> Result<Box<EnvFactory<'static>>, EnvError> {
     let map_id = MapId::from_name(map).ok_or_else(|| {
         let known: Vec<&str> = MapId::ALL.iter().map(|m| m.name()).collect();
-        EnvError::Setup(format!("unknown map '{map}' (known: {}, toy)", known.join(", ")))
+        EnvError::Setup(format!(
+            "unknown map '{map}' (known: {}, toy)",
+            known.join(", ")
+        ))
     })?;
-    let lay = Arc::new(Laydown::resolve(map_id, laydown).map_err(|e| EnvError::Setup(e.to_string()))?);
-    Ok(Box::new(move |_w| Ok(Box::new(SimEnv::new(map_id, lay.clone())) as Box<dyn MarlEnv>)))
+    let lay =
+        Arc::new(Laydown::resolve(map_id, laydown).map_err(|e| EnvError::Setup(e.to_string()))?);
+    Ok(Box::new(move |_w| {
+        Ok(Box::new(SimEnv::new(map_id, lay.clone())) as Box<dyn MarlEnv>)
+    }))
 }

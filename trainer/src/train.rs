@@ -46,7 +46,10 @@ pub enum TrainError {
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |source| TrainError::Io { path: path.to_path_buf(), source }
+    move |source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// Makes one environment for worker `w`.
@@ -250,7 +253,11 @@ fn write_checkpoint(
     }
     fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
     let st = tmp.join("state.json");
-    fs::write(&st, serde_json::to_vec_pretty(progress).expect("progress serialises")).map_err(io_err(&st))?;
+    fs::write(
+        &st,
+        serde_json::to_vec_pretty(progress).expect("progress serialises"),
+    )
+    .map_err(io_err(&st))?;
     learner.save_params(&tmp.join("params.safetensors"))?;
     let rp = tmp.join("replay.bin");
     let f = fs::File::create(&rp).map_err(io_err(&rp))?;
@@ -275,7 +282,10 @@ fn write_checkpoint(
 }
 
 fn fmt_row(v: &[f64]) -> String {
-    v.iter().map(|x| format!("{x}")).collect::<Vec<_>>().join(",")
+    v.iter()
+        .map(|x| format!("{x}"))
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 /// Keeps the header and the rows written before a checkpoint at `t_env_ckpt`: rows are
@@ -288,7 +298,11 @@ fn truncate_metrics(path: &Path, t_env_ckpt: u64) -> Result<(), TrainError> {
     let text = fs::read_to_string(path).map_err(io_err(path))?;
     let mut keep = Vec::new();
     for (i, line) in text.lines().enumerate() {
-        let t: Option<u64> = line.split(',').next().and_then(|s| s.parse::<f64>().ok()).map(|x| x as u64);
+        let t: Option<u64> = line
+            .split(',')
+            .next()
+            .and_then(|s| s.parse::<f64>().ok())
+            .map(|x| x as u64);
         if i == 0 || t.is_some_and(|t| t < t_env_ckpt) {
             keep.push(line);
         }
@@ -303,7 +317,9 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
     let out = &opts.out;
     fs::create_dir_all(out).map_err(io_err(out))?;
     let device = Device::Cpu;
-    let envs = (0..cfg.n_envs).map(opts.make_env).collect::<Result<Vec<_>, _>>()?;
+    let envs = (0..cfg.n_envs)
+        .map(opts.make_env)
+        .collect::<Result<Vec<_>, _>>()?;
     let mut runner = Runner::new(envs, device)?;
     let dims = runner.dims();
     let info = RunInfo {
@@ -311,17 +327,24 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         map: opts.map.clone(),
         method: cfg.method.clone(),
         laydown: cfg.laydown.clone(),
-        runner: format!("parallel, {} worlds, 1 training step per batch of {} episodes", cfg.n_envs, cfg.n_envs),
+        runner: format!(
+            "parallel, {} worlds, 1 training step per batch of {} episodes",
+            cfg.n_envs, cfg.n_envs
+        ),
     };
     let metrics_path = out.join("metrics.csv");
     tch::manual_seed(stream_seed(cfg.seed, "torch") as i64 & i64::MAX);
     let mut learner = Learner::new(&dims, cfg, device)?;
     let (mut progress, mut buffer) = if opts.resume {
-        let ck = find_checkpoint(out)
-            .ok_or_else(|| TrainError::Run(format!("--resume: no checkpoint in {}", out.display())))?;
-        let saved = TrainConfig::load(&out.join("config.toml")).map_err(|e| TrainError::Run(e.to_string()))?;
+        let ck = find_checkpoint(out).ok_or_else(|| {
+            TrainError::Run(format!("--resume: no checkpoint in {}", out.display()))
+        })?;
+        let saved = TrainConfig::load(&out.join("config.toml"))
+            .map_err(|e| TrainError::Run(e.to_string()))?;
         if saved.method != cfg.method || saved.map != cfg.map {
-            return Err(TrainError::Run("--resume: the run's saved config differs in map or method".into()));
+            return Err(TrainError::Run(
+                "--resume: the run's saved config differs in map or method".into(),
+            ));
         }
         let st = ck.join("state.json");
         let progress: Progress = serde_json::from_slice(&fs::read(&st).map_err(io_err(&st))?)
@@ -331,7 +354,12 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         let f = fs::File::open(&rp).map_err(io_err(&rp))?;
         let buffer = ReplayBuffer::read_from(&mut BufReader::with_capacity(1 << 20, f))?;
         truncate_metrics(&metrics_path, progress.t_env)?;
-        eprintln!("resumed {} at t_env {} ({} episodes)", out.display(), progress.t_env, progress.episodes);
+        eprintln!(
+            "resumed {} at t_env {} ({} episodes)",
+            out.display(),
+            progress.t_env,
+            progress.episodes
+        );
         (progress, buffer)
     } else {
         if find_checkpoint(out).is_some() {
@@ -340,9 +368,14 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
                 out.display()
             )));
         }
-        cfg.save(&out.join("config.toml")).map_err(|e| TrainError::Run(e.to_string()))?;
+        cfg.save(&out.join("config.toml"))
+            .map_err(|e| TrainError::Run(e.to_string()))?;
         let rj = out.join("run.json");
-        fs::write(&rj, serde_json::to_vec_pretty(&info).expect("run info serialises")).map_err(io_err(&rj))?;
+        fs::write(
+            &rj,
+            serde_json::to_vec_pretty(&info).expect("run info serialises"),
+        )
+        .map_err(io_err(&rj))?;
         fs::write(&metrics_path, METRIC_COLUMNS.join(",") + "\n").map_err(io_err(&metrics_path))?;
         let progress = Progress {
             t_env: 0,
@@ -359,8 +392,9 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         (progress, ReplayBuffer::new(dims, cfg.learner.buffer_size))
     };
     eprintln!("{}", info.runner);
-    let test_seeds: Vec<u64> =
-        (0..cfg.schedule.test_episodes as u64).map(|i| episode_seed(cfg.seed, "test", 0, i)).collect();
+    let test_seeds: Vec<u64> = (0..cfg.schedule.test_episodes as u64)
+        .map(|i| episode_seed(cfg.seed, "test", 0, i))
+        .collect();
     let bar = if opts.progress {
         let b = indicatif::ProgressBar::new(cfg.t_max);
         b.set_style(
@@ -377,7 +411,10 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
     };
     let start = Instant::now();
     let t_env_start = progress.t_env;
-    let mut metrics = fs::OpenOptions::new().append(true).open(&metrics_path).map_err(io_err(&metrics_path))?;
+    let mut metrics = fs::OpenOptions::new()
+        .append(true)
+        .open(&metrics_path)
+        .map_err(io_err(&metrics_path))?;
     let mut last_test = TestResult::default();
     loop {
         // Greedy test (and a metrics row) when due, also at t = 0 and at the end.
@@ -420,7 +457,12 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             if opts.progress {
                 bar.set_message(msg.clone());
             }
-            bar.suspend(|| eprintln!("t_env {:>9} episodes {:>7} {msg}", progress.t_env, progress.episodes));
+            bar.suspend(|| {
+                eprintln!(
+                    "t_env {:>9} episodes {:>7} {msg}",
+                    progress.t_env, progress.episodes
+                )
+            });
             progress.window = Window::default();
             while progress.next_test <= progress.t_env {
                 progress.next_test += cfg.schedule.test_interval.max(1);
@@ -431,10 +473,15 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         }
         // Rollouts.
         let eps = cfg.epsilon.at(progress.t_env);
-        let seeds: Vec<u64> =
-            (0..cfg.n_envs as u64).map(|w| episode_seed(cfg.seed, "train", w, progress.batches)).collect();
-        let episodes =
-            runner.run(learner.online.method.as_ref(), &seeds, Policy::EpsGreedy(eps), &mut progress.explore_rng)?;
+        let seeds: Vec<u64> = (0..cfg.n_envs as u64)
+            .map(|w| episode_seed(cfg.seed, "train", w, progress.batches))
+            .collect();
+        let episodes = runner.run(
+            learner.online.method.as_ref(),
+            &seeds,
+            Policy::EpsGreedy(eps),
+            &mut progress.explore_rng,
+        )?;
         progress.batches += 1;
         for (ep, _) in episodes {
             progress.t_env += ep.len as u64;
@@ -450,7 +497,10 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             let batch = EpisodeBatch::from_episodes(dims, &sample, device);
             let stats = learner.train_step(&batch);
             if !stats.loss.is_finite() {
-                return Err(TrainError::Run(format!("non-finite loss at t_env {}", progress.t_env)));
+                return Err(TrainError::Run(format!(
+                    "non-finite loss at t_env {}",
+                    progress.t_env
+                )));
             }
             progress.window.add_stats(&stats);
         }
@@ -480,6 +530,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         episodes: progress.episodes,
         train_steps: learner.train_steps,
         last_test,
-        env_steps_per_s: (progress.t_env - t_env_start) as f64 / start.elapsed().as_secs_f64().max(1e-9),
+        env_steps_per_s: (progress.t_env - t_env_start) as f64
+            / start.elapsed().as_secs_f64().max(1e-9),
     })
 }

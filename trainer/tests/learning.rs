@@ -12,7 +12,9 @@ use trainer::runner::{Policy, Runner};
 use trainer::train::{train, TrainOptions};
 
 fn toy_runner(k: usize) -> Runner {
-    let envs: Vec<Box<dyn MarlEnv>> = (0..k).map(|_| Box::new(ToyEnv::new(3, 4, 8)) as _).collect();
+    let envs: Vec<Box<dyn MarlEnv>> = (0..k)
+        .map(|_| Box::new(ToyEnv::new(3, 4, 8)) as _)
+        .collect();
     Runner::new(envs, Device::Cpu).unwrap()
 }
 
@@ -24,7 +26,14 @@ fn loss_decreases_on_a_fixed_batch() {
     let cfg = TrainConfig::default();
     let mut learner = Learner::new(&runner.dims(), &cfg, Device::Cpu).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let eps = runner.run(learner.online.method.as_ref(), &[1, 2, 3, 4, 5, 6, 7, 8], Policy::EpsGreedy(1.0), &mut rng).unwrap();
+    let eps = runner
+        .run(
+            learner.online.method.as_ref(),
+            &[1, 2, 3, 4, 5, 6, 7, 8],
+            Policy::EpsGreedy(1.0),
+            &mut rng,
+        )
+        .unwrap();
     let refs: Vec<_> = eps.iter().map(|(e, _)| e).collect();
     let batch = EpisodeBatch::from_episodes(runner.dims(), &refs, Device::Cpu);
     let before = learner.eval_loss(&batch);
@@ -35,7 +44,10 @@ fn loss_decreases_on_a_fixed_batch() {
         last = s.loss;
     }
     let after = learner.eval_loss(&batch);
-    assert!(after < 0.3 * before, "loss {before} -> {after} (last step {last})");
+    assert!(
+        after < 0.3 * before,
+        "loss {before} -> {after} (last step {last})"
+    );
 }
 
 #[test]
@@ -51,7 +63,13 @@ fn tiny_qmix_training_run_is_finite_and_writes_its_artifacts() {
     .unwrap();
     cfg.seed = 5;
     let make = |_w: usize| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>);
-    let opts = TrainOptions { out: dir.path().to_path_buf(), resume: false, progress: false, map: "toy".into(), make_env: &make };
+    let opts = TrainOptions {
+        out: dir.path().to_path_buf(),
+        resume: false,
+        progress: false,
+        map: "toy".into(),
+        make_env: &make,
+    };
     let s = train(&cfg, &opts).unwrap();
     assert!(s.t_env >= 600);
     assert!(s.train_steps > 0);
@@ -64,7 +82,14 @@ fn tiny_qmix_training_run_is_finite_and_writes_its_artifacts() {
         let v: f64 = r.split(',').nth(li).unwrap().parse().unwrap();
         assert!(v.is_finite(), "loss {v} in {r}");
     }
-    for f in ["config.toml", "run.json", "train_curve.png", "checkpoint/state.json", "checkpoint/params.safetensors", "checkpoint/replay.bin"] {
+    for f in [
+        "config.toml",
+        "run.json",
+        "train_curve.png",
+        "checkpoint/state.json",
+        "checkpoint/params.safetensors",
+        "checkpoint/replay.bin",
+    ] {
         assert!(dir.path().join(f).exists(), "missing {f}");
     }
     // A second `train` into the same directory without --resume is refused.
@@ -83,13 +108,31 @@ fn qmix_learns_the_toy_game() {
     )
     .unwrap();
     let make = |_w: usize| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>);
-    let opts = TrainOptions { out: dir.path().to_path_buf(), resume: false, progress: false, map: "toy".into(), make_env: &make };
+    let opts = TrainOptions {
+        out: dir.path().to_path_buf(),
+        resume: false,
+        progress: false,
+        map: "toy".into(),
+        make_env: &make,
+    };
     let s = train(&cfg, &opts).unwrap();
     // A uniformly random policy earns about a quarter per step (about 1.5 per episode here);
     // the optimum is one per step.
     let metrics = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
-    let first: f64 = metrics.lines().nth(1).unwrap().split(',').nth(7).unwrap().parse().unwrap();
-    assert!(s.last_test.mean_return > 2.0 * first.max(1.0), "test return {first} -> {}", s.last_test.mean_return);
+    let first: f64 = metrics
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .nth(7)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        s.last_test.mean_return > 2.0 * first.max(1.0),
+        "test return {first} -> {}",
+        s.last_test.mean_return
+    );
 }
 
 #[test]

@@ -16,11 +16,18 @@ fn cop_train() -> Command {
 }
 
 fn start_args(out: &Path, cfg: &Path) -> Vec<String> {
-    ["train", "--map", "toy", "--method", "qmix", "--seed", "3", "--quiet", "--steps", STEPS]
-        .iter()
-        .map(|s| s.to_string())
-        .chain(["--config".into(), cfg.display().to_string(), "--out".into(), out.display().to_string()])
-        .collect()
+    [
+        "train", "--map", "toy", "--method", "qmix", "--seed", "3", "--quiet", "--steps", STEPS,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain([
+        "--config".into(),
+        cfg.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+    ])
+    .collect()
 }
 
 /// Metrics rows without the wall-clock columns (`elapsed_s`, `env_steps_per_s`).
@@ -55,8 +62,14 @@ fn killed_run_resumes_without_losing_or_repeating_data() {
     let t0 = Instant::now();
     // Kill after the second checkpoint so the replay, RNG and optimiser state matter.
     while checkpoint_t_env(&cut).is_none_or(|t| t < 1000) {
-        assert!(t0.elapsed() < Duration::from_secs(120), "no checkpoint in time");
-        assert!(child.try_wait().unwrap().is_none(), "run ended before it could be killed");
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no checkpoint in time"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "run ended before it could be killed"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     child.kill().unwrap();
@@ -65,13 +78,23 @@ fn killed_run_resumes_without_losing_or_repeating_data() {
     assert!(at_kill < 6000, "the run had finished: nothing was tested");
 
     // Resuming with other settings is refused with a clear error.
-    let bad = cop_train().args(["train", "--resume", cut.to_str().unwrap(), "--seed", "4"]).output().unwrap();
+    let bad = cop_train()
+        .args(["train", "--resume", cut.to_str().unwrap(), "--seed", "4"])
+        .output()
+        .unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--resume uses the run's saved config"));
 
-    let st = cop_train().args(["train", "--resume", cut.to_str().unwrap(), "--quiet"]).status().unwrap();
+    let st = cop_train()
+        .args(["train", "--resume", cut.to_str().unwrap(), "--quiet"])
+        .status()
+        .unwrap();
     assert!(st.success());
-    assert_eq!(rows(&cut), rows(&full), "resumed metrics differ from the uninterrupted run");
+    assert_eq!(
+        rows(&cut),
+        rows(&full),
+        "resumed metrics differ from the uninterrupted run"
+    );
     assert_eq!(checkpoint_t_env(&cut), checkpoint_t_env(&full));
 }
 
@@ -79,26 +102,70 @@ fn killed_run_resumes_without_losing_or_repeating_data() {
 fn bad_flags_and_files_give_clear_errors() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("x");
-    let o = cop_train().args(["train", "--map", "toy", "--method", "nope", "--out", out.to_str().unwrap()]).output().unwrap();
+    let o = cop_train()
+        .args([
+            "train",
+            "--map",
+            "toy",
+            "--method",
+            "nope",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("unknown method 'nope'"));
-    let o = cop_train().args(["train", "--map", "nowhere", "--method", "qmix", "--out", out.to_str().unwrap()]).output().unwrap();
+    let o = cop_train()
+        .args([
+            "train",
+            "--map",
+            "nowhere",
+            "--method",
+            "qmix",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("unknown map 'nowhere'"));
     let cfg = tmp.path().join("bad.toml");
     std::fs::write(&cfg, "learner = 3\n").unwrap();
     let o = cop_train()
-        .args(["train", "--map", "toy", "--method", "qmix", "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .args([
+            "train",
+            "--map",
+            "toy",
+            "--method",
+            "qmix",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("bad.toml"));
-    let o = cop_train().args(["eval", "--run", tmp.path().to_str().unwrap()]).output().unwrap();
+    let o = cop_train()
+        .args(["eval", "--run", tmp.path().to_str().unwrap()])
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("not a run directory"));
     let o = cop_train().args(["train", "--help"]).output().unwrap();
     let help = String::from_utf8_lossy(&o.stdout);
-    for flag in ["--map", "--method", "--laydown", "--steps", "--seed", "--config", "--out", "--resume"] {
+    for flag in [
+        "--map",
+        "--method",
+        "--laydown",
+        "--steps",
+        "--seed",
+        "--config",
+        "--out",
+        "--resume",
+    ] {
         assert!(help.contains(flag), "--help lacks {flag}");
     }
 }
@@ -114,7 +181,16 @@ fn eval_reports_every_laydown() {
     args[i] = "600".into();
     assert!(cop_train().args(&args).status().unwrap().success());
     let o = cop_train()
-        .args(["eval", "--run", out.to_str().unwrap(), "--laydowns", "a,b", "--episodes", "10", "--json"])
+        .args([
+            "eval",
+            "--run",
+            out.to_str().unwrap(),
+            "--laydowns",
+            "a,b",
+            "--episodes",
+            "10",
+            "--json",
+        ])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -122,9 +198,24 @@ fn eval_reports_every_laydown() {
     assert_eq!(v.as_array().unwrap().len(), 2);
     for r in v.as_array().unwrap() {
         assert_eq!(r["episodes"], 10);
-        let (lo, w, hi) = (r["win_lo"].as_f64().unwrap(), r["win_rate"].as_f64().unwrap(), r["win_hi"].as_f64().unwrap());
+        let (lo, w, hi) = (
+            r["win_lo"].as_f64().unwrap(),
+            r["win_rate"].as_f64().unwrap(),
+            r["win_hi"].as_f64().unwrap(),
+        );
         assert!(lo <= w && w <= hi);
     }
-    let md = cop_train().args(["eval", "--run", out.to_str().unwrap(), "--laydowns", "a", "--episodes", "5"]).output().unwrap();
+    let md = cop_train()
+        .args([
+            "eval",
+            "--run",
+            out.to_str().unwrap(),
+            "--laydowns",
+            "a",
+            "--episodes",
+            "5",
+        ])
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&md.stdout).contains("| laydown |"));
 }

@@ -15,7 +15,11 @@ use trainer::eval::{evaluate, markdown_table};
 use trainer::train::{train, EnvFactory, TrainOptions};
 
 #[derive(Parser)]
-#[command(name = "cop-train", version, about = "Train QMIX-family methods (COP and baselines) and evaluate them")]
+#[command(
+    name = "cop-train",
+    version,
+    about = "Train QMIX-family methods (COP and baselines) and evaluate them"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -94,13 +98,16 @@ struct EvalArgs {
 /// Builds the environment factory for a map and laydown.
 fn env_factory(map: &str, laydown: &str) -> Result<Box<EnvFactory<'static>>> {
     if map == "toy" {
-        return Ok(Box::new(|_w| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>)));
+        return Ok(Box::new(|_w| {
+            Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>)
+        }));
     }
     trainer_sim_factory(map, laydown)
 }
 
 fn trainer_sim_factory(map: &str, laydown: &str) -> Result<Box<EnvFactory<'static>>> {
-    let f = trainer::sim::factory(map, laydown).with_context(|| format!("map {map}, laydown {laydown}"))?;
+    let f = trainer::sim::factory(map, laydown)
+        .with_context(|| format!("map {map}, laydown {laydown}"))?;
     // Build one now so bad names fail before any run directory is written.
     f(0).map_err(|e: EnvError| anyhow::anyhow!(e))?;
     Ok(f)
@@ -110,8 +117,14 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
     let (mut cfg, out, resume) = match (&a.resume, &a.out) {
         (Some(dir), _) => {
             let p = dir.join("config.toml");
-            let cfg = TrainConfig::load(&p).with_context(|| format!("--resume {}: not a run directory", dir.display()))?;
-            if a.map.is_some() || a.method.is_some() || a.laydown.is_some() || a.config.is_some() || a.seed.is_some() {
+            let cfg = TrainConfig::load(&p)
+                .with_context(|| format!("--resume {}: not a run directory", dir.display()))?;
+            if a.map.is_some()
+                || a.method.is_some()
+                || a.laydown.is_some()
+                || a.config.is_some()
+                || a.seed.is_some()
+            {
                 bail!("--resume uses the run's saved config: only --steps, --threads and --quiet may be given");
             }
             (cfg, dir.clone(), true)
@@ -149,11 +162,21 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
     }
     cfg.validate()?;
     if !trainer::methods::METHODS.contains(&cfg.method.as_str()) {
-        bail!("unknown method '{}' (known: {})", cfg.method, trainer::methods::METHODS.join(", "));
+        bail!(
+            "unknown method '{}' (known: {})",
+            cfg.method,
+            trainer::methods::METHODS.join(", ")
+        );
     }
     let make = env_factory(&cfg.map, &cfg.laydown)?;
     eprintln!("resolved config:\n{}", cfg.to_toml());
-    let opts = TrainOptions { out: out.clone(), resume, progress: !a.quiet, map: cfg.map.clone(), make_env: make.as_ref() };
+    let opts = TrainOptions {
+        out: out.clone(),
+        resume,
+        progress: !a.quiet,
+        map: cfg.map.clone(),
+        make_env: make.as_ref(),
+    };
     let s = train(&cfg, &opts)?;
     if resume {
         // The budget may have been raised: keep the saved config in step.
@@ -178,12 +201,18 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
         .iter()
         .map(|l| Ok((l.clone(), env_factory(&cfg.map, l)?)))
         .collect::<Result<_>>()?;
-    let refs: Vec<(String, &EnvFactory<'static>)> = factories.iter().map(|(n, f)| (n.clone(), f.as_ref())).collect();
+    let refs: Vec<(String, &EnvFactory<'static>)> = factories
+        .iter()
+        .map(|(n, f)| (n.clone(), f.as_ref()))
+        .collect();
     let rows = evaluate(&a.run, &refs, a.episodes, a.envs, a.seed)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
-        println!("{} on {} ({} greedy episodes per laydown, eval seed {})\n", cfg.method, cfg.map, a.episodes, a.seed);
+        println!(
+            "{} on {} ({} greedy episodes per laydown, eval seed {})\n",
+            cfg.method, cfg.map, a.episodes, a.seed
+        );
         print!("{}", markdown_table(&rows, "COP MSE"));
     }
     Ok(())

@@ -63,9 +63,16 @@ impl StepInputs {
     pub fn from_batch(batch: &EpisodeBatch, t: i64) -> Self {
         let a = batch.dims.n_actions as i64;
         let last_action = if t == 0 {
-            Tensor::zeros([batch.b, batch.dims.n_agents as i64, a], (Kind::Float, batch.obs.device()))
+            Tensor::zeros(
+                [batch.b, batch.dims.n_agents as i64, a],
+                (Kind::Float, batch.obs.device()),
+            )
         } else {
-            batch.actions.select(1, t - 1).one_hot(a).to_kind(Kind::Float)
+            batch
+                .actions
+                .select(1, t - 1)
+                .one_hot(a)
+                .to_kind(Kind::Float)
         };
         StepInputs {
             obs: batch.obs.select(1, t),
@@ -105,7 +112,11 @@ pub trait Method {
     fn step(&self, inp: &StepInputs, carry: &[Tensor]) -> MethodStep;
     /// Weighted auxiliary losses over a training unroll (`aux[t]` is step t's
     /// [`MethodStep::aux`]), named for logging. Default: none.
-    fn aux_losses(&self, _aux: &[Vec<Tensor>], _batch: &EpisodeBatch) -> Vec<(&'static str, Tensor)> {
+    fn aux_losses(
+        &self,
+        _aux: &[Vec<Tensor>],
+        _batch: &EpisodeBatch,
+    ) -> Vec<(&'static str, Tensor)> {
         Vec::new()
     }
     /// A per-step quality metric as `(sum, count)` for evaluation, e.g. the COP's squared error
@@ -153,6 +164,12 @@ impl GruCell {
 
     /// `h' = GRUCell(x, h)` for `x: [R, input]`, `h: [R, hidden]`.
     pub fn forward(&self, x: &Tensor, h: &Tensor) -> Tensor {
-        x.gru_cell(h, &self.w_ih, &self.w_hh, Some(&self.b_ih), Some(&self.b_hh))
+        x.gru_cell(
+            h,
+            &self.w_ih,
+            &self.w_hh,
+            Some(&self.b_ih),
+            Some(&self.b_hh),
+        )
     }
 }

@@ -51,7 +51,10 @@ impl RnnAgent {
         let mut parts = vec![inp.obs.shallow_clone()];
         if self.agent_id {
             let eye = Tensor::eye(self.n_agents, (Kind::Float, inp.obs.device()));
-            parts.push(eye.unsqueeze(0).expand([b, self.n_agents, self.n_agents], true));
+            parts.push(
+                eye.unsqueeze(0)
+                    .expand([b, self.n_agents, self.n_agents], true),
+            );
         }
         if self.last_action {
             parts.push(inp.last_action.shallow_clone());
@@ -67,7 +70,10 @@ impl Method for RnnAgent {
 
     fn initial_carry(&self, ego_s0: &Tensor) -> Vec<Tensor> {
         let b = ego_s0.size()[0];
-        vec![Tensor::zeros([b, self.n_agents, self.hidden], (Kind::Float, ego_s0.device()))]
+        vec![Tensor::zeros(
+            [b, self.n_agents, self.hidden],
+            (Kind::Float, ego_s0.device()),
+        )]
     }
 
     fn step(&self, inp: &StepInputs, carry: &[Tensor]) -> MethodStep {
@@ -77,6 +83,10 @@ impl Method for RnnAgent {
         let e = self.fc1.forward(&x.reshape([rows, -1])).relu();
         let h = self.gru.forward(&e, &carry[0].reshape([rows, self.hidden]));
         let q = self.fc2.forward(&h).reshape([b, self.n_agents, -1]);
-        MethodStep { q, carry: vec![h.reshape([b, self.n_agents, self.hidden])], aux: Vec::new() }
+        MethodStep {
+            q,
+            carry: vec![h.reshape([b, self.n_agents, self.hidden])],
+            aux: Vec::new(),
+        }
     }
 }
