@@ -7,10 +7,10 @@ use serde::{Deserialize, Serialize};
 use crate::codec;
 use crate::kernels::{
     argmax_available, dense_dequant, dense_hybrid_quantized, dense_hybrid_with, dense_requant,
-    gru_update, quantize_dynamic, tanh, OnlineAttention, ZeroBias,
+    gru_update, quantize_act, quantize_dynamic, tanh, OnlineAttention, ZeroBias,
 };
 use crate::model::{DenseView, Model};
-use crate::quant::{dequantize_i8, quantize_i8};
+use crate::quant::dequantize_i8;
 use crate::spec::{
     ActPoint, Layer, MAX_ACTIONS, MAX_AGENTS, MAX_COP_DIM, MAX_EGO, MAX_GRU_IN, MAX_HIDDEN,
     MAX_LAYER_IN, MAX_LOP_HIDDEN, MAX_MSG_BYTES, MAX_MSG_ELEMS, MAX_OBS, MAX_Q_HIDDEN, MAX_Q_IN,
@@ -376,7 +376,7 @@ impl<'m, 'a> Agent<'m, 'a> {
         // 1. LOP autoencoder (integer path).
         let aq = model.act(ActPoint::Obs);
         for (q, &x) in sc.obs_q.iter_mut().zip(obs) {
-            *q = quantize_i8(x, aq.scale, aq.zero_point);
+            *q = quantize_act(x, aq.scale, aq.zero_point);
         }
         let zp = |p| model.act(p).zero_point;
         requant(
@@ -535,7 +535,7 @@ impl<'m, 'a> Agent<'m, 'a> {
         let qi = model.act(ActPoint::QIn);
         let qin = cop.values[..s_dim].iter().chain(&h[..]);
         for (q, &x) in sc.qin_q.iter_mut().zip(qin) {
-            *q = quantize_i8(x, qi.scale, qi.zero_point);
+            *q = quantize_act(x, qi.scale, qi.zero_point);
         }
         requant(
             model.layer(Layer::Q1),

@@ -251,11 +251,12 @@ mod dsp {
             if rest.is_empty() {
                 return full;
             }
-            let mut b = [0u8; 4];
-            for (d, &s) in b.iter_mut().zip(rest) {
-                *d = s as u8;
-            }
-            let word = u32::from_le_bytes(b);
+            // Little-endian word of the 1 to 3 remaining bytes, zero above (built with shifts:
+            // a byte-copy loop would become a `memcpy` call).
+            let word = rest
+                .iter()
+                .enumerate()
+                .fold(0u32, |acc, (i, &b)| acc | (u32::from(b as u8) << (8 * i)));
             // SAFETY: `rest` is non-empty, so `n > 4 * full` and `2 * full + 2 <= 2 *
             // ceil(n / 4) <= PACKED_WORDS`: both writes are inside the buffer.
             unsafe {
@@ -442,13 +443,19 @@ mod dsp {
             words: MaybeUninit::uninit(),
         };
         let groups = packed.fill(x);
-        let mut acc = [0i32; super::MATVEC_BLOCK];
+        // Not zeroed: `dots` writes every element of the block it is given.
+        let mut acc = [MaybeUninit::<i32>::uninit(); super::MATVEC_BLOCK];
         let mut first = 0;
         while first < rows {
             let n = (rows - first).min(super::MATVEC_BLOCK);
-            let block = &mut acc[..n];
+            let Some(block) = acc.get_mut(..n) else {
+                return;
+            };
             dots(w, cols, x, &packed, groups, first, block);
-            f(first, block);
+            // SAFETY: `dots` initialized all `n` elements of `block` (see its contract), and
+            // `MaybeUninit<i32>` has the layout of `i32`.
+            let sums = unsafe { core::slice::from_raw_parts(block.as_ptr() as *const i32, n) };
+            f(first, sums);
             first += n;
         }
     }
@@ -795,9 +802,10 @@ mod dsp {
         }
     }
 
-    /// `acc[j] = dot(row first + j, x)` for every `j` (rows past `w.len() / cols` are left
-    /// alone). `packed` holds `groups = ceil(x.len() / 4)` initialized groups of `x`;
-    /// `x.len() <= cols`.
+    /// `acc[j] = dot(row first + j, x)` for every `j`; writes every element of `acc`
+    /// (zeros when the arguments are inconsistent: `first + acc.len()` rows past `w`, an
+    /// input longer than the rows, or `groups != ceil(x.len() / 4)`). `packed` holds `groups`
+    /// initialized groups of `x`.
     #[inline(never)]
     fn dots(
         w: &[i8],
@@ -806,15 +814,21 @@ mod dsp {
         packed: &Packed,
         groups: usize,
         first: usize,
-        acc: &mut [i32],
+        acc: &mut [MaybeUninit<i32>],
     ) {
         let k = x.len();
-        if cols == 0 || k > cols || groups != k.div_ceil(4) {
+        let n = acc.len();
+        if cols == 0
+            || k > cols
+            || groups != k.div_ceil(4)
+            || first.saturating_add(n) > w.len() / cols
+        {
+            acc.iter_mut().for_each(|a| {
+                a.write(0);
+            });
             return;
         }
         let full = k / 4;
-        let rows = (w.len() / cols).saturating_sub(first);
-        let n = acc.len().min(rows);
         let px = packed.words.as_ptr() as *const u32;
         let start = first * cols;
         // Whole groups of a row read `4 * groups` bytes from its start: with a partial last
@@ -826,11 +840,11 @@ mod dsp {
             |s: usize, m: usize| (w.len() + cols).saturating_sub(s + 4 * groups) / (m * cols);
         let quads = (n / 4).min(fits(start, 4));
         if quads > 0 {
-            // SAFETY: rows `first..first + n` exist (`n <= w.len() / cols - first`), so the
-            // row starts are in `w`; by `fits`, the reads of `4 * groups` bytes from every
-            // row start of the first `quads` quads end at or before `start + (4 * quads - 1)
-            // * cols + 4 * groups <= w.len()`. `packed` has `2 * groups` initialized words,
-            // 8-byte aligned; `acc` has `4 * quads <= n` elements. `quads >= 1`.
+            // SAFETY: rows `first..first + n` exist (checked above), so the row starts are in
+            // `w`; by `fits`, the reads of `4 * groups` bytes from every row start of the
+            // first `quads` quads end at or before `start + (4 * quads - 1) * cols + 4 *
+            // groups <= w.len()`. `packed` has `2 * groups` initialized words, 8-byte
+            // aligned; `acc` has `4 * quads <= n` elements (written, never read, by the asm).
             unsafe {
                 quads_kernel(
                     w.as_ptr().add(start),
@@ -838,7 +852,7 @@ mod dsp {
                     px,
                     groups,
                     quads,
-                    acc.as_mut_ptr(),
+                    acc.as_mut_ptr() as *mut i32,
                 );
             }
         }
@@ -861,7 +875,7 @@ mod dsp {
                     px,
                     groups,
                     fast,
-                    acc.as_mut_ptr(),
+                    acc.as_mut_ptr() as *mut i32,
                 );
             }
         }
@@ -873,8 +887,8 @@ mod dsp {
             let a0 = tail(w, s, x, 4 * full, a0);
             let a1 = tail(w, s + cols, x, 4 * full, a1);
             if let Some([o0, o1]) = acc.get_mut(2 * p..2 * p + 2) {
-                *o0 = a0;
-                *o1 = a1;
+                o0.write(a0);
+                o1.write(a1);
             }
         }
         if n % 2 == 1 {
@@ -892,7 +906,7 @@ mod dsp {
                 a = tail(w, s, x, 4 * g, a);
             }
             if let Some(o) = acc.get_mut(n - 1) {
-                *o = a;
+                o.write(a);
             }
         }
     }

@@ -7,7 +7,7 @@
 //! them process the common prefix (the model loader guarantees the lengths match).
 
 use crate::arch::matvec_i8;
-use crate::quant::{requantize, round_i32};
+use crate::quant::requantize;
 
 /// Read access to a vector of numbers stored in some layout (a plain slice, or little-endian
 /// bytes inside a model file). Out-of-range reads give zero.
@@ -129,10 +129,11 @@ pub fn dense_requant(
         return;
     }
     let lo = if relu { out_zp.clamp(-128, 127) } else { -128 };
-    let row = |dot: i32, b: i32, m: i32, s: i32| -> i8 {
+    // `lo <= 127`, so `max(lo).min(127)` is `clamp(lo, 127)` without its assertion.
+    let row = move |dot: i32, b: i32, m: i32, s: i32| -> i8 {
         let acc = dot.wrapping_add(b);
         let y = requantize(acc, m, s).saturating_add(out_zp);
-        y.clamp(lo, 127) as i8
+        y.max(lo).min(127) as i8
     };
     let rows = out.len();
     matvec_i8(w, cols, x, rows, |first, dots| {
@@ -234,9 +235,23 @@ pub fn quantize_dynamic(x: &[f32], xq: &mut [i8]) -> f32 {
     }
     let inv = 127.0 / amax;
     for (q, v) in xq.iter_mut().zip(x) {
-        *q = round_i32(v * inv).clamp(-127, 127) as i8;
+        *q = round_half_away(v * inv).clamp(-127, 127) as i8;
     }
     amax / 127.0
+}
+
+/// [`crate::quant::round_i32`] (round half away from zero, saturating, NaN to 0) computed
+/// as `(x + copysign(0.5, x)) as i32`: the same value for every input (`-0.0` and NaN
+/// included: both give 0), without the two-way select.
+#[inline]
+pub fn round_half_away(x: f32) -> i32 {
+    (x + 0.5f32.copysign(x)) as i32
+}
+
+/// [`crate::quant::quantize_i8`] with [`round_half_away`]: the same value for every input.
+#[inline]
+pub fn quantize_act(x: f32, scale: f32, zero_point: i32) -> i8 {
+    (round_half_away(x / scale).saturating_add(zero_point)).clamp(-128, 127) as i8
 }
 
 /// Hybrid dense layer (TFLite's "hybrid" kernels): f32 input quantized per call to int8
@@ -530,6 +545,50 @@ mod tests {
         assert_eq!(LeI32(&bytes).at(1), -1);
         assert_eq!(LeI32(&bytes).at(2), 0);
         assert_eq!(LeF32(&1.5f32.to_le_bytes()).at(0), 1.5);
+    }
+
+    #[test]
+    fn round_and_quantize_match_quant_module() {
+        use crate::quant::{quantize_i8, round_i32};
+        let mut special = std::vec![
+            0.0f32,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            2.5,
+            -2.5,
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MAX,
+            f32::MIN,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE,
+            2147483520.0,
+            -2147483648.0,
+            4.0e9,
+            -4.0e9,
+        ];
+        // A deterministic sweep over bit patterns (every sign, exponent and many mantissas).
+        let mut bits = 0u32;
+        for _ in 0..200_000 {
+            special.push(f32::from_bits(bits));
+            bits = bits.wrapping_add(0x0000_5A5B);
+        }
+        for &x in &special {
+            assert_eq!(
+                round_half_away(x),
+                round_i32(x),
+                "{x:e} ({:#x})",
+                x.to_bits()
+            );
+            for (scale, zp) in [(0.03f32, -5), (1.0, 0), (2.5e-4, 127), (7.0, -128)] {
+                assert_eq!(quantize_act(x, scale, zp), quantize_i8(x, scale, zp));
+            }
+        }
     }
 
     #[test]
