@@ -236,12 +236,20 @@ impl Histogram {
         ratio(self.sum as f64, self.count)
     }
 
-    /// The `q` quantile (0..=1), to the bucket's middle, clamped to [min, max].
+    /// The `q` quantile (0..=1), to the bucket's middle, clamped to [min, max]; the smallest
+    /// and largest ranks give the exact min and max.
     pub fn quantile(&self, q: f64) -> f64 {
         if self.count == 0 {
             return 0.0;
         }
         let rank = ((q * self.count as f64).ceil() as u64).clamp(1, self.count);
+        // The extremes are known exactly.
+        if rank == self.count {
+            return self.max as f64;
+        }
+        if rank == 1 {
+            return self.min as f64;
+        }
         let mut seen = 0;
         for (b, &c) in self.counts.iter().enumerate() {
             seen += c;
