@@ -50,7 +50,11 @@ fn bad_models_fail_cleanly_and_write_nothing() {
         ("v2.cop", &v2, "unsupported model format version 2"),
         ("spec.cop", &badval, "model spec is invalid"),
         ("short.cop", &SMALL_COP[..100], "model file truncated"),
-        ("magic.cop", b"not a model file, just some bytes here", "bad magic"),
+        (
+            "magic.cop",
+            b"not a model file, just some bytes here",
+            "bad magic",
+        ),
     ];
     for (name, bytes, msg) in cases {
         let model = d.join(name);
@@ -65,11 +69,15 @@ fn bad_models_fail_cleanly_and_write_nothing() {
         assert!(err.contains(name), "{name}: names the file: {err}");
         assert!(!out.exists(), "{name}: wrote {out:?}");
         std::fs::write(&out, "previous").unwrap();
-        assert!(!cli(&["rust", m, "--out", out.to_str().unwrap()]).status.success());
+        assert!(!cli(&["rust", m, "--out", out.to_str().unwrap()])
+            .status
+            .success());
         assert_eq!(std::fs::read_to_string(&out).unwrap(), "previous");
         std::fs::remove_file(&out).unwrap();
         let cdir = d.join("c");
-        assert!(!cli(&["c", m, "--out-dir", cdir.to_str().unwrap()]).status.success());
+        assert!(!cli(&["c", m, "--out-dir", cdir.to_str().unwrap()])
+            .status
+            .success());
         assert!(!cdir.exists() || files_in(&cdir).is_empty());
         let o = cli(&["report", m, "--json"]);
         assert!(!o.status.success() && o.stdout.is_empty(), "{name}");
@@ -78,7 +86,11 @@ fn bad_models_fail_cleanly_and_write_nothing() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("missing.cop"));
     // No temporary file was left behind anywhere.
-    assert!(files_in(d).iter().all(|f| !f.contains(".tmp-")), "{:?}", files_in(d));
+    assert!(
+        files_in(d).iter().all(|f| !f.contains(".tmp-")),
+        "{:?}",
+        files_in(d)
+    );
 }
 
 #[test]
@@ -89,18 +101,25 @@ fn good_model_outputs() {
     std::fs::write(&model, SMALL_COP).unwrap();
     let m = model.to_str().unwrap();
     let out = d.join("model.rs");
-    assert!(cli(&["rust", m, "--out", out.to_str().unwrap()]).status.success());
+    assert!(cli(&["rust", m, "--out", out.to_str().unwrap()])
+        .status
+        .success());
     assert_eq!(
         std::fs::read_to_string(&out).unwrap(),
         codegen::rust::generate(SMALL_COP).unwrap()
     );
     let cdir = d.join("c");
-    assert!(cli(&["c", m, "--out-dir", cdir.to_str().unwrap()]).status.success());
+    assert!(cli(&["c", m, "--out-dir", cdir.to_str().unwrap()])
+        .status
+        .success());
     assert_eq!(files_in(&cdir), ["cop.h", "cop_model.h"]);
     let o = cli(&["report", m, "--json"]);
     assert!(o.status.success());
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let spec = runtime::model::Model::new_checked(SMALL_COP).unwrap().spec().clone();
+    let spec = runtime::model::Model::new_checked(SMALL_COP)
+        .unwrap()
+        .spec()
+        .clone();
     assert_eq!(v["macs"]["per_step_full_inbox"], spec.macs_per_step());
     assert_eq!(v["flash"]["weight_bytes"], spec.weight_bytes());
     assert_eq!(v["message"]["payload_bytes"], 4);
@@ -129,9 +148,15 @@ fn embed_tracks_the_model_file() {
     let opts = codegen::rust::Options::default();
     codegen::build::embed_to(&model, &out, &opts, &mut directives).unwrap();
     let text = String::from_utf8(directives).unwrap();
-    assert_eq!(text, format!("cargo:rerun-if-changed={}\n", model.display()));
+    assert_eq!(
+        text,
+        format!("cargo:rerun-if-changed={}\n", model.display())
+    );
     let first = std::fs::read(&out).unwrap();
-    assert_eq!(first, codegen::rust::generate(SMALL_COP).unwrap().as_bytes());
+    assert_eq!(
+        first,
+        codegen::rust::generate(SMALL_COP).unwrap().as_bytes()
+    );
     // A rejected model keeps the old output and still prints the directive (so fixing the
     // file re-runs the build script).
     let mut other = SMALL_COP.to_vec();
@@ -139,6 +164,8 @@ fn embed_tracks_the_model_file() {
     std::fs::write(&model, &other).unwrap();
     let mut directives = Vec::new();
     assert!(codegen::build::embed_to(&model, &out, &opts, &mut directives).is_err());
-    assert!(String::from_utf8(directives).unwrap().contains("rerun-if-changed"));
+    assert!(String::from_utf8(directives)
+        .unwrap()
+        .contains("rerun-if-changed"));
     assert_eq!(std::fs::read(&out).unwrap(), first);
 }
