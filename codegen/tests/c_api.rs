@@ -52,12 +52,20 @@ fn rust_lines(model: &Model<'_>, which: u32) -> String {
         let mut next = last.clone();
         for (i, agent) in agents.iter_mut().enumerate() {
             let obs: Vec<f32> = (0..o)
-                .map(|_| if rng.u32() % 4 == 0 { 0.0 } else { rng.f32() })
+                .map(|_| {
+                    if rng.u32().is_multiple_of(4) {
+                        0.0
+                    } else {
+                        rng.f32()
+                    }
+                })
                 .collect();
-            let avail: Vec<bool> = (0..a).map(|k| k == 0 || rng.u32() % 3 != 0).collect();
+            let avail: Vec<bool> = (0..a)
+                .map(|k| k == 0 || !rng.u32().is_multiple_of(3))
+                .collect();
             let mut inbox = Vec::new();
             for (j, payload) in last.iter().enumerate() {
-                if j == i || t == 0 || rng.u32() % 5 == 0 {
+                if j == i || t == 0 || rng.u32().is_multiple_of(5) {
                     continue;
                 }
                 inbox.push(Received {
