@@ -107,4 +107,19 @@ echo "== firmware: Cortex-M4F (mps2-an386)"
 run cm4 "$CM4_ELF" qemu-system-arm -cpu cortex-m4 -machine mps2-an386
 echo "== firmware: RISC-V rv32imac (virt)"
 run rv32 "$RV_ELF" qemu-system-riscv32 -machine virt -bios none
+# The same Cortex-M4F image with the model as generated Rust source (fw-cm4 feature
+# `generated`: build.rs runs codegen::build::embed on $DATA/model.cop) instead of the parsed
+# file; it must match the same golden outputs. Then the plain image is rebuilt so fw-cm4 is the
+# parsed one again.
+echo "== firmware: Cortex-M4F, model from generated source"
+cargo build --quiet --release --manifest-path firmware/Cargo.toml -p fw-cm4 --target "$CM4" \
+  --features generated
+CM4_GEN_ELF=$CARGO_TARGET_DIR/$CM4/release/fw-cm4-generated
+cp "$CM4_ELF" "$CM4_GEN_ELF"
+run cm4-generated "$CM4_GEN_ELF" qemu-system-arm -cpu cortex-m4 -machine mps2-an386
+cargo build --quiet --release --manifest-path firmware/Cargo.toml -p fw-cm4 --target "$CM4"
+echo "== firmware: codegen report of the model"
+cargo run --quiet --manifest-path codegen/Cargo.toml --bin cop-codegen -- report "$DATA/model.cop" --json \
+  | sed 's/^{/{"bench":"codegen_report",/'
+
 echo "firmware OK"

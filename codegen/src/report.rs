@@ -19,13 +19,19 @@ use serde::Serialize;
 
 use crate::{CodegenError, Loaded};
 
-/// Estimated code bytes of the runtime on Cortex-M4F (`.text` of the `runtime`, `micromath`
-/// and compiler-builtins functions an agent uses), measured on the firmware image.
+/// Estimated code bytes of the runtime on Cortex-M4F: the `runtime`, `micromath` and
+/// compiler-builtins functions of the `fw-cm4-generated` image (23,626 B measured with
+/// `llvm-nm --size-sort`, rounded up to 24 KiB).
 pub const CODE_BYTES_CM4: usize = 24_576;
 
+/// Extra code of the model file parser (header, CRC, postcard spec, table and value checks)
+/// on Cortex-M4F: `.text` of `fw-cm4` (parsed file) minus `fw-cm4-generated`, 8,640 B
+/// measured, rounded up.
+pub const PARSER_CODE_BYTES_CM4: usize = 8_704;
+
 /// Stack of one `Agent::step` below its caller, rounded up from the Cortex-M4F measurement
-/// (1,004 B, `docs/EMBEDDED.md`).
-pub const STEP_STACK_BYTES: usize = 1_024;
+/// (1,840 B with the two-row matvec kernels; the image's `step_stack_bytes`).
+pub const STEP_STACK_BYTES: usize = 2_048;
 
 /// `size_of::<Model>()` on this machine: the view (decoded spec and tensor slices).
 pub fn model_view_bytes() -> usize {
@@ -82,7 +88,9 @@ pub struct Flash {
     pub code_bytes_estimate: usize,
     /// Generated source: tensors + static view + code.
     pub total_generated: usize,
-    /// Parsed file: model file + code.
+    /// Estimated parser code ([`PARSER_CODE_BYTES_CM4`]), needed only to parse a file.
+    pub parser_code_bytes_estimate: usize,
+    /// Parsed file: model file + code + parser code.
     pub total_parsed: usize,
 }
 
@@ -196,7 +204,8 @@ impl Report {
             static_view_bytes: view,
             code_bytes_estimate: CODE_BYTES_CM4,
             total_generated: tensor_bytes + view + CODE_BYTES_CM4,
-            total_parsed: bytes.len() + CODE_BYTES_CM4,
+            parser_code_bytes_estimate: PARSER_CODE_BYTES_CM4,
+            total_parsed: bytes.len() + CODE_BYTES_CM4 + PARSER_CODE_BYTES_CM4,
         };
         let agent = agent_state_bytes();
         let one = agent + STEP_STACK_BYTES;
@@ -277,9 +286,9 @@ impl Report {
         })
     }
 
-    /// The report as one JSON object.
+    /// The report as one JSON object on one line.
     pub fn to_json(&self) -> String {
-        serde_json::to_string_pretty(self).unwrap_or_default()
+        serde_json::to_string(self).unwrap_or_default()
     }
 
     /// The report as human-readable text.
@@ -297,6 +306,11 @@ impl Report {
         let _ = writeln!(o, "  runtime code (estimate) {:>9}", f.code_bytes_estimate);
         let _ = writeln!(o, "  total, generated source {:>9}", f.total_generated);
         let _ = writeln!(o, "  model file              {:>9}", f.model_file_bytes);
+        let _ = writeln!(
+            o,
+            "  parser code (estimate)  {:>9}",
+            f.parser_code_bytes_estimate
+        );
         let _ = writeln!(o, "  total, parsed file      {:>9}", f.total_parsed);
         let _ = writeln!(o, "\nRAM (bytes)");
         let _ = writeln!(o, "  agent state (size_of)   {:>9}", r.agent_state_bytes);

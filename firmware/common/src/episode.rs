@@ -88,12 +88,26 @@ pub fn run<C: Counter>(
     model_bytes: &[u8],
     episode: &[u8],
 ) -> EpisodeRun {
+    let Ok(model) = Model::new_checked(model_bytes) else {
+        return EpisodeRun {
+            step_instr_min: u64::MAX,
+            ..EpisodeRun::default()
+        };
+    };
+    run_model(meter, probe, &model, episode)
+}
+
+/// [`run`] over a model view that is already there (parsed by the caller, or a generated
+/// `static` model from `cop-codegen`).
+pub fn run_model<C: Counter>(
+    meter: &Meter<'_, C>,
+    probe: &impl StackProbe,
+    model: &Model<'_>,
+    episode: &[u8],
+) -> EpisodeRun {
     let mut out = EpisodeRun {
         step_instr_min: u64::MAX,
         ..EpisodeRun::default()
-    };
-    let Ok(model) = Model::new_checked(model_bytes) else {
-        return out;
     };
     let spec = model.spec();
     let mut r = Reader::new(episode);
@@ -122,7 +136,7 @@ pub fn run<C: Counter>(
             let Some(x) = r.f32() else { return out };
             *v = x;
         }
-        let (agent, init) = meter.measure(|| Agent::new(&model, index as usize, &s0[..s]));
+        let (agent, init) = meter.measure(|| Agent::new(model, index as usize, &s0[..s]));
         out.init_instr = init;
         out.records += 1;
         let Ok(mut agent) = agent else { return out };
@@ -170,4 +184,18 @@ pub fn model_numbers(model_bytes: &[u8]) -> Option<(usize, usize, usize)> {
         model.tensor_bytes(),
         spec.macs_per_step(),
     ))
+}
+
+/// Bytes of all tensors a model view points at (weights, biases, multipliers, shifts,
+/// scales and the activation table): the file's tensor payload bytes, also for a generated
+/// `static` model that has no file.
+pub fn view_tensor_bytes(model: &Model<'_>) -> usize {
+    let layers: usize = runtime::spec::Layer::ALL
+        .iter()
+        .map(|&l| {
+            let v = model.layer(l);
+            v.weight.len() + v.bias.len() + v.multiplier.len() + v.shift.len() + v.scale.len()
+        })
+        .sum();
+    layers + runtime::spec::ActPoint::COUNT * 2 * 4
 }
