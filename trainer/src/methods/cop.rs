@@ -266,7 +266,8 @@ impl MergeTables {
     /// Unit visibility `[B, N, U]` (0/1) from observations `[B, N, O]`: the unit's obs block is
     /// not all zero, the agent itself always.
     pub fn visible(&self, obs: &Tensor) -> Tensor {
-        let nz = Tensor::einsum("bio,iuo->biu", &[obs.abs(), self.blocks.shallow_clone()], None::<i64>);
+        let blocks = self.blocks.to_kind(obs.kind());
+        let nz = Tensor::einsum("bio,iuo->biu", &[obs.abs(), blocks], None::<i64>);
         nz.gt(0.0).to_kind(Kind::Float).maximum(&self.own.unsqueeze(0))
     }
 
@@ -276,7 +277,7 @@ impl MergeTables {
         let vis = self.visible(obs).index_select(2, &self.unit_of); // [B, N, S]
         let take = (vis * self.has_src.unsqueeze(0)).gt(0.5);
         let idx = self.gather.unsqueeze(0).expand([b, -1, -1], true);
-        let from_obs = ohat.gather(2, &idx, false) * &self.scale;
+        let from_obs = ohat.gather(2, &idx, false) * self.scale.to_kind(ohat.kind());
         from_obs.where_self(&take, s_hat)
     }
 }
@@ -419,7 +420,7 @@ impl CopAgent {
         let vals = msgs.matmul(&self.att_v.tr()).reshape([b, n, k, dh]);
         let scores = Tensor::einsum("bikd,bjkd->bkij", &[q, keys], None::<i64>) / (dh as f64).sqrt();
         let mask = link.unsqueeze(1); // [B, 1, N, N]
-        let alpha = scores.masked_fill(&mask.le(0.5), -1e9).softmax(-1, Kind::Float) * &mask;
+        let alpha = scores.masked_fill(&mask.le(0.5), -1e9).softmax(-1, scores.kind()) * &mask;
         Tensor::einsum("bkij,bjkd->bikd", &[alpha, vals], None::<i64>).reshape([b, n, k * dh])
     }
 
@@ -443,6 +444,30 @@ impl CopAgent {
     /// rollouts (`no_grad`) and in the frozen target network.
     fn recording_grads(&self) -> bool {
         (&self.q2.bs.as_ref().unwrap_or(&self.q2.ws).shallow_clone() * 1.0).requires_grad()
+    }
+
+    /// `h_0 = tanh(W_init s0 + b)` for `s0: [B, N, S]`.
+    pub fn initial_hidden(&self, s0: &Tensor) -> Tensor {
+        self.init.forward(s0).tanh()
+    }
+
+    /// One tracker step: `h_t = GRUCell([z_lop, z_cop, onehot(a_{t-1})], h_{t-1})`, all `[B, N, .]`.
+    pub fn track(&self, z: &Tensor, zcop: &Tensor, last_action: &Tensor, h_prev: &Tensor) -> Tensor {
+        let (b, n) = (z.size()[0], z.size()[1]);
+        let x = Tensor::cat(&[z, zcop, last_action], 2);
+        self.gru
+            .forward(&x.reshape([b * n, -1]), &h_prev.reshape([b * n, self.hidden]))
+            .reshape([b, n, self.hidden])
+    }
+
+    /// The state decoder `s' = W_s h + b`.
+    pub fn decode_state(&self, h: &Tensor) -> Tensor {
+        self.state_dec.forward(h)
+    }
+
+    /// The merge tables (`None` off the world maps).
+    pub fn merge_tables(&self) -> Option<&MergeTables> {
+        self.merge.as_ref()
     }
 
     /// Q head on `[cop, h]`.
@@ -471,23 +496,18 @@ impl Method for CopAgent {
         let dev = ego_s0.device();
         let n = self.n_agents;
         vec![
-            self.init.forward(ego_s0).tanh(),
+            self.initial_hidden(ego_s0),
             Tensor::zeros([b, n, self.m], (Kind::Float, dev)),
             Tensor::zeros([b, n, n], (Kind::Float, dev)),
         ]
     }
 
     fn step(&self, inp: &StepInputs, carry: &[Tensor]) -> MethodStep {
-        let (b, n) = (inp.obs.size()[0], self.n_agents);
         let (h_prev, msgs, link) = (&carry[0], &carry[1], &carry[2]);
         let (z, ohat) = self.lop(&inp.obs);
         let zcop = self.attend(&z, h_prev, msgs, link);
-        let x = Tensor::cat(&[&z, &zcop, &inp.last_action], 2);
-        let h = self
-            .gru
-            .forward(&x.reshape([b * n, -1]), &h_prev.reshape([b * n, self.hidden]))
-            .reshape([b, n, self.hidden]);
-        let s_hat = self.state_dec.forward(&h);
+        let h = self.track(&z, &zcop, &inp.last_action, h_prev);
+        let s_hat = self.decode_state(&h);
         let cop = self.cop(&inp.obs, &ohat, &s_hat);
         let q = self.q_head(&cop, &h);
         let q = if self.td == TdGradient::None { q.detach() } else { q };
