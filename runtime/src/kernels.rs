@@ -333,11 +333,59 @@ pub fn relu(x: &mut [f32]) {
     x.iter_mut().for_each(|v| *v = v.max(0.0));
 }
 
-/// `e^x` by micromath (`F32Ext::exp`), the only transcendental the runtime uses. Its error on
-/// [-16, 16] is measured by the `exp_error_is_bounded` test (see `docs/RUNTIME.md`).
+/// `e^x` exactly as micromath computes it (`F32Ext::exp`, i.e. `exp_ln2_approx(4)`), the only
+/// transcendental the runtime uses. Its error on [-16, 16] is measured by the
+/// `exp_error_is_bounded` test (see `docs/RUNTIME.md`).
+///
+/// For `|x| < 64` (every call of the agent's GRU gates, and attention weights near the
+/// maximum) it runs micromath's algorithm with the same float operations in the same order,
+/// but takes the integer and fractional parts of `x log2(e)` by a float-to-int conversion
+/// (exact there) instead of micromath's bit manipulation, inline. The results are the same
+/// bits for every such `x` (`exp_matches_micromath_*` tests, exhaustive one included);
+/// everything else (larger `|x|`, NaN) calls micromath itself.
 #[inline]
 pub fn exp(x: f32) -> f32 {
-    micromath::F32Ext::exp(x)
+    if !(x.abs() < 64.0) {
+        return micromath::F32Ext::exp(x);
+    }
+    exp_small(x)
+}
+
+/// micromath's `exp_ln2_approx(x, 4)` for `|x| < 64` (see [`exp`]).
+#[inline]
+fn exp_small(x: f32) -> f32 {
+    use core::f32::consts::{E, LN_2, LOG2_E};
+    const EXPONENT_MASK: u32 = 0x7F80_0000;
+    if x == 0.0 {
+        return 1.0;
+    }
+    if (x - 1.0).abs() < f32::EPSILON {
+        return E;
+    }
+    if (x - (-1.0)).abs() < f32::EPSILON {
+        return 1.0 / E;
+    }
+    let t = x * LOG2_E;
+    // |t| < 93: `t as i32` is trunc(t) and `t - trunc(t)` is exact, equal to micromath's
+    // bit-level `fract` (up to the sign of an exact zero, which the series below maps to
+    // the same 1.0).
+    let whole = t as i32;
+    let fract = (t - whole as f32) * LN_2;
+    // micromath's `exp_smallx(4)`: 1 + x/4 (1 + x/3 (1 + x/2 (1 + x))) from the inside out.
+    let mut total = 1.0f32;
+    total = 1.0 + ((fract / 4.0) * total);
+    total = 1.0 + ((fract / 3.0) * total);
+    total = 1.0 + ((fract / 2.0) * total);
+    total = 1.0 + (fract * total);
+    let bits = total.to_bits();
+    let exponent = (((bits & EXPONENT_MASK) >> 23) as i32 - 127).saturating_add(whole);
+    if exponent < -127 {
+        return 0.0;
+    }
+    if exponent > 128 {
+        return f32::INFINITY;
+    }
+    f32::from_bits((bits & !EXPONENT_MASK) | (((exponent + 127) as u32) << 23))
 }
 
 /// Logistic sigmoid `1 / (1 + e^-x)`, input clamped to [-16, 16] (where it is within 1.2e-7
@@ -587,6 +635,63 @@ mod tests {
             );
             for (scale, zp) in [(0.03f32, -5), (1.0, 0), (2.5e-4, 127), (7.0, -128)] {
                 assert_eq!(quantize_act(x, scale, zp), quantize_i8(x, scale, zp));
+            }
+        }
+    }
+
+    fn same_exp_bits(x: f32) -> bool {
+        let (got, want) = (exp(x), micromath::F32Ext::exp(x));
+        got.to_bits() == want.to_bits() || (got.is_nan() && want.is_nan())
+    }
+
+    #[test]
+    fn exp_matches_micromath_sampled() {
+        let specials = [
+            0.0f32,
+            -0.0,
+            1.0,
+            -1.0,
+            1.0 - f32::EPSILON / 2.0,
+            -1.0 + f32::EPSILON / 2.0,
+            63.999996,
+            -63.999996,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE,
+            1e-45,
+        ];
+        for x in specials {
+            assert!(same_exp_bits(x), "{x:e}");
+        }
+        // |x| >= 64 and NaN take micromath's own function (whose debug assertions fire
+        // for some of those inputs in test builds, so they are not compared here).
+        // Every 4099th bit pattern below 64 in magnitude, both signs.
+        let limit = 64.0f32.to_bits();
+        let mut bits = 0u32;
+        while bits < limit {
+            for b in [bits, bits | 0x8000_0000] {
+                let x = f32::from_bits(b);
+                assert!(same_exp_bits(x), "{x:e} ({b:#x})");
+            }
+            bits += 4099;
+        }
+        // Dense near the GRU's range.
+        let mut x = -40.0f32;
+        while x < 40.0 {
+            assert!(same_exp_bits(x), "{x:e}");
+            x += 1.0 / 1024.0;
+        }
+    }
+
+    /// Every f32 with `|x| < 64` (the fast path's domain): `cargo test --release -p runtime
+    /// --lib -- --ignored exp_matches_micromath_exhaustive` (about 2.2e9 values).
+    #[test]
+    #[ignore = "exhaustive: run in release"]
+    fn exp_matches_micromath_exhaustive() {
+        let limit = 64.0f32.to_bits();
+        for b in 0..limit {
+            for bits in [b, b | 0x8000_0000] {
+                let x = f32::from_bits(bits);
+                assert!(same_exp_bits(x), "{x:e} ({bits:#x})");
             }
         }
     }
