@@ -2,6 +2,7 @@
 //! hypernetworks from the global state.
 
 use crate::config::MixerConfig;
+use crate::methods::linear;
 use tch::{nn, nn::Module, Tensor};
 
 /// QMIX's monotonic mixing network.
@@ -19,21 +20,20 @@ impl QmixMixer {
     /// Creates the parameters under `p` for `n_agents` agents and a state of `state_dim`.
     pub fn new(p: &nn::Path, n_agents: i64, state_dim: i64, cfg: &MixerConfig) -> Self {
         let (e, hh) = (cfg.embed, cfg.hypernet_hidden);
-        let c = Default::default;
         QmixMixer {
             hyper_w1: nn::seq()
-                .add(nn::linear(p / "hyper_w1_0", state_dim, hh, c()))
+                .add(linear(p / "hyper_w1_0", state_dim, hh))
                 .add_fn(|x| x.relu())
-                .add(nn::linear(p / "hyper_w1_2", hh, e * n_agents, c())),
+                .add(linear(p / "hyper_w1_2", hh, e * n_agents)),
             hyper_w2: nn::seq()
-                .add(nn::linear(p / "hyper_w2_0", state_dim, hh, c()))
+                .add(linear(p / "hyper_w2_0", state_dim, hh))
                 .add_fn(|x| x.relu())
-                .add(nn::linear(p / "hyper_w2_2", hh, e, c())),
-            hyper_b1: nn::linear(p / "hyper_b1", state_dim, e, c()),
+                .add(linear(p / "hyper_w2_2", hh, e)),
+            hyper_b1: linear(p / "hyper_b1", state_dim, e),
             v: nn::seq()
-                .add(nn::linear(p / "v_0", state_dim, e, c()))
+                .add(linear(p / "v_0", state_dim, e))
                 .add_fn(|x| x.relu())
-                .add(nn::linear(p / "v_2", e, 1, c())),
+                .add(linear(p / "v_2", e, 1)),
             n_agents,
             embed: e,
         }

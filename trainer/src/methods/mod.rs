@@ -139,6 +139,25 @@ pub fn build(
     }
 }
 
+/// A linear layer with PyTorch's `nn.Linear` initialisation (weights and bias uniform in
+/// `+-1/sqrt(fan_in)`). tch's default (Kaiming uniform, `+-sqrt(6/fan_in)`) is about 2.4x wider
+/// per layer, which starts QMIX's mixer at |Q_tot| of tens and, with timeout bootstrapping,
+/// never lets it come down: every network of the learner uses this instead.
+pub fn linear(p: nn::Path, fan_in: i64, fan_out: i64) -> nn::Linear {
+    let k = 1.0 / (fan_in as f64).sqrt();
+    let init = nn::Init::Uniform { lo: -k, up: k };
+    nn::linear(
+        p,
+        fan_in,
+        fan_out,
+        nn::LinearConfig {
+            ws_init: init,
+            bs_init: Some(init),
+            bias: true,
+        },
+    )
+}
+
 /// A GRU cell with PyTorch `GRUCell` semantics and initialisation (uniform in
 /// `+-1/sqrt(hidden)`), for methods to share.
 #[derive(Debug)]

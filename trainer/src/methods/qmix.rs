@@ -1,7 +1,7 @@
 //! Plain QMIX's agent: `[obs, agent id one-hot, last action one-hot] -> fc(H) relu ->
 //! GRUCell(H) -> fc(A)`, parameters shared by all agents, no communication.
 
-use super::{GruCell, Method, MethodStep, StepInputs};
+use super::{linear, GruCell, Method, MethodStep, StepInputs};
 use crate::config::AgentConfig;
 use crate::env::EnvDims;
 use tch::{nn, nn::Module, Kind, Tensor};
@@ -35,9 +35,9 @@ impl RnnAgent {
     pub fn new(p: &nn::Path, dims: &EnvDims, cfg: &AgentConfig) -> Self {
         let h = cfg.hidden;
         RnnAgent {
-            fc1: nn::linear(p / "fc1", Self::input_dim(dims, cfg), h, Default::default()),
+            fc1: linear(p / "fc1", Self::input_dim(dims, cfg), h),
             gru: GruCell::new(&(p / "gru"), h, h),
-            fc2: nn::linear(p / "fc2", h, dims.n_actions as i64, Default::default()),
+            fc2: linear(p / "fc2", h, dims.n_actions as i64),
             n_agents: dims.n_agents as i64,
             hidden: h,
             agent_id: cfg.agent_id,
