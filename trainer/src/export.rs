@@ -20,12 +20,12 @@
 //! inbox the trainer's COP method attends over.
 
 use crate::config::TrainConfig;
+use crate::env::EnvDims;
 use crate::learner::{Learner, LearnerError, Nets};
 use crate::methods::cop::cop_spec;
 use crate::methods::{Method, MethodError, StepInputs};
 use crate::runner::greedy_action;
 use crate::seeds::episode_seed;
-use crate::env::EnvDims;
 use firmware_sim::env::Env;
 use firmware_sim::laydown::Laydown;
 use firmware_sim::radio::{Profile, Radio, RadioConfig};
@@ -81,15 +81,26 @@ pub enum ExportError {
 }
 
 fn tensor_f32(t: &Tensor) -> Vec<f32> {
-    Vec::<f32>::try_from(t.detach().to_kind(Kind::Float).to_device(Device::Cpu).flatten(0, -1))
-        .expect("f32 tensor to host")
+    Vec::<f32>::try_from(
+        t.detach()
+            .to_kind(Kind::Float)
+            .to_device(Device::Cpu)
+            .flatten(0, -1),
+    )
+    .expect("f32 tensor to host")
 }
 
 /// The message clips `c_k = softplus(raw_k)` of a COP parameter set (the exact f32 values the
 /// training forward pass used).
-pub fn learned_clips(params: &HashMap<String, Tensor>, prefix: &str) -> Result<Vec<f32>, ExportError> {
+pub fn learned_clips(
+    params: &HashMap<String, Tensor>,
+    prefix: &str,
+) -> Result<Vec<f32>, ExportError> {
     let name = format!("{prefix}msg_clip_raw");
-    let raw = params.get(&name).ok_or(ExportError::Param { name, why: "missing".into() })?;
+    let raw = params.get(&name).ok_or(ExportError::Param {
+        name,
+        why: "missing".into(),
+    })?;
     Ok(tensor_f32(&tch::no_grad(|| raw.softplus())))
 }
 
@@ -102,13 +113,19 @@ pub fn float_weights(
 ) -> Result<FloatWeights, ExportError> {
     let get = |n: &str, rows: usize, cols: Option<usize>| -> Result<Vec<f32>, ExportError> {
         let name = format!("{prefix}{n}");
-        let t = params.get(&name).ok_or_else(|| ExportError::Param { name: name.clone(), why: "missing".into() })?;
+        let t = params.get(&name).ok_or_else(|| ExportError::Param {
+            name: name.clone(),
+            why: "missing".into(),
+        })?;
         let want: Vec<i64> = match cols {
             Some(c) => vec![rows as i64, c as i64],
             None => vec![rows as i64],
         };
         if t.size() != want {
-            return Err(ExportError::Param { name, why: format!("shape {:?}, spec wants {want:?}", t.size()) });
+            return Err(ExportError::Param {
+                name,
+                why: format!("shape {:?}, spec wants {want:?}", t.size()),
+            });
         }
         Ok(tensor_f32(t))
     };
@@ -146,9 +163,12 @@ pub fn with_clips(spec: &Spec, clips: &[f32]) -> Result<Spec, ExportError> {
     let mut s = spec.clone();
     s.msg_clip.clear();
     for &c in clips {
-        s.msg_clip.push(c).map_err(|_| ExportError::Model("too many message clips".into()))?;
+        s.msg_clip
+            .push(c)
+            .map_err(|_| ExportError::Model("too many message clips".into()))?;
     }
-    s.validate().map_err(|e| ExportError::Model(e.to_string()))?;
+    s.validate()
+        .map_err(|e| ExportError::Model(e.to_string()))?;
     Ok(s)
 }
 
@@ -183,24 +203,42 @@ pub fn world_dims(map: MapId) -> EnvDims {
 
 /// Loads the online COP networks of the run in `run_dir`.
 pub fn load_run(run_dir: &Path) -> Result<LoadedRun, ExportError> {
-    let cfg = TrainConfig::load(&run_dir.join("config.toml")).map_err(|e| ExportError::Run(e.to_string()))?;
+    let cfg = TrainConfig::load(&run_dir.join("config.toml"))
+        .map_err(|e| ExportError::Run(e.to_string()))?;
     if cfg.method != "cop" {
-        return Err(ExportError::Run(format!("{}: method is '{}', only cop runs export", run_dir.display(), cfg.method)));
+        return Err(ExportError::Run(format!(
+            "{}: method is '{}', only cop runs export",
+            run_dir.display(),
+            cfg.method
+        )));
     }
-    let map = MapId::from_name(&cfg.map).ok_or_else(|| ExportError::Run(format!("map '{}' has no world", cfg.map)))?;
+    let map = MapId::from_name(&cfg.map)
+        .ok_or_else(|| ExportError::Run(format!("map '{}' has no world", cfg.map)))?;
     let ck = crate::train::find_checkpoint(run_dir)
         .ok_or_else(|| ExportError::Run(format!("{}: no checkpoint", run_dir.display())))?;
-    let lay = Arc::new(Laydown::resolve(map, &cfg.laydown).map_err(|e| ExportError::World(e.to_string()))?);
+    let lay = Arc::new(
+        Laydown::resolve(map, &cfg.laydown).map_err(|e| ExportError::World(e.to_string()))?,
+    );
     let _ = lay;
     let dims = world_dims(map);
     let nets = Nets::new(&dims, &cfg, Device::Cpu)?;
     Learner::load_online(&nets, &ck.join("params.safetensors"))?;
     let (spec, weights) = spec_and_weights(&nets, map, &cfg)?;
-    Ok(LoadedRun { cfg, map, spec, weights, nets })
+    Ok(LoadedRun {
+        cfg,
+        map,
+        spec,
+        weights,
+        nets,
+    })
 }
 
 /// The spec (with learned clips) and float weights of COP networks.
-pub fn spec_and_weights(nets: &Nets, map: MapId, cfg: &TrainConfig) -> Result<(Spec, FloatWeights), ExportError> {
+pub fn spec_and_weights(
+    nets: &Nets,
+    map: MapId,
+    cfg: &TrainConfig,
+) -> Result<(Spec, FloatWeights), ExportError> {
     let params: HashMap<String, Tensor> = nets.vs.variables();
     let spec = with_clips(&cop_spec(map, cfg)?, &learned_clips(&params, "agent.")?)?;
     let weights = float_weights(&params, "agent.", &spec)?;
@@ -222,10 +260,24 @@ pub type Msgs = Vec<(usize, Vec<u8>)>;
 impl Harness {
     /// A world of `map` on `laydown`, radio range `comm_range` for payloads of
     /// `payload_bytes`.
-    pub fn new(map: MapId, laydown: Arc<Laydown>, comm_range: f32, payload_bytes: usize) -> Result<Self, ExportError> {
-        let radio_cfg = RadioConfig { range: Some(comm_range), ..RadioConfig::for_profile(Profile::Ideal) };
-        let env = Env::new(WorldConfig::new(map), (*laydown).clone()).map_err(|e| ExportError::World(e.to_string()))?;
-        Ok(Harness { env, radio_cfg, payload_bytes, limit: map.limit() as usize })
+    pub fn new(
+        map: MapId,
+        laydown: Arc<Laydown>,
+        comm_range: f32,
+        payload_bytes: usize,
+    ) -> Result<Self, ExportError> {
+        let radio_cfg = RadioConfig {
+            range: Some(comm_range),
+            ..RadioConfig::for_profile(Profile::Ideal)
+        };
+        let env = Env::new(WorldConfig::new(map), (*laydown).clone())
+            .map_err(|e| ExportError::World(e.to_string()))?;
+        Ok(Harness {
+            env,
+            radio_cfg,
+            payload_bytes,
+            limit: map.limit() as usize,
+        })
     }
 
     /// The world.
@@ -235,13 +287,20 @@ impl Harness {
 
     /// A fresh radio (fault-free: the seed changes nothing).
     pub fn radio(&self) -> Result<Radio, ExportError> {
-        Radio::new(self.radio_cfg.clone(), self.payload_bytes, self.world().n_agents(), 0)
-            .map_err(|e| ExportError::World(e.to_string()))
+        Radio::new(
+            self.radio_cfg.clone(),
+            self.payload_bytes,
+            self.world().n_agents(),
+            0,
+        )
+        .map_err(|e| ExportError::World(e.to_string()))
     }
 
     /// Resets the world to episode `seed` exactly as the trainer's environments do.
     pub fn reset(&mut self, seed: u64) -> Result<(), ExportError> {
-        self.env.reset(seed).map_err(|e| ExportError::World(e.to_string()))
+        self.env
+            .reset(seed)
+            .map_err(|e| ExportError::World(e.to_string()))
     }
 
     /// Steps the world.
@@ -256,17 +315,38 @@ impl Harness {
 
     /// Positions and alive flags of the agents now.
     pub fn positions(&self) -> (Vec<(f32, f32)>, Vec<bool>) {
-        self.world().units().take(self.world().n_agents()).map(|u| ((u.x, u.y), u.alive)).unzip()
+        self.world()
+            .units()
+            .take(self.world().n_agents())
+            .map(|u| ((u.x, u.y), u.alive))
+            .unzip()
     }
 }
 
 /// Delivers `payloads` sent at step `t` and returns every agent's inbox for step `t + 1`.
-fn deliver(radio: &mut Radio, h: &Harness, t: usize, payloads: &[Vec<u8>]) -> Result<Vec<Msgs>, ExportError> {
+fn deliver(
+    radio: &mut Radio,
+    h: &Harness,
+    t: usize,
+    payloads: &[Vec<u8>],
+) -> Result<Vec<Msgs>, ExportError> {
     let (pos, alive) = h.positions();
-    let out: Vec<Option<&[u8]>> =
-        payloads.iter().zip(&alive).map(|(p, &a)| (a && !p.is_empty()).then_some(p.as_slice())).collect();
-    radio.step(t as u32, &pos, &alive, &out).map_err(|e| ExportError::World(e.to_string()))?;
-    Ok((0..pos.len()).map(|i| radio.inbox(i).map(|d| (d.sender, d.payload.to_vec())).collect()).collect())
+    let out: Vec<Option<&[u8]>> = payloads
+        .iter()
+        .zip(&alive)
+        .map(|(p, &a)| (a && !p.is_empty()).then_some(p.as_slice()))
+        .collect();
+    radio
+        .step(t as u32, &pos, &alive, &out)
+        .map_err(|e| ExportError::World(e.to_string()))?;
+    Ok((0..pos.len())
+        .map(|i| {
+            radio
+                .inbox(i)
+                .map(|d| (d.sender, d.payload.to_vec()))
+                .collect()
+        })
+        .collect())
 }
 
 /// A team of agents controlled together: one action and one payload per agent per step.
@@ -274,7 +354,12 @@ pub trait Team {
     /// Starts an episode in `world` (after its reset).
     fn reset(&mut self, world: &World) -> Result<(), ExportError>;
     /// Actions and payloads of step `t` given each agent's inbox.
-    fn act(&mut self, world: &World, t: usize, inboxes: &[Msgs]) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError>;
+    fn act(
+        &mut self,
+        world: &World,
+        t: usize,
+        inboxes: &[Msgs],
+    ) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError>;
 }
 
 fn observe(world: &World, i: usize, obs: &mut Vec<f32>, avail: &mut Vec<bool>) {
@@ -312,11 +397,18 @@ impl<'w> FloatTeam<'w> {
 impl Team for FloatTeam<'_> {
     fn reset(&mut self, world: &World) -> Result<(), ExportError> {
         let (spec, w) = (&self.spec, self.w);
-        self.agents = (0..world.n_agents()).map(|i| FloatAgent::new(spec, w, i, world.ego_s0(i))).collect();
+        self.agents = (0..world.n_agents())
+            .map(|i| FloatAgent::new(spec, w, i, world.ego_s0(i)))
+            .collect();
         Ok(())
     }
 
-    fn act(&mut self, world: &World, _t: usize, inboxes: &[Msgs]) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
+    fn act(
+        &mut self,
+        world: &World,
+        _t: usize,
+        inboxes: &[Msgs],
+    ) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
         let (mut obs, mut avail) = (Vec::new(), Vec::new());
         let mut actions = Vec::new();
         let mut payloads = Vec::new();
@@ -349,7 +441,10 @@ pub struct QuantTeam<'m, 'a> {
 impl<'m, 'a> QuantTeam<'m, 'a> {
     /// A team running `model`.
     pub fn new(model: &'m Model<'a>) -> Self {
-        QuantTeam { model, agents: Vec::new() }
+        QuantTeam {
+            model,
+            agents: Vec::new(),
+        }
     }
 
     /// The runtime agents (for Q-values and COPs).
@@ -362,12 +457,19 @@ impl Team for QuantTeam<'_, '_> {
     fn reset(&mut self, world: &World) -> Result<(), ExportError> {
         let m = self.model;
         self.agents = (0..world.n_agents())
-            .map(|i| Agent::new(m, i, world.ego_s0(i)).map_err(|e| ExportError::Agent(e.to_string())))
+            .map(|i| {
+                Agent::new(m, i, world.ego_s0(i)).map_err(|e| ExportError::Agent(e.to_string()))
+            })
             .collect::<Result<_, _>>()?;
         Ok(())
     }
 
-    fn act(&mut self, world: &World, _t: usize, inboxes: &[Msgs]) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
+    fn act(
+        &mut self,
+        world: &World,
+        _t: usize,
+        inboxes: &[Msgs],
+    ) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
         let (mut obs, mut avail) = (Vec::new(), Vec::new());
         let mut actions = Vec::new();
         let mut payloads = Vec::new();
@@ -379,9 +481,15 @@ impl Team for QuantTeam<'_, '_> {
                 for &b in p {
                     let _ = payload.push(b);
                 }
-                let _ = inbox.push(Received { sender: *s as u8, age: 1, payload });
+                let _ = inbox.push(Received {
+                    sender: *s as u8,
+                    age: 1,
+                    payload,
+                });
             }
-            let out = agent.step(&obs, &avail, &inbox).map_err(|e| ExportError::Agent(e.to_string()))?;
+            let out = agent
+                .step(&obs, &avail, &inbox)
+                .map_err(|e| ExportError::Agent(e.to_string()))?;
             actions.push(out.action as usize);
             payloads.push(out.payload.to_vec());
         }
@@ -401,13 +509,22 @@ pub struct TchTeam<'m> {
 impl<'m> TchTeam<'m> {
     /// A team of `method`.
     pub fn new(method: &'m dyn Method) -> Self {
-        TchTeam { method, carry: Vec::new(), last: Vec::new() }
+        TchTeam {
+            method,
+            carry: Vec::new(),
+            last: Vec::new(),
+        }
     }
 }
 
 /// The trainer's [`StepInputs`] for one world (`B = 1`) at step `t`.
 pub fn world_inputs(world: &World, t: usize, last: &[Option<usize>]) -> StepInputs {
-    let (n, o, a, e) = (world.n_agents(), world.obs_dim(), world.n_actions(), world.ego_state_dim());
+    let (n, o, a, e) = (
+        world.n_agents(),
+        world.obs_dim(),
+        world.n_actions(),
+        world.ego_state_dim(),
+    );
     let nu = n + world.n_enemies();
     let (mut obs, mut avail, mut ego) = (vec![0f32; n * o], vec![false; n * a], vec![0f32; n * e]);
     for i in 0..n {
@@ -453,7 +570,12 @@ impl Team for TchTeam<'_> {
         Ok(())
     }
 
-    fn act(&mut self, world: &World, t: usize, _inboxes: &[Msgs]) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
+    fn act(
+        &mut self,
+        world: &World,
+        t: usize,
+        _inboxes: &[Msgs],
+    ) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
         let inp = world_inputs(world, t, &self.last);
         let out = tch::no_grad(|| self.method.step(&inp, &self.carry));
         let q = tensor_f32(&out.q);
@@ -483,7 +605,11 @@ pub struct EpisodeEnd {
 }
 
 /// Runs episode `seed` with `team` in the harness (radio delivery between steps).
-pub fn run_episode(h: &mut Harness, team: &mut dyn Team, seed: u64) -> Result<EpisodeEnd, ExportError> {
+pub fn run_episode(
+    h: &mut Harness,
+    team: &mut dyn Team,
+    seed: u64,
+) -> Result<EpisodeEnd, ExportError> {
     h.reset(seed)?;
     team.reset(h.world())?;
     let mut radio = h.radio()?;
@@ -506,7 +632,9 @@ pub fn run_episode(h: &mut Harness, team: &mut dyn Team, seed: u64) -> Result<Ep
 
 /// Episode seeds of a named stream (`episode_seed(seed, stream, 0, i)`).
 pub fn seeds(seed: u64, stream: &str, episodes: usize) -> Vec<u64> {
-    (0..episodes as u64).map(|i| episode_seed(seed, stream, 0, i)).collect()
+    (0..episodes as u64)
+        .map(|i| episode_seed(seed, stream, 0, i))
+        .collect()
 }
 
 /// Calibrates the integer-path activation ranges with the float reference agents on greedy
@@ -549,9 +677,38 @@ pub struct Parity {
     pub mean_abs_q_err: f64,
     /// Episodes.
     pub episodes: usize,
+    /// Compared steps where the float agent's best available action leads the second best by
+    /// at least [`DECISIVE_GAP`] (or is the only one available).
+    pub decisive_steps: u64,
+    /// Of those, steps where the runtime agent agreed.
+    pub decisive_agree: u64,
+}
+
+/// Q-value lead of the float agent's greedy action that makes a step "decisive" in [`Parity`].
+pub const DECISIVE_GAP: f32 = 0.05;
+
+/// The lead of the best available Q value over the second best (infinite with one action).
+pub fn q_gap(q: &[f32], avail: &[bool]) -> f32 {
+    let mut v: Vec<f32> = q
+        .iter()
+        .zip(avail)
+        .filter(|(_, &a)| a)
+        .map(|(&x, _)| x)
+        .collect();
+    v.sort_by(|a, b| b.total_cmp(a));
+    if v.len() < 2 {
+        f32::INFINITY
+    } else {
+        v[0] - v[1]
+    }
 }
 
 impl Parity {
+    /// `decisive_agree / decisive_steps`.
+    pub fn decisive_share(&self) -> f64 {
+        self.decisive_agree as f64 / self.decisive_steps.max(1) as f64
+    }
+
     /// `agree / steps`.
     pub fn share(&self) -> f64 {
         self.agree as f64 / self.steps.max(1) as f64
@@ -561,6 +718,8 @@ impl Parity {
         self.agree += o.agree;
         self.mean_abs_q_err += o.mean_abs_q_err;
         self.episodes += o.episodes;
+        self.decisive_steps += o.decisive_steps;
+        self.decisive_agree += o.decisive_agree;
     }
 }
 
@@ -588,18 +747,32 @@ pub fn parity_in_world(
             qt.reset(h.world())?;
             let (mut fr, mut qr) = (h.radio()?, h.radio()?);
             let n = h.world().n_agents();
-            let (mut fin, mut qin): (Vec<Msgs>, Vec<Msgs>) = (vec![Vec::new(); n], vec![Vec::new(); n]);
-            let mut p = Parity { episodes: 1, ..Parity::default() };
+            let (mut fin, mut qin): (Vec<Msgs>, Vec<Msgs>) =
+                (vec![Vec::new(); n], vec![Vec::new(); n]);
+            let mut p = Parity {
+                episodes: 1,
+                ..Parity::default()
+            };
             let mut qerr = 0.0f64;
             for t in 0..h.limit {
                 let alive: Vec<bool> = h.world().units().take(n).map(|u| u.alive).collect();
                 let (fa, fp) = ft.act(h.world(), t, &fin)?;
                 let (qa, qp) = qt.act(h.world(), t, &qin)?;
+                let mut avail = vec![false; h.world().n_actions()];
                 for i in (0..n).filter(|&i| alive[i]) {
                     p.steps += 1;
                     p.agree += u64::from(fa[i] == qa[i]);
+                    h.world().avail_actions_into(i, &mut avail);
+                    if q_gap(&ft.last_q[i], &avail) >= DECISIVE_GAP {
+                        p.decisive_steps += 1;
+                        p.decisive_agree += u64::from(fa[i] == qa[i]);
+                    }
                     let qq = qt.agents()[i].q_values();
-                    qerr += ft.last_q[i].iter().zip(qq).map(|(a, b)| f64::from((a - b).abs())).sum::<f64>()
+                    qerr += ft.last_q[i]
+                        .iter()
+                        .zip(qq)
+                        .map(|(a, b)| f64::from((a - b).abs()))
+                        .sum::<f64>()
                         / qq.len() as f64;
                 }
                 fin = deliver(&mut fr, &h, t, &fp)?;
@@ -657,7 +830,11 @@ pub struct ExportOptions {
 
 impl Default for ExportOptions {
     fn default() -> Self {
-        ExportOptions { calib_episodes: 64, parity_episodes: 50, seed: 7 }
+        ExportOptions {
+            calib_episodes: 64,
+            parity_episodes: 50,
+            seed: 7,
+        }
     }
 }
 
@@ -677,7 +854,11 @@ pub struct ExportReport {
 }
 
 /// Quantizes `weights` for `spec` with `cal` and checks the bytes with the runtime's parser.
-pub fn build_model(spec: &Spec, weights: &FloatWeights, cal: &Calibration) -> Result<Vec<u8>, ExportError> {
+pub fn build_model(
+    spec: &Spec,
+    weights: &FloatWeights,
+    cal: &Calibration,
+) -> Result<Vec<u8>, ExportError> {
     let bytes = export_model(spec, weights, cal).map_err(|e| ExportError::Model(e.to_string()))?;
     Model::new_checked(&bytes).map_err(|e| ExportError::Model(e.to_string()))?;
     Ok(bytes)
@@ -701,9 +882,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
 }
 
 /// Exports the COP run in `run_dir` to the model file `out` (see the module docs).
-pub fn export_run(run_dir: &Path, out: &Path, opts: &ExportOptions) -> Result<ExportReport, ExportError> {
+pub fn export_run(
+    run_dir: &Path,
+    out: &Path,
+    opts: &ExportOptions,
+) -> Result<ExportReport, ExportError> {
     let run = load_run(run_dir)?;
-    let lay = Arc::new(Laydown::resolve(run.map, &run.cfg.laydown).map_err(|e| ExportError::World(e.to_string()))?);
+    let lay = Arc::new(
+        Laydown::resolve(run.map, &run.cfg.laydown)
+            .map_err(|e| ExportError::World(e.to_string()))?,
+    );
     let range = run.cfg.cop.comm_range;
     let cal = calibrate_in_world(
         &run.spec,

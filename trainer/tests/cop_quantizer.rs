@@ -11,11 +11,20 @@ use trainer::methods::cop::{dequantize_codes, fake_quantize_ste, message_codes, 
 
 fn codes_of(x: &[f32], clip: &[f32], bits: MsgBits) -> Vec<u8> {
     let c = message_codes(&Tensor::from_slice(x), &Tensor::from_slice(clip), bits);
-    Vec::<f32>::try_from(c).unwrap().into_iter().map(|v| v as u8).collect()
+    Vec::<f32>::try_from(c)
+        .unwrap()
+        .into_iter()
+        .map(|v| v as u8)
+        .collect()
 }
 
 fn fq_of(x: &[f32], clip: &[f32], bits: MsgBits) -> Vec<f32> {
-    Vec::<f32>::try_from(fake_quantize_ste(&Tensor::from_slice(x), &Tensor::from_slice(clip), bits)).unwrap()
+    Vec::<f32>::try_from(fake_quantize_ste(
+        &Tensor::from_slice(x),
+        &Tensor::from_slice(clip),
+        bits,
+    ))
+    .unwrap()
 }
 
 // The runtime codec's golden vectors (runtime/src/codec.rs, docs/FORMAT.md).
@@ -24,8 +33,14 @@ const X: [f32; 8] = [0.0, -1.0, 2.5, -0.3, 0.25, -0.5, 1.0, f32::NAN];
 
 #[test]
 fn golden_vectors_8bit_and_4bit() {
-    assert_eq!(pack_codes(&codes_of(&X, &CLIP, MsgBits::Eight), MsgBits::Eight), vec![128, 0, 255, 108, 191, 0, 159, 128]);
-    assert_eq!(pack_codes(&codes_of(&X, &CLIP, MsgBits::Four), MsgBits::Four), vec![0x08, 0x6f, 0x0b, 0x89]);
+    assert_eq!(
+        pack_codes(&codes_of(&X, &CLIP, MsgBits::Eight), MsgBits::Eight),
+        vec![128, 0, 255, 108, 191, 0, 159, 128]
+    );
+    assert_eq!(
+        pack_codes(&codes_of(&X, &CLIP, MsgBits::Four), MsgBits::Four),
+        vec![0x08, 0x6f, 0x0b, 0x89]
+    );
 }
 
 #[test]
@@ -58,8 +73,17 @@ fn random_floats_give_the_runtime_bytes_and_values() {
             codec::decode(&want, &clip, bits, &mut dec).unwrap();
             let fq = fq_of(&x, &clip, bits);
             for k in 0..m {
-                assert_eq!(fq[k].to_bits(), dec[k].to_bits(), "element {k}: {} vs {}", fq[k], dec[k]);
-                assert_eq!(fq[k].to_bits(), codec::fake_quantize(x[k], clip[k], bits).to_bits());
+                assert_eq!(
+                    fq[k].to_bits(),
+                    dec[k].to_bits(),
+                    "element {k}: {} vs {}",
+                    fq[k],
+                    dec[k]
+                );
+                assert_eq!(
+                    fq[k].to_bits(),
+                    codec::fake_quantize(x[k], clip[k], bits).to_bits()
+                );
             }
         }
     }
@@ -71,9 +95,13 @@ fn dequantize_matches_the_runtime_for_every_code() {
     for bits in [MsgBits::Eight, MsgBits::Four] {
         for code in 0..=bits.max_code() {
             let c = Tensor::from_slice(&[code as f32; 3]);
-            let v = Vec::<f32>::try_from(dequantize_codes(&c, &Tensor::from_slice(&clip), bits)).unwrap();
+            let v = Vec::<f32>::try_from(dequantize_codes(&c, &Tensor::from_slice(&clip), bits))
+                .unwrap();
             for k in 0..3 {
-                assert_eq!(v[k].to_bits(), codec::dequantize_elem(code as u8, clip[k], bits).to_bits());
+                assert_eq!(
+                    v[k].to_bits(),
+                    codec::dequantize_elem(code as u8, clip[k], bits).to_bits()
+                );
             }
         }
     }

@@ -13,7 +13,11 @@ use trainer::runner::{Policy, Runner};
 use trainer::train::{train, TrainOptions};
 
 fn cop_cfg() -> TrainConfig {
-    let mut cfg = TrainConfig { method: "cop".into(), map: "1o_10b_vs_1r".into(), ..TrainConfig::default() };
+    let mut cfg = TrainConfig {
+        method: "cop".into(),
+        map: "1o_10b_vs_1r".into(),
+        ..TrainConfig::default()
+    };
     cfg.n_envs = 4;
     cfg.learner.batch_size = 4;
     cfg.learner.buffer_size = 64;
@@ -47,7 +51,13 @@ fn tiny_budget_cop_run_stays_finite() {
     assert!(s.t_env >= 400 && s.train_steps >= 1, "{s:?}");
     let csv = std::fs::read_to_string(dir.path().join("run/metrics.csv")).unwrap();
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    let last: Vec<f64> = csv.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    let last: Vec<f64> = csv
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
     let col = |n: &str| last[header.iter().position(|h| *h == n).unwrap()];
     for n in ["loss", "td_loss", "aux_loss", "grad_norm", "q_taken"] {
         assert!(col(n).is_finite(), "{n} = {}", col(n));
@@ -65,16 +75,36 @@ fn aux_losses_fall_and_a_frozen_policy_keeps_its_q_head() {
         let mut r = runner(4);
         let mut learner = Learner::new(&r.dims(), &cfg, Device::Cpu).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let eps = r.run(learner.online.method.as_ref(), &[1, 2, 3, 4], Policy::EpsGreedy(1.0), &mut rng).unwrap();
+        let eps = r
+            .run(
+                learner.online.method.as_ref(),
+                &[1, 2, 3, 4],
+                Policy::EpsGreedy(1.0),
+                &mut rng,
+            )
+            .unwrap();
         let refs: Vec<_> = eps.iter().map(|(e, _)| e).collect();
         let batch = EpisodeBatch::from_episodes(r.dims(), &refs, Device::Cpu);
         let q_head = |l: &Learner| {
-            l.online.named_params().into_iter().find(|(n, _)| n == "agent.q2.weight").unwrap().1.copy()
+            l.online
+                .named_params()
+                .into_iter()
+                .find(|(n, _)| n == "agent.q2.weight")
+                .unwrap()
+                .1
+                .copy()
         };
         let q_before = q_head(&learner);
         let first = learner.train_step(&batch);
         let aux0: f64 = first.aux.iter().map(|(_, v)| v).sum();
-        assert_eq!(first.aux.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(), vec!["lop", "cop"]);
+        assert_eq!(
+            first
+                .aux
+                .iter()
+                .map(|(n, _)| n.as_str())
+                .collect::<Vec<_>>(),
+            vec!["lop", "cop"]
+        );
         let mut last = first.clone();
         for _ in 0..40 {
             last = learner.train_step(&batch);

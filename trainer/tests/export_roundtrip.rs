@@ -12,14 +12,18 @@ use std::sync::Arc;
 use tch::{Device, Kind, Tensor};
 use trainer::config::TrainConfig;
 use trainer::export::{
-    build_model, calibrate_in_world, parity_in_world, seeds, spec_and_weights, win_rate, world_dims,
-    world_inputs, FloatTeam, Harness, Msgs, QuantTeam, TchTeam, Team,
+    build_model, calibrate_in_world, parity_in_world, seeds, spec_and_weights, win_rate,
+    world_dims, world_inputs, FloatTeam, Harness, Msgs, QuantTeam, TchTeam, Team,
 };
 use trainer::learner::Nets;
 use trainer::methods::cop::cop_spec;
 
 fn cfg(bytes: u8, bits: u32) -> TrainConfig {
-    let mut c = TrainConfig { method: "cop".into(), map: "1o_10b_vs_1r".into(), ..TrainConfig::default() };
+    let mut c = TrainConfig {
+        method: "cop".into(),
+        map: "1o_10b_vs_1r".into(),
+        ..TrainConfig::default()
+    };
     c.cop.message_bytes = bytes;
     c.cop.message_bits = bits;
     c.cop.clip_init = 0.6;
@@ -52,7 +56,13 @@ fn tch_forward_equals_the_float_reference() {
         let nets = nets(&c, 21);
         let (spec, w) = spec_and_weights(&nets, MapId::O1B10VsR1, &c).unwrap();
         assert_eq!(spec.heads as i64, heads);
-        let mut h = Harness::new(MapId::O1B10VsR1, laydown(), c.cop.comm_range, spec.msg_bytes as usize).unwrap();
+        let mut h = Harness::new(
+            MapId::O1B10VsR1,
+            laydown(),
+            c.cop.comm_range,
+            spec.msg_bytes as usize,
+        )
+        .unwrap();
         let (mut steps, mut max_err) = (0usize, 0.0f32);
         for seed in seeds(3, "roundtrip", 3) {
             h.reset(seed).unwrap();
@@ -60,7 +70,10 @@ fn tch_forward_equals_the_float_reference() {
             ft.reset(h.world()).unwrap();
             let n = h.world().n_agents();
             let s0: Vec<f32> = (0..n).flat_map(|i| h.world().ego_s0(i).to_vec()).collect();
-            let mut carry = tch::no_grad(|| nets.method.initial_carry(&Tensor::from_slice(&s0).reshape([1, n as i64, 71])));
+            let mut carry = tch::no_grad(|| {
+                nets.method
+                    .initial_carry(&Tensor::from_slice(&s0).reshape([1, n as i64, 71]))
+            });
             let mut radio = h.radio().unwrap();
             let mut inbox: Vec<Msgs> = vec![Vec::new(); n];
             let mut last = vec![None; n];
@@ -79,7 +92,11 @@ fn tch_forward_equals_the_float_reference() {
                     }
                     let mut dec = vec![0f32; m];
                     codec::decode(&fp[i], &spec.msg_clip, spec.msg_bits, &mut dec).unwrap();
-                    assert_eq!(&sent[i * m..(i + 1) * m], &dec[..], "message of agent {i} at step {t}");
+                    assert_eq!(
+                        &sent[i * m..(i + 1) * m],
+                        &dec[..],
+                        "message of agent {i} at step {t}"
+                    );
                 }
                 let actions: Vec<usize> = (0..n)
                     .map(|i| {
@@ -92,9 +109,20 @@ fn tch_forward_equals_the_float_reference() {
                 steps += 1;
                 // Deliver the float agents' payloads (equal to the tch ones, checked above).
                 let (pos, alive) = h.positions();
-                let outgoing: Vec<Option<&[u8]>> = fp.iter().zip(&alive).map(|(p, &a)| a.then_some(p.as_slice())).collect();
+                let outgoing: Vec<Option<&[u8]>> = fp
+                    .iter()
+                    .zip(&alive)
+                    .map(|(p, &a)| a.then_some(p.as_slice()))
+                    .collect();
                 radio.step(t as u32, &pos, &alive, &outgoing).unwrap();
-                inbox = (0..n).map(|i| radio.inbox(i).map(|d| (d.sender, d.payload.to_vec())).collect()).collect();
+                inbox = (0..n)
+                    .map(|i| {
+                        radio
+                            .inbox(i)
+                            .map(|d| (d.sender, d.payload.to_vec()))
+                            .collect()
+                    })
+                    .collect();
                 last = actions.iter().map(|&a| Some(a)).collect();
                 if h.step(&actions).terminated {
                     break;
@@ -102,7 +130,10 @@ fn tch_forward_equals_the_float_reference() {
             }
         }
         assert!(steps > 20);
-        assert!(max_err < 1e-4, "B={bytes} bits={bits}: max |q_tch - q_float| = {max_err}");
+        assert!(
+            max_err < 1e-4,
+            "B={bytes} bits={bits}: max |q_tch - q_float| = {max_err}"
+        );
         eprintln!("B={bytes} bits={bits}: {steps} steps, max |q_tch - q_float| = {max_err:e}");
     }
 }
@@ -113,23 +144,57 @@ fn exported_model_parses_and_agrees_with_the_float_model() {
     let nets = nets(&c, 22);
     let (spec, w) = spec_and_weights(&nets, MapId::O1B10VsR1, &c).unwrap();
     let lay = laydown();
-    let cal = calibrate_in_world(&spec, &w, MapId::O1B10VsR1, lay.clone(), c.cop.comm_range, &seeds(1, "cal", 16)).unwrap();
+    let cal = calibrate_in_world(
+        &spec,
+        &w,
+        MapId::O1B10VsR1,
+        lay.clone(),
+        c.cop.comm_range,
+        &seeds(1, "cal", 16),
+    )
+    .unwrap();
     let bytes = build_model(&spec, &w, &cal).unwrap();
     let model = runtime::model::Model::new_checked(&bytes).unwrap();
     assert_eq!(model.spec(), &spec);
-    let p = parity_in_world(&spec, &w, &bytes, MapId::O1B10VsR1, lay.clone(), c.cop.comm_range, &seeds(2, "par", 8)).unwrap();
-    eprintln!("untrained model parity: {:.4} of {} steps, mean |dQ| {:.5}", p.share(), p.steps, p.mean_abs_q_err);
+    let p = parity_in_world(
+        &spec,
+        &w,
+        &bytes,
+        MapId::O1B10VsR1,
+        lay.clone(),
+        c.cop.comm_range,
+        &seeds(2, "par", 8),
+    )
+    .unwrap();
+    eprintln!(
+        "untrained model parity: {:.4} of {} steps, mean |dQ| {:.5}",
+        p.share(),
+        p.steps,
+        p.mean_abs_q_err
+    );
     // An untrained network has near-tied Q values, so this bound is looser than the 97% a
     // trained model is held to (reported by `cop-train export`).
     assert!(p.share() >= 0.9, "agreement {}", p.share());
     // Win rates of the tch float model and the exported model on the same episodes.
     let s = seeds(3, "wr", 16);
-    let (wq, _) = win_rate(MapId::O1B10VsR1, lay.clone(), c.cop.comm_range, 8, &s, || Box::new(QuantTeam::new(&model))).unwrap();
+    let (wq, _) = win_rate(
+        MapId::O1B10VsR1,
+        lay.clone(),
+        c.cop.comm_range,
+        8,
+        &s,
+        || Box::new(QuantTeam::new(&model)),
+    )
+    .unwrap();
     let mut h = Harness::new(MapId::O1B10VsR1, lay, c.cop.comm_range, 8).unwrap();
     let mut wf = 0.0;
     for &sd in &s {
         let mut team = TchTeam::new(nets.method.as_ref());
-        wf += f64::from(u8::from(trainer::export::run_episode(&mut h, &mut team as &mut dyn Team, sd).unwrap().won));
+        wf += f64::from(u8::from(
+            trainer::export::run_episode(&mut h, &mut team as &mut dyn Team, sd)
+                .unwrap()
+                .won,
+        ));
     }
     wf /= s.len() as f64;
     eprintln!("win rate over {} episodes: float {wf}, int8 {wq}", s.len());

@@ -46,8 +46,13 @@ use tch::{nn, nn::Module, Device, Kind, Tensor};
 /// NaN treated as 0, op for op the runtime's `codec::quantize_elem`.
 pub fn message_codes(x: &Tensor, clip: &Tensor, bits: MsgBits) -> Tensor {
     let steps = bits.max_code() as f64;
-    let xc = x.nan_to_num(0.0, None, None).minimum(clip).maximum(&clip.neg());
-    ((xc + clip) / (clip * 2.0) * steps + 0.5).floor().clamp_max(steps)
+    let xc = x
+        .nan_to_num(0.0, None, None)
+        .minimum(clip)
+        .maximum(&clip.neg());
+    ((xc + clip) / (clip * 2.0) * steps + 0.5)
+        .floor()
+        .clamp_max(steps)
 }
 
 /// The values codes decode to: `code * (2c / (L-1)) - c`, op for op `codec::dequantize_elem`.
@@ -118,7 +123,11 @@ pub fn cop_spec(map: MapId, cfg: &TrainConfig) -> Result<Spec, MethodError> {
     if na < 2 {
         return Err(setup("the COP spec needs at least 2 agents".into()));
     }
-    let (enemy_start, enemy_block) = if ne > 0 { gate(0, na).ok_or_else(|| setup("enemy block".into()))? } else { (0, 0) };
+    let (enemy_start, enemy_block) = if ne > 0 {
+        gate(0, na).ok_or_else(|| setup("enemy block".into()))?
+    } else {
+        (0, 0)
+    };
     let (ally_start, ally_block) = gate(0, 1).ok_or_else(|| setup("ally block".into()))?;
     let (own_start, own_block) = gate(0, 0).ok_or_else(|| setup("own block".into()))?;
     let u16_ = |v: usize| u16::try_from(v).map_err(|_| setup(format!("{v} does not fit the spec")));
@@ -145,12 +154,18 @@ pub fn cop_spec(map: MapId, cfg: &TrainConfig) -> Result<Spec, MethodError> {
         let u = unit_slot(lay.dims[d].unit);
         // The entry agent i's observation gives for dim d: None, or (offset in block, scale).
         let entry = |i: usize| -> Result<Option<(u16, f32)>, MethodError> {
-            let Some(s) = lay.source(i, d) else { return Ok(None) };
+            let Some(s) = lay.source(i, d) else {
+                return Ok(None);
+            };
             let (bs, bw) = block(i, u);
             if (s.gate_start, s.gate_len) != (bs, bw) {
-                return Err(setup(format!("ego dim {d}, agent {i}: obs block differs from the runtime's rule")));
+                return Err(setup(format!(
+                    "ego dim {d}, agent {i}: obs block differs from the runtime's rule"
+                )));
             }
-            s.obs_index.map(|k| u16_(k - bs).map(|o| (o, s.scale))).transpose()
+            s.obs_index
+                .map(|k| u16_(k - bs).map(|o| (o, s.scale)))
+                .transpose()
         };
         let own = if u < na { entry(u)? } else { None };
         let mut other: Option<Option<(u16, f32)>> = None;
@@ -159,18 +174,31 @@ pub fn cop_spec(map: MapId, cfg: &TrainConfig) -> Result<Spec, MethodError> {
             match other {
                 None => other = Some(e),
                 Some(prev) if prev == e => {}
-                Some(_) => return Err(setup(format!("ego dim {d}: obs offsets differ between agents"))),
+                Some(_) => {
+                    return Err(setup(format!(
+                        "ego dim {d}: obs offsets differ between agents"
+                    )))
+                }
             }
         }
         let other = other.flatten();
         let (other_offset, s_other) = other.unwrap_or((NO_OBS, 1.0));
         let (own_offset, s_own) = own.unwrap_or((NO_OBS, s_other));
-        let scale = if other_offset != NO_OBS { s_other } else { s_own };
+        let scale = if other_offset != NO_OBS {
+            s_other
+        } else {
+            s_own
+        };
         if other_offset != NO_OBS && own_offset != NO_OBS && s_other != s_own {
             return Err(setup(format!("ego dim {d}: own and other scales differ")));
         }
         merge
-            .push(MergeEntry { unit: u as u8, other_offset, own_offset, scale })
+            .push(MergeEntry {
+                unit: u as u8,
+                other_offset,
+                own_offset,
+                scale,
+            })
             .map_err(|_| setup("ego state too large for the runtime".into()))?;
     }
     let bits = msg_bits(c);
@@ -198,7 +226,8 @@ pub fn cop_spec(map: MapId, cfg: &TrainConfig) -> Result<Spec, MethodError> {
     for _ in 0..spec.msg_elems() {
         let _ = spec.msg_clip.push(c.clip_init as f32);
     }
-    spec.validate().map_err(|e| setup(format!("COP spec: {e}")))?;
+    spec.validate()
+        .map_err(|e| setup(format!("COP spec: {e}")))?;
     Ok(spec)
 }
 
@@ -217,15 +246,23 @@ pub struct MergeTables {
 impl MergeTables {
     /// Tables of `spec` (the runtime's semantics, see [`Spec`] and `runtime::agent`).
     pub fn new(spec: &Spec, device: Device) -> Self {
-        let (na, nu, o, s) =
-            (spec.n_agents as usize, spec.n_units(), spec.obs_dim as usize, spec.ego_dim as usize);
+        let (na, nu, o, s) = (
+            spec.n_agents as usize,
+            spec.n_units(),
+            spec.obs_dim as usize,
+            spec.ego_dim as usize,
+        );
         let lay = &spec.obs_layout;
         let block = |i: usize, u: usize| -> (usize, usize, bool) {
             if u == i {
                 (lay.own_start as usize, lay.own_block as usize, true)
             } else if u < na {
                 let slot = if u < i { u } else { u - 1 };
-                (lay.ally_start as usize + slot * lay.ally_block as usize, lay.ally_block as usize, false)
+                (
+                    lay.ally_start as usize + slot * lay.ally_block as usize,
+                    lay.ally_block as usize,
+                    false,
+                )
             } else {
                 let w = lay.enemy_block as usize;
                 (lay.enemy_start as usize + (u - na) * w, w, false)
@@ -254,11 +291,15 @@ impl MergeTables {
         let unit_of: Vec<i64> = spec.merge.iter().map(|e| e.unit as i64).collect();
         let (na, nu, o, s) = (na as i64, nu as i64, o as i64, s as i64);
         MergeTables {
-            gather: Tensor::from_slice(&gather).reshape([na, s]).to_device(device),
+            gather: Tensor::from_slice(&gather)
+                .reshape([na, s])
+                .to_device(device),
             has_src: Tensor::from_slice(&has).reshape([na, s]).to_device(device),
             scale: Tensor::from_slice(&scale).to_device(device),
             unit_of: Tensor::from_slice(&unit_of).to_device(device),
-            blocks: Tensor::from_slice(&blocks).reshape([na, nu, o]).to_device(device),
+            blocks: Tensor::from_slice(&blocks)
+                .reshape([na, nu, o])
+                .to_device(device),
             own: Tensor::from_slice(&own).reshape([na, nu]).to_device(device),
         }
     }
@@ -268,7 +309,9 @@ impl MergeTables {
     pub fn visible(&self, obs: &Tensor) -> Tensor {
         let blocks = self.blocks.to_kind(obs.kind());
         let nz = Tensor::einsum("bio,iuo->biu", &[obs.abs(), blocks], None::<i64>);
-        nz.gt(0.0).to_kind(Kind::Float).maximum(&self.own.unsqueeze(0))
+        nz.gt(0.0)
+            .to_kind(Kind::Float)
+            .maximum(&self.own.unsqueeze(0))
     }
 
     /// The merged COP `[B, N, S]` from observations, decoded observations and state estimates.
@@ -336,13 +379,20 @@ impl CopAgent {
                     && s.n_agents as usize == dims.n_agents
                     && s.n_actions as usize == dims.n_actions;
                 if !ok {
-                    return Err(setup(format!("env dims {dims:?} do not match the {} COP spec", cfg.map)));
+                    return Err(setup(format!(
+                        "env dims {dims:?} do not match the {} COP spec",
+                        cfg.map
+                    )));
                 }
                 Some(s)
             }
             None => None,
         };
-        let (o, s, a) = (dims.obs_dim as i64, dims.ego_dim as i64, dims.n_actions as i64);
+        let (o, s, a) = (
+            dims.obs_dim as i64,
+            dims.ego_dim as i64,
+            dims.n_actions as i64,
+        );
         let (eh, l, h, qh) = (c.lop_hidden, c.z_lop, cfg.agent.hidden, c.q_hidden);
         let heads = c.resolved_heads() as i64;
         let d = heads * c.head_dim;
@@ -415,12 +465,18 @@ impl CopAgent {
     pub fn attend(&self, z: &Tensor, h_prev: &Tensor, msgs: &Tensor, link: &Tensor) -> Tensor {
         let (b, n) = (z.size()[0], z.size()[1]);
         let (k, dh) = (self.heads, self.head_dim);
-        let q = Tensor::cat(&[z, h_prev], 2).matmul(&self.att_q.tr()).reshape([b, n, k, dh]);
+        let q = Tensor::cat(&[z, h_prev], 2)
+            .matmul(&self.att_q.tr())
+            .reshape([b, n, k, dh]);
         let keys = msgs.matmul(&self.att_k.tr()).reshape([b, n, k, dh]);
         let vals = msgs.matmul(&self.att_v.tr()).reshape([b, n, k, dh]);
-        let scores = Tensor::einsum("bikd,bjkd->bkij", &[q, keys], None::<i64>) / (dh as f64).sqrt();
+        let scores =
+            Tensor::einsum("bikd,bjkd->bkij", &[q, keys], None::<i64>) / (dh as f64).sqrt();
         let mask = link.unsqueeze(1); // [B, 1, N, N]
-        let alpha = scores.masked_fill(&mask.le(0.5), -1e9).softmax(-1, scores.kind()) * &mask;
+        let alpha = scores
+            .masked_fill(&mask.le(0.5), -1e9)
+            .softmax(-1, scores.kind())
+            * &mask;
         Tensor::einsum("bkij,bjkd->bikd", &[alpha, vals], None::<i64>).reshape([b, n, k * dh])
     }
 
@@ -430,12 +486,14 @@ impl CopAgent {
         let n = self.n_agents;
         let diff = pos.unsqueeze(2) - pos.unsqueeze(1); // [B, N, N, 2]
         let d2 = diff.square().sum_dim_intlist(-1, false, Kind::Float);
-        let in_range = d2.lt(self.comm_range * self.comm_range).to_kind(Kind::Float);
+        let in_range = d2
+            .lt(self.comm_range * self.comm_range)
+            .to_kind(Kind::Float);
         let not_self = 1.0 - Tensor::eye(n, (Kind::Float, pos.device())).unsqueeze(0);
         let mut link: Tensor = in_range * alive.unsqueeze(2) * alive.unsqueeze(1) * not_self;
         if self.dropout > 0.0 && self.recording_grads() {
             let keep = link.rand_like().ge(self.dropout).to_kind(Kind::Float);
-            link = link * keep;
+            link *= keep;
         }
         link
     }
@@ -452,11 +510,20 @@ impl CopAgent {
     }
 
     /// One tracker step: `h_t = GRUCell([z_lop, z_cop, onehot(a_{t-1})], h_{t-1})`, all `[B, N, .]`.
-    pub fn track(&self, z: &Tensor, zcop: &Tensor, last_action: &Tensor, h_prev: &Tensor) -> Tensor {
+    pub fn track(
+        &self,
+        z: &Tensor,
+        zcop: &Tensor,
+        last_action: &Tensor,
+        h_prev: &Tensor,
+    ) -> Tensor {
         let (b, n) = (z.size()[0], z.size()[1]);
         let x = Tensor::cat(&[z, zcop, last_action], 2);
         self.gru
-            .forward(&x.reshape([b * n, -1]), &h_prev.reshape([b * n, self.hidden]))
+            .forward(
+                &x.reshape([b * n, -1]),
+                &h_prev.reshape([b * n, self.hidden]),
+            )
             .reshape([b, n, self.hidden])
     }
 
@@ -473,7 +540,11 @@ impl CopAgent {
     /// Q head on `[cop, h]`.
     pub fn q_head(&self, cop: &Tensor, h: &Tensor) -> Tensor {
         let x = Tensor::cat(&[cop, h], 2);
-        let x = if self.td == TdGradient::QHead { x.detach() } else { x };
+        let x = if self.td == TdGradient::QHead {
+            x.detach()
+        } else {
+            x
+        };
         self.q2.forward(&self.q1.forward(&x).relu())
     }
 
@@ -510,16 +581,30 @@ impl Method for CopAgent {
         let s_hat = self.decode_state(&h);
         let cop = self.cop(&inp.obs, &ohat, &s_hat);
         let q = self.q_head(&cop, &h);
-        let q = if self.td == TdGradient::None { q.detach() } else { q };
+        let q = if self.td == TdGradient::None {
+            q.detach()
+        } else {
+            q
+        };
         let raw = self.msg.forward(&Tensor::cat(&[&z, &h], 2));
         let sent = fake_quantize_ste(&raw, &self.clip(), self.bits);
         let new_link = self.links(&inp.pos, &inp.alive);
-        MethodStep { q, carry: vec![h, sent, new_link], aux: vec![ohat, s_hat, cop] }
+        MethodStep {
+            q,
+            carry: vec![h, sent, new_link],
+            aux: vec![ohat, s_hat, cop],
+        }
     }
 
     fn aux_losses(&self, aux: &[Vec<Tensor>], batch: &EpisodeBatch) -> Vec<(&'static str, Tensor)> {
-        let ohat = Tensor::stack(&aux.iter().map(|a| a[0].shallow_clone()).collect::<Vec<_>>(), 1);
-        let s_hat = Tensor::stack(&aux.iter().map(|a| a[1].shallow_clone()).collect::<Vec<_>>(), 1);
+        let ohat = Tensor::stack(
+            &aux.iter().map(|a| a[0].shallow_clone()).collect::<Vec<_>>(),
+            1,
+        );
+        let s_hat = Tensor::stack(
+            &aux.iter().map(|a| a[1].shallow_clone()).collect::<Vec<_>>(),
+            1,
+        );
         let mask = step_mask(batch); // [B, T+1, N]
         let lop = masked_mse(&ohat, &batch.obs, &mask);
         let cop = masked_mse(&s_hat, &batch.ego, &mask);
@@ -529,7 +614,10 @@ impl Method for CopAgent {
     fn step_metric(&self, out: &MethodStep, inp: &StepInputs) -> Option<(f64, f64)> {
         let cop = &out.aux[2];
         let s = cop.size()[2] as f64;
-        let se = ((cop - &inp.ego).square().sum_dim_intlist(-1, false, Kind::Float) * &inp.alive)
+        let se = ((cop - &inp.ego)
+            .square()
+            .sum_dim_intlist(-1, false, Kind::Float)
+            * &inp.alive)
             .sum(Kind::Float)
             .double_value(&[]);
         let count = inp.alive.sum(Kind::Float).double_value(&[]) * s;
@@ -539,7 +627,10 @@ impl Method for CopAgent {
 
 /// `[B, T+1, N]`: agent alive at a real step (step t is real iff `t <= len`).
 pub fn step_mask(batch: &EpisodeBatch) -> Tensor {
-    let valid = Tensor::cat(&[batch.filled.narrow(1, 0, 1), batch.filled.shallow_clone()], 1);
+    let valid = Tensor::cat(
+        &[batch.filled.narrow(1, 0, 1), batch.filled.shallow_clone()],
+        1,
+    );
     &batch.alive * valid.unsqueeze(2)
 }
 
