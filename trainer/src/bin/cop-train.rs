@@ -33,6 +33,32 @@ enum Cmd {
     Eval(EvalArgs),
     /// Print the default config as TOML (a starting point for --config).
     DefaultConfig,
+    /// Export a trained COP run to the runtime's int8 model file (calibrated in the world,
+    /// written atomically) and report float-vs-quantized greedy-action agreement.
+    Export(ExportArgs),
+}
+
+#[derive(Args)]
+struct ExportArgs {
+    /// Run directory of a `--method cop` run.
+    #[arg(long)]
+    run: PathBuf,
+    /// Model file to write (e.g. MODEL.cop).
+    #[arg(long)]
+    out: PathBuf,
+    /// Greedy calibration episodes on the run's training laydown.
+    #[arg(long, default_value_t = 64)]
+    calib_episodes: usize,
+    /// Episodes of the float-vs-quantized action-agreement check.
+    #[arg(long, default_value_t = 50)]
+    parity_episodes: usize,
+    /// Also compare greedy win rates of the float (tch) and exported models over this many
+    /// episodes on the training laydown (0: skip).
+    #[arg(long, default_value_t = 0)]
+    compare_episodes: usize,
+    /// Seed of the calibration / parity / comparison episode seeds.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
 }
 
 #[derive(Args)]
@@ -71,6 +97,22 @@ struct TrainArgs {
     /// No progress bar (log lines only).
     #[arg(long)]
     quiet: bool,
+    /// COP: message payload bytes B (1..=32) [default: 8].
+    #[arg(long)]
+    message_bytes: Option<u8>,
+    /// COP: bits per message element, 8 or 4 [default: 8].
+    #[arg(long)]
+    message_bits: Option<u32>,
+    /// COP: radio range rho in map cells [default: 16].
+    #[arg(long)]
+    comm_range: Option<f32>,
+    /// COP: message dropout probability in training unrolls [default: 0].
+    #[arg(long)]
+    message_dropout: Option<f64>,
+    /// COP: train only the COP formation (no TD gradient into the agent network:
+    /// `cop.td_gradient = "none"`).
+    #[arg(long)]
+    freeze_policy: bool,
 }
 
 #[derive(Args)]
@@ -150,6 +192,21 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
             if let Some(e) = a.envs {
                 cfg.n_envs = e;
             }
+            if let Some(b) = a.message_bytes {
+                cfg.cop.message_bytes = b;
+            }
+            if let Some(b) = a.message_bits {
+                cfg.cop.message_bits = b;
+            }
+            if let Some(r) = a.comm_range {
+                cfg.cop.comm_range = r;
+            }
+            if let Some(p) = a.message_dropout {
+                cfg.cop.message_dropout = p;
+            }
+            if a.freeze_policy {
+                cfg.cop.td_gradient = trainer::config::TdGradient::None;
+            }
             (cfg, out.clone(), false)
         }
         (None, None) => bail!("train needs --out DIR (or --resume DIR)"),
@@ -218,10 +275,72 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+fn cmd_export(a: ExportArgs) -> Result<()> {
+    use std::sync::Arc;
+    use trainer::export::{export_run, load_run, seeds, win_rate, ExportOptions, QuantTeam, TchTeam, Team};
+    let opts = ExportOptions { calib_episodes: a.calib_episodes, parity_episodes: a.parity_episodes, seed: a.seed };
+    let r = export_run(&a.run, &a.out, &opts)?;
+    println!(
+        "wrote {} ({} bytes, int8 weights {} bytes); learned clips {:?}",
+        r.path.display(),
+        r.bytes,
+        r.weight_bytes,
+        r.clips
+    );
+    println!(
+        "parity: quantized runtime agents picked the float agents' greedy action in {:.2}% of {} alive-agent steps ({} episodes, mean |dQ| {:.4})",
+        100.0 * r.parity.share(),
+        r.parity.steps,
+        r.parity.episodes,
+        r.parity.mean_abs_q_err
+    );
+    println!(
+        "        on decisive steps (float Q lead >= {}): {:.2}% of {}",
+        trainer::export::DECISIVE_GAP,
+        100.0 * r.parity.decisive_share(),
+        r.parity.decisive_steps
+    );
+    if a.compare_episodes > 0 {
+        let run = load_run(&a.run)?;
+        let lay = Arc::new(firmware_sim::laydown::Laydown::resolve(run.map, &run.cfg.laydown)?);
+        let bytes = std::fs::read(&a.out)?;
+        let model = runtime::model::Model::new_checked(&bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let s = seeds(a.seed, "export-compare", a.compare_episodes);
+        let range = run.cfg.cop.comm_range;
+        let pb = run.spec.msg_bytes as usize;
+        let method = run.nets.method.as_ref();
+        // The tch model is not Sync: its episodes run one after another.
+        let (wf, rf) = (|| {
+            let mut wins = 0usize;
+            let mut ret = 0.0f64;
+            let mut h = trainer::export::Harness::new(run.map, lay.clone(), range, pb)?;
+            for &sd in &s {
+                let mut team = TchTeam::new(method);
+                let e = trainer::export::run_episode(&mut h, &mut team as &mut dyn Team, sd)?;
+                wins += usize::from(e.won);
+                ret += f64::from(e.ret);
+            }
+            Ok::<_, anyhow::Error>((wins as f64 / s.len() as f64, ret / s.len() as f64))
+        })()?;
+        let (wq, rq) = win_rate(run.map, lay, range, pb, &s, || Box::new(QuantTeam::new(&model)))?;
+        println!(
+            "greedy win rate over {} episodes (train laydown): float (tch) {:.2}% (return {:.2}), exported int8 {:.2}% (return {:.2}), difference {:+.2} points",
+            s.len(),
+            100.0 * wf,
+            rf,
+            100.0 * wq,
+            rq,
+            100.0 * (wq - wf)
+        );
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Train(a) => cmd_train(a),
         Cmd::Eval(a) => cmd_eval(a),
+        Cmd::Export(a) => cmd_export(a),
         Cmd::DefaultConfig => {
             print!("{}", TrainConfig::default().to_toml());
             Ok(())

@@ -33,7 +33,7 @@
 //! Training the COP formation under a fixed policy: `cop.td_gradient` (`all`, `q_head`,
 //! `none`; see [`TdGradient`]).
 
-use super::{GruCell, Method, MethodError, MethodStep, StepInputs};
+use super::{linear, GruCell, Method, MethodError, MethodStep, StepInputs};
 use crate::config::{CopConfig, TdGradient, TrainConfig};
 use crate::env::EnvDims;
 use crate::replay::EpisodeBatch;
@@ -398,7 +398,8 @@ impl CopAgent {
         let d = heads * c.head_dim;
         let bits = msg_bits(c);
         let m = c.message_bytes as i64 * 8 / bits.bits() as i64;
-        let lin = |name: &str, i: i64, out: i64| nn::linear(p / name, i, out, Default::default());
+        // PyTorch `nn.Linear` initialisation, as every network of the learner (`methods::linear`).
+        let lin = |name: &str, i: i64, out: i64| linear(p / name, i, out);
         let raw = softplus_inv(c.clip_init);
         Ok(CopAgent {
             lop_e1: lin("lop_e1", o, eh),

@@ -14,6 +14,7 @@
 //! method keeps last step's outgoing messages in its carry and masks the inbox by radio range
 //! from [`StepInputs::pos`].
 
+pub mod cop;
 pub mod qmix;
 
 use crate::config::TrainConfig;
@@ -22,7 +23,7 @@ use crate::replay::EpisodeBatch;
 use tch::{nn, Kind, Tensor};
 
 /// Method names [`build`] knows.
-pub const METHODS: &[&str] = &["qmix"];
+pub const METHODS: &[&str] = &["qmix", "cop"];
 
 /// Errors of building a method.
 #[derive(Debug, thiserror::Error)]
@@ -135,6 +136,7 @@ pub fn build(
 ) -> Result<Box<dyn Method>, MethodError> {
     match name {
         "qmix" => Ok(Box::new(qmix::RnnAgent::new(p, dims, &cfg.agent))),
+        "cop" => Ok(Box::new(cop::CopAgent::new(p, dims, cfg)?)),
         other => Err(MethodError::Unknown(other.into())),
     }
 }
