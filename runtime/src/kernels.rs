@@ -132,7 +132,7 @@ pub fn dense_requant(
     // `lo <= 127`, so `max(lo).min(127)` is `clamp(lo, 127)` without its assertion.
     let row = move |dot: i32, b: i32, m: i32, s: i32| -> i8 {
         let acc = dot.wrapping_add(b);
-        let y = requantize(acc, m, s).saturating_add(out_zp);
+        let y = requantize_fast(acc, m, s).saturating_add(out_zp);
         y.max(lo).min(127) as i8
     };
     let rows = out.len();
@@ -161,6 +161,37 @@ pub fn dense_requant(
             }
         }
     });
+}
+
+/// [`requantize`] (CMSIS-NN `arm_nn_requantize`) with its two roundings merged into one
+/// 64-bit add and shift: the same value for every input (`requantize_fast_matches` tests it,
+/// including all shifts and the extremes).
+///
+/// `requantize` computes `hm = (x m + 2^30) >> 31` (x the left-shifted input), then rounds
+/// `hm / 2^e` half away from zero by adding 1 when the remainder exceeds `2^(e-1) - 1 +
+/// [hm < 0]`. That is `(hm + 2^(e-1) - [hm < 0]) >> e` for `e >= 1`, and floors of powers of
+/// two compose, so the result is `(x m + 2^30 + (2^(e-1) - [hm < 0]) 2^31) >> (31 + e)`.
+/// The one input where `hm` wraps in 32 bits (`x == m == i32::MIN`) goes to `requantize`.
+#[inline(always)]
+pub fn requantize_fast(val: i32, multiplier: i32, shift: i32) -> i32 {
+    if multiplier == i32::MIN {
+        return requantize(val, multiplier, shift);
+    }
+    let left = shift.clamp(0, 31) as u32;
+    let right = (-(shift.clamp(-31, 0))) as u32;
+    let p = i64::from(val.wrapping_shl(left)) * i64::from(multiplier) + (1 << 30);
+    if right == 0 {
+        return (p >> 31) as i32;
+    }
+    // In 32-bit halves (what Cortex-M does well): `c = 2^(e-1) - [hm < 0]` fits in i32
+    // (`hi >> 31` is -1 exactly when `hm < 0`); `p + c 2^31` adds `c << 31` to the low
+    // word and `c >> 1` plus the carry to the high word; a shift by `31 + e >= 32` is the
+    // high word shifted by `e - 1`.
+    let (lo, hi) = (p as u32, (p >> 32) as i32);
+    let c = (1i32 << (right - 1)) + (hi >> 31);
+    let (_, carry) = lo.overflowing_add((c as u32) << 31);
+    let hi = hi.wrapping_add(c >> 1).wrapping_add(i32::from(carry));
+    hi >> (right - 1)
 }
 
 /// Integer dense layer, int8 in, f32 out: `out[c] = (dot(w[c], x) + bias[c]) * scale[c]`,
@@ -345,10 +376,12 @@ pub fn relu(x: &mut [f32]) {
 /// everything else (larger `|x|`, NaN) calls micromath itself.
 #[inline]
 pub fn exp(x: f32) -> f32 {
-    if !(x.abs() < 64.0) {
-        return micromath::F32Ext::exp(x);
+    if x.abs() < 64.0 {
+        exp_small(x)
+    } else {
+        // Large |x| and NaN.
+        micromath::F32Ext::exp(x)
     }
-    exp_small(x)
 }
 
 /// micromath's `exp_ln2_approx(x, 4)` for `|x| < 64` (see [`exp`]).
@@ -356,14 +389,12 @@ pub fn exp(x: f32) -> f32 {
 fn exp_small(x: f32) -> f32 {
     use core::f32::consts::{E, LN_2, LOG2_E};
     const EXPONENT_MASK: u32 = 0x7F80_0000;
-    if x == 0.0 {
-        return 1.0;
-    }
-    if (x - 1.0).abs() < f32::EPSILON {
-        return E;
-    }
-    if (x - (-1.0)).abs() < f32::EPSILON {
-        return 1.0 / E;
+    // micromath first returns 1 for x == 0 (the series below gives exactly 1.0 there too,
+    // for both zeros, so that test is left out), then `E` when |x - 1| < EPSILON and `1 / E`
+    // when |x + 1| < EPSILON: x in {1 - 2^-24, 1} and {-1, -1 + 2^-24}, which is
+    // ||x| - 1| < EPSILON (exact subtraction there) split by sign.
+    if (x.abs() - 1.0).abs() < f32::EPSILON {
+        return if x > 0.0 { E } else { 1.0 / E };
     }
     let t = x * LOG2_E;
     // |t| < 93: `t as i32` is trunc(t) and `t - trunc(t)` is exact, equal to micromath's
@@ -392,12 +423,20 @@ fn exp_small(x: f32) -> f32 {
 /// of 0 or 1). Built from micromath's `exp`; measured error in `docs/RUNTIME.md`.
 #[inline]
 pub fn sigmoid(x: f32) -> f32 {
-    let x = if x.is_nan() {
-        0.0
+    // `clamp(-16, 16)`, NaN to 0, with the common case first.
+    let x = if x >= -16.0 {
+        if x <= 16.0 {
+            x
+        } else {
+            16.0
+        }
+    } else if x < -16.0 {
+        -16.0
     } else {
-        x.clamp(-16.0, 16.0)
+        0.0
     };
-    1.0 / (1.0 + exp(-x))
+    // |x| <= 16: `exp`'s inline path.
+    1.0 / (1.0 + exp_small(-x))
 }
 
 /// Hyperbolic tangent `sign(x) (1 - e^{-2|x|}) / (1 + e^{-2|x|})`, `|x|` clamped to 9 (where
@@ -408,8 +447,11 @@ pub fn tanh(x: f32) -> f32 {
     if x.is_nan() {
         return 0.0;
     }
-    let a = x.abs().min(9.0);
-    let e = exp(-2.0 * a);
+    // `min(9.0)` by comparison (no `fminf` call; `a` is not NaN here).
+    let a = x.abs();
+    let a = if a < 9.0 { a } else { 9.0 };
+    // |2a| <= 18: `exp`'s inline path.
+    let e = exp_small(-2.0 * a);
     let t = (1.0 - e) / (1.0 + e);
     if x < 0.0 {
         -t
@@ -593,6 +635,80 @@ mod tests {
         assert_eq!(LeI32(&bytes).at(1), -1);
         assert_eq!(LeI32(&bytes).at(2), 0);
         assert_eq!(LeF32(&1.5f32.to_le_bytes()).at(0), 1.5);
+    }
+
+    #[test]
+    fn requantize_fast_matches() {
+        let vals = [
+            0,
+            1,
+            -1,
+            2,
+            -2,
+            3,
+            -3,
+            7,
+            -7,
+            100,
+            -100,
+            12345,
+            -12345,
+            1 << 20,
+            -(1 << 20),
+            (1 << 30) - 1,
+            -(1 << 30),
+            i32::MAX,
+            i32::MIN,
+            i32::MAX - 1,
+            i32::MIN + 1,
+        ];
+        let mults = [
+            0,
+            1,
+            -1,
+            1 << 30,
+            (1 << 30) + 1,
+            1_518_500_250,
+            i32::MAX,
+            i32::MIN,
+            i32::MIN + 1,
+            -(1 << 30),
+            12345,
+        ];
+        let mut state = 0x2545_f491_u32;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state as i32
+        };
+        for shift in -40..=40 {
+            for &m in &mults {
+                for &v in &vals {
+                    assert_eq!(
+                        requantize_fast(v, m, shift),
+                        requantize(v, m, shift),
+                        "{v} {m} {shift}"
+                    );
+                }
+                for _ in 0..300 {
+                    let v = next() >> (next() as u32 & 31);
+                    assert_eq!(
+                        requantize_fast(v, m, shift),
+                        requantize(v, m, shift),
+                        "{v} {m} {shift}"
+                    );
+                }
+            }
+            for _ in 0..3000 {
+                let (v, m) = (next() >> (next() as u32 & 31), next());
+                assert_eq!(
+                    requantize_fast(v, m, shift),
+                    requantize(v, m, shift),
+                    "{v} {m} {shift}"
+                );
+            }
+        }
     }
 
     #[test]
