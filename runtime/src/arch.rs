@@ -475,6 +475,60 @@ mod dsp {
         pairs: usize,
     }
 
+    /// `rows` rows of 2 packed groups (8 columns, zero-padded) starting at `pw`, one
+    /// `stride` apart: `out[r] = dot(row r, x)`.
+    ///
+    /// # Safety
+    /// 8 bytes readable at every row start; 4 initialized words at `px` (8-byte aligned);
+    /// `rows` writable `i32` at `out`; `rows >= 1`.
+    #[inline(always)]
+    unsafe fn narrow_kernel(
+        pw: *const i8,
+        stride: usize,
+        px: *const u32,
+        rows: usize,
+        out: *mut i32,
+    ) {
+        // SAFETY: the caller guarantees the loads (LDR at any alignment, allowed on Armv7E-M
+        // / Armv8-M Mainline; LDRD at 8-byte aligned addresses) and the `rows` stores to
+        // `out`. SMUAD/SMLAD may set the sticky Q flag, which nothing reads; flags are
+        // clobbered; no stack.
+        unsafe {
+            asm!(
+                "ldrd {x0}, {x1}, [{px}]",
+                "ldrd {x2}, {x3}, [{px}, #8]",
+                "1:",
+                "ldr {t}, [{pw}]",
+                "ldr {w}, [{pw}, #4]",
+                "add {pw}, {pw}, {stride}",
+                "sxtb16 {a}, {t}",
+                "smuad {a}, {a}, {x0}",
+                "sxtb16 {t}, {t}, ror #8",
+                "smlad {a}, {t}, {x1}, {a}",
+                "sxtb16 {t}, {w}",
+                "smlad {a}, {t}, {x2}, {a}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a}, {w}, {x3}, {a}",
+                "str {a}, [{out}], #4",
+                "subs {n}, {n}, #1",
+                "bne 1b",
+                px = in(reg) px,
+                pw = inout(reg) pw => _,
+                stride = in(reg) stride,
+                out = inout(reg) out => _,
+                n = inout(reg) rows => _,
+                x0 = out(reg) _,
+                x1 = out(reg) _,
+                x2 = out(reg) _,
+                x3 = out(reg) _,
+                w = out(reg) _,
+                t = out(reg) _,
+                a = out(reg) _,
+                options(nostack),
+            );
+        }
+    }
+
     /// `quads` groups of four rows starting at `pw` (row `4q + i` at `pw + (4q + i) *
     /// stride`), each against `groups` packed groups; the four sums of group `q` go to
     /// `out[4q..4q + 4]`.
@@ -838,6 +892,34 @@ mod dsp {
         // `m`-row groups that fit is `(w.len() + cols - s - 4 * groups) / (m * cols)`.
         let fits =
             |s: usize, m: usize| (w.len() + cols).saturating_sub(s + 4 * groups) / (m * cols);
+        if groups == 2 {
+            // Rows of 5 to 8 columns (the attention key and value layers): the whole packed
+            // input fits in four registers, one row at a time.
+            let rows = n.min(fits(start, 1));
+            if rows > 0 {
+                // SAFETY: rows `first..first + n` exist (checked above); by `fits`, the
+                // reads of 8 bytes from each of the first `rows` row starts end at or
+                // before `start + (rows - 1) * cols + 8 <= w.len()`. `packed` has 4
+                // initialized words; `acc` has `rows <= n` elements.
+                unsafe {
+                    narrow_kernel(
+                        w.as_ptr().add(start),
+                        cols,
+                        px,
+                        rows,
+                        acc.as_mut_ptr() as *mut i32,
+                    );
+                }
+            }
+            for (j, a) in acc.iter_mut().enumerate().skip(rows) {
+                let s = start + j * cols;
+                // SAFETY: this row exists; the kernel reads `4 * full <= cols` bytes from
+                // it; `packed` has `2 * groups >= 2 * full` initialized words.
+                let d = unsafe { single(w.as_ptr().add(s), px, full, 0) };
+                a.write(tail(w, s, x, 4 * full, d));
+            }
+            return;
+        }
         let quads = (n / 4).min(fits(start, 4));
         if quads > 0 {
             // SAFETY: rows `first..first + n` exist (checked above), so the row starts are in
