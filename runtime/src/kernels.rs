@@ -265,8 +265,19 @@ pub fn quantize_dynamic(x: &[f32], xq: &mut [i8]) -> f32 {
         return 0.0;
     }
     let inv = 127.0 / amax;
-    for (q, v) in xq.iter_mut().zip(x) {
-        *q = round_half_away(v * inv).clamp(-127, 127) as i8;
+    if inv.is_finite() {
+        // `inv` is 127 / amax correctly rounded and |v| <= amax, so |v * inv| <= 127 (1 +
+        // 2^-24) after rounding, below 127.5: every rounded value is within [-127, 127]
+        // (NaN gives 0). Saturating to [-128, 127] (one SSAT) stores exactly what
+        // `clamp(-127, 127)` would.
+        for (q, v) in xq.iter_mut().zip(x) {
+            *q = round_half_away(v * inv).clamp(-128, 127) as i8;
+        }
+    } else {
+        // amax below 127 / f32::MAX: `v * inv` is infinite.
+        for (q, v) in xq.iter_mut().zip(x) {
+            *q = round_half_away(v * inv).clamp(-127, 127) as i8;
+        }
     }
     amax / 127.0
 }
@@ -635,6 +646,27 @@ mod tests {
         assert_eq!(LeI32(&bytes).at(1), -1);
         assert_eq!(LeI32(&bytes).at(2), 0);
         assert_eq!(LeF32(&1.5f32.to_le_bytes()).at(0), 1.5);
+    }
+
+    #[test]
+    fn quantize_dynamic_stays_within_127() {
+        // The bound the SSAT in quantize_dynamic relies on, at its edges: the element equal
+        // to the maximum, both signs, many magnitudes (near-ties of the rounding included).
+        let mut bits = 0x0000_0001u32;
+        let mut xq = [0i8; 4];
+        while bits < 0x7f80_0000 {
+            let a = f32::from_bits(bits);
+            for x in [[a, -a, a * 0.999_999, -a * 0.5], [-a, a * 0.75, a, 0.0]] {
+                quantize_dynamic(&x, &mut xq);
+                assert!(xq.iter().all(|&q| q >= -127), "{x:?} {xq:?}");
+                for (&q, &v) in xq.iter().zip(&x) {
+                    let want =
+                        crate::quant::round_i32(v * (127.0 / a.abs())).clamp(-127, 127) as i8;
+                    assert_eq!(q, want, "{x:?}");
+                }
+            }
+            bits += 0x0001_3579;
+        }
     }
 
     #[test]
