@@ -216,10 +216,8 @@ pub fn load_run(run_dir: &Path) -> Result<LoadedRun, ExportError> {
         .ok_or_else(|| ExportError::Run(format!("map '{}' has no world", cfg.map)))?;
     let ck = crate::train::find_checkpoint(run_dir)
         .ok_or_else(|| ExportError::Run(format!("{}: no checkpoint", run_dir.display())))?;
-    let lay = Arc::new(
-        Laydown::resolve(map, &cfg.laydown).map_err(|e| ExportError::World(e.to_string()))?,
-    );
-    let _ = lay;
+    // The training laydown must resolve (calibration runs on it).
+    Laydown::resolve(map, &cfg.laydown).map_err(|e| ExportError::World(e.to_string()))?;
     let dims = world_dims(map);
     let nets = Nets::new(&dims, &cfg, Device::Cpu)?;
     Learner::load_online(&nets, &ck.join("params.safetensors"))?;
