@@ -224,8 +224,26 @@ pub fn dense_dequant(
 #[derive(Clone, Copy, Debug, Default)]
 pub struct ZeroBias;
 
+/// Word-aligned storage for [`ZERO_WORDS`] (so the aligned fast path takes it).
+#[repr(C, align(4))]
+struct AlignedWords([[u8; 4]; crate::arch::MATVEC_BLOCK]);
+
 /// `MATVEC_BLOCK` words of zero bytes (`0.0f32` and `0i32`), the [`ZeroBias`] fast path.
-static ZERO_WORDS: [[u8; 4]; crate::arch::MATVEC_BLOCK] = [[0; 4]; crate::arch::MATVEC_BLOCK];
+static ZERO_WORDS: AlignedWords = AlignedWords([[0; 4]; crate::arch::MATVEC_BLOCK]);
+
+/// Little-endian f32 words as `&[f32]` when they are 4-byte aligned on a little-endian
+/// target (then the bytes are the native representation); `None` otherwise.
+#[inline]
+fn as_f32s(words: &[[u8; 4]]) -> Option<&[f32]> {
+    if cfg!(target_endian = "big") || words.as_ptr() as usize % core::mem::align_of::<f32>() != 0 {
+        return None;
+    }
+    // SAFETY: the pointer is aligned for f32 (checked), `[u8; 4]` and `f32` have the same
+    // size, so `words.len()` f32s cover exactly the same initialized bytes for the same
+    // lifetime, and every bit pattern is a valid f32. On little-endian targets each value
+    // equals `f32::from_le_bytes` of its word.
+    Some(unsafe { core::slice::from_raw_parts(words.as_ptr() as *const f32, words.len()) })
+}
 
 impl Values<f32> for ZeroBias {
     #[inline]
@@ -234,7 +252,7 @@ impl Values<f32> for ZeroBias {
     }
     #[inline]
     fn words(&self, _first: usize, n: usize) -> Option<&[[u8; 4]]> {
-        ZERO_WORDS.get(..n)
+        ZERO_WORDS.0.get(..n)
     }
 }
 
@@ -358,8 +376,15 @@ pub fn dense_hybrid_quantized(
             return;
         };
         if let (Some(sw), Some(bw)) = (w_scale.words(first, n), bias.words(first, n)) {
-            for ((o, &d), (sc, b)) in out.iter_mut().zip(dots).zip(sw.iter().zip(bw)) {
-                *o = d as f32 * (s_x * f32::from_le_bytes(*sc)) + f32::from_le_bytes(*b);
+            if let (Some(sf), Some(bf)) = (as_f32s(sw), as_f32s(bw)) {
+                // Aligned: one VLDR per parameter.
+                for ((o, &d), (&sc, &b)) in out.iter_mut().zip(dots).zip(sf.iter().zip(bf)) {
+                    *o = d as f32 * (s_x * sc) + b;
+                }
+            } else {
+                for ((o, &d), (sc, b)) in out.iter_mut().zip(dots).zip(sw.iter().zip(bw)) {
+                    *o = d as f32 * (s_x * f32::from_le_bytes(*sc)) + f32::from_le_bytes(*b);
+                }
             }
         } else {
             for (j, (o, &d)) in out.iter_mut().zip(dots).enumerate() {
