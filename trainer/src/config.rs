@@ -64,6 +64,16 @@ pub struct TrainConfig {
     pub aux: AuxConfig,
     /// COP method settings (messages, radio range, attention, COP-formation training mode).
     pub cop: CopConfig,
+    /// QMIX_wState baseline settings (`[qmix_wstate]`).
+    pub qmix_wstate: QmixWStateConfig,
+    /// QMIX-Att baseline settings (`[qmix_att]`).
+    pub qmix_att: QmixAttConfig,
+    /// TarMAC baseline settings (`[tarmac]`).
+    pub tarmac: TarmacConfig,
+    /// NDQ baseline settings (`[ndq]`).
+    pub ndq: NdqConfig,
+    /// MASIA baseline settings (`[masia]`).
+    pub masia: MasiaConfig,
 }
 
 /// Learner (optimisation) settings.
@@ -171,6 +181,11 @@ impl Default for TrainConfig {
             schedule: ScheduleConfig::default(),
             aux: AuxConfig::default(),
             cop: CopConfig::default(),
+            qmix_wstate: QmixWStateConfig::default(),
+            qmix_att: QmixAttConfig::default(),
+            tarmac: TarmacConfig::default(),
+            ndq: NdqConfig::default(),
+            masia: MasiaConfig::default(),
         }
     }
 }
@@ -413,6 +428,166 @@ impl TrainConfig {
             return bad("cop widths must be > 0 and cop.heads <= 4");
         }
         Ok(())
+    }
+}
+
+/// Which state QMIX_wState's agents see (see `docs/BASELINES.md`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum WStateKind {
+    /// The agent's egocentric initial state `s0_i` (the knowledge COP's `h_0` gets). Default.
+    #[serde(rename = "s0")]
+    S0,
+    /// The current global state `s_t` (an oracle).
+    #[serde(rename = "st")]
+    St,
+}
+
+/// QMIX_wState baseline (`[qmix_wstate]`; methods `qmix-wstate`, `qmix-wstate-s0`,
+/// `qmix-wstate-st`, the last two fixing `state`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QmixWStateConfig {
+    /// `"s0"` (egocentric initial state) or `"st"` (current global state, oracle). Default
+    /// `"s0"`.
+    pub state: WStateKind,
+}
+
+impl Default for QmixWStateConfig {
+    fn default() -> Self {
+        QmixWStateConfig {
+            state: WStateKind::S0,
+        }
+    }
+}
+
+/// QMIX-Att baseline (`[qmix_att]`). Radio range and byte budget are `[cop]`'s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QmixAttConfig {
+    /// Attention heads. Default 4.
+    pub heads: i64,
+    /// Total attention embed width (split over the heads). Default 32.
+    pub embed: i64,
+    /// First hidden width of the Q MLP on `[h, attention]`. Default 128.
+    pub mlp_hidden1: i64,
+    /// Second hidden width of the Q MLP. Default 64.
+    pub mlp_hidden2: i64,
+    /// Send a quantized message of the COP byte budget instead of the raw input. Default false.
+    pub budget: bool,
+}
+
+impl Default for QmixAttConfig {
+    fn default() -> Self {
+        QmixAttConfig {
+            heads: 4,
+            embed: 32,
+            mlp_hidden1: 128,
+            mlp_hidden2: 64,
+            budget: false,
+        }
+    }
+}
+
+/// TarMAC baseline (`[tarmac]`). Radio range and byte budget are `[cop]`'s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TarmacConfig {
+    /// Value width. Default 10.
+    pub value_dim: i64,
+    /// Signature and query width. Default 32.
+    pub key_dim: i64,
+    /// Signature + value become one quantized message of the COP byte budget. Default false.
+    pub budget: bool,
+}
+
+impl Default for TarmacConfig {
+    fn default() -> Self {
+        TarmacConfig {
+            value_dim: 10,
+            key_dim: 32,
+            budget: false,
+        }
+    }
+}
+
+/// NDQ baseline (`[ndq]`). Radio range and byte budget are `[cop]`'s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NdqConfig {
+    /// Message elements addressed to each receiver. Default 3.
+    pub msg_dim: i64,
+    /// Hidden width of the message encoder and the inference MLP. Default 64.
+    pub enc_hidden: i64,
+    /// Sample messages `N(mu, 1)` (false: send `mu`). Default true.
+    pub sample: bool,
+    /// Weight of the whole communication loss. Default 0.1.
+    pub comm_weight: f64,
+    /// Weight of the expressiveness (cross-entropy) term inside it. Default 1.
+    pub expr_weight: f64,
+    /// Weight of the compactness (KL) term inside it. Default 1e-4.
+    pub kl_weight: f64,
+    /// One broadcast message of the COP byte budget, quantized. Default false.
+    pub budget: bool,
+}
+
+impl Default for NdqConfig {
+    fn default() -> Self {
+        NdqConfig {
+            msg_dim: 3,
+            enc_hidden: 64,
+            sample: true,
+            comm_weight: 0.1,
+            expr_weight: 1.0,
+            kl_weight: 1e-4,
+            budget: false,
+        }
+    }
+}
+
+/// MASIA baseline (`[masia]`). Radio range and byte budget are `[cop]`'s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MasiaConfig {
+    /// Query/key width of the encoder's attention. Default 16.
+    pub qk_dim: i64,
+    /// Value width of the encoder's attention. Default 32.
+    pub v_dim: i64,
+    /// Encoder GRUCell width. Default 32.
+    pub hidden: i64,
+    /// Per-agent state representation z. Default 8.
+    pub z_dim: i64,
+    /// Projection (self-predictive latent) width. Default 32.
+    pub proj_dim: i64,
+    /// Hidden width of the decoder, projection, prediction, transition and reward MLPs.
+    /// Default 64.
+    pub mlp_hidden: i64,
+    /// Momentum of the self-predictive target. Default 0.99.
+    pub momentum: f64,
+    /// State reconstruction weight. Default 1.
+    pub w_state: f64,
+    /// Self-predictive loss weight. Default 1.
+    pub w_spr: f64,
+    /// Reward prediction weight. Default 1.
+    pub w_reward: f64,
+    /// Send a quantized message of the COP byte budget instead of the raw input. Default false.
+    pub budget: bool,
+}
+
+impl Default for MasiaConfig {
+    fn default() -> Self {
+        MasiaConfig {
+            qk_dim: 16,
+            v_dim: 32,
+            hidden: 32,
+            z_dim: 8,
+            proj_dim: 32,
+            mlp_hidden: 64,
+            momentum: 0.99,
+            w_state: 1.0,
+            w_spr: 1.0,
+            w_reward: 1.0,
+            budget: false,
+        }
     }
 }
 

@@ -15,7 +15,12 @@
 //! from [`StepInputs::pos`].
 
 pub mod cop;
+pub mod masia;
+pub mod ndq;
 pub mod qmix;
+pub mod qmix_att;
+pub mod qmix_wstate;
+pub mod tarmac;
 
 use crate::config::TrainConfig;
 use crate::env::EnvDims;
@@ -23,7 +28,17 @@ use crate::replay::EpisodeBatch;
 use tch::{nn, Kind, Tensor};
 
 /// Method names [`build`] knows.
-pub const METHODS: &[&str] = &["qmix", "cop"];
+pub const METHODS: &[&str] = &[
+    "qmix",
+    "cop",
+    "qmix-wstate",
+    "qmix-wstate-s0",
+    "qmix-wstate-st",
+    "qmix-att",
+    "tarmac",
+    "ndq",
+    "masia",
+];
 
 /// Errors of building a method.
 #[derive(Debug, thiserror::Error)]
@@ -137,6 +152,30 @@ pub fn build(
     match name {
         "qmix" => Ok(Box::new(qmix::RnnAgent::new(p, dims, &cfg.agent))),
         "cop" => Ok(Box::new(cop::CopAgent::new(p, dims, cfg)?)),
+        // Baselines (docs/BASELINES.md); `qmix-wstate` takes `[qmix_wstate] state`, the
+        // suffixed names fix it (and so name it in run.json).
+        "qmix-wstate" => Ok(Box::new(qmix_wstate::QmixWStateAgent::new(
+            p,
+            dims,
+            cfg,
+            cfg.qmix_wstate.state,
+        ))),
+        "qmix-wstate-s0" => Ok(Box::new(qmix_wstate::QmixWStateAgent::new(
+            p,
+            dims,
+            cfg,
+            crate::config::WStateKind::S0,
+        ))),
+        "qmix-wstate-st" => Ok(Box::new(qmix_wstate::QmixWStateAgent::new(
+            p,
+            dims,
+            cfg,
+            crate::config::WStateKind::St,
+        ))),
+        "qmix-att" => Ok(Box::new(qmix_att::QmixAttAgent::new(p, dims, cfg)?)),
+        "tarmac" => Ok(Box::new(tarmac::TarmacAgent::new(p, dims, cfg)?)),
+        "ndq" => Ok(Box::new(ndq::NdqAgent::new(p, dims, cfg)?)),
+        "masia" => Ok(Box::new(masia::MasiaAgent::new(p, dims, cfg)?)),
         other => Err(MethodError::Unknown(other.into())),
     }
 }
@@ -152,11 +191,7 @@ pub fn linear(p: nn::Path, fan_in: i64, fan_out: i64) -> nn::Linear {
         p,
         fan_in,
         fan_out,
-        nn::LinearConfig {
-            ws_init: init,
-            bs_init: Some(init),
-            bias: true,
-        },
+        nn::LinearConfig { ws_init: init, bs_init: Some(init), bias: true },
     )
 }
 
