@@ -191,7 +191,11 @@ pub fn linear(p: nn::Path, fan_in: i64, fan_out: i64) -> nn::Linear {
         p,
         fan_in,
         fan_out,
-        nn::LinearConfig { ws_init: init, bs_init: Some(init), bias: true },
+        nn::LinearConfig {
+            ws_init: init,
+            bs_init: Some(init),
+            bias: true,
+        },
     )
 }
 
