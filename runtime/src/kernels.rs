@@ -235,7 +235,9 @@ static ZERO_WORDS: AlignedWords = AlignedWords([[0; 4]; crate::arch::MATVEC_BLOC
 /// target (then the bytes are the native representation); `None` otherwise.
 #[inline]
 fn as_f32s(words: &[[u8; 4]]) -> Option<&[f32]> {
-    if cfg!(target_endian = "big") || words.as_ptr() as usize % core::mem::align_of::<f32>() != 0 {
+    if cfg!(target_endian = "big")
+        || !(words.as_ptr() as usize).is_multiple_of(core::mem::align_of::<f32>())
+    {
         return None;
     }
     // SAFETY: the pointer is aligned for f32 (checked), `[u8; 4]` and `f32` have the same
@@ -270,14 +272,23 @@ impl Values<f32> for DynValues<'_> {
 /// (0 when `x` is all zero or not finite, then `xq` is all zero). NaN elements are skipped by
 /// the maximum (as `f32::max` does), with a plain comparison instead of a `fmaxf` call.
 pub fn quantize_dynamic(x: &[f32], xq: &mut [i8]) -> f32 {
-    let amax = x.iter().fold(0.0f32, |m, v| {
-        let a = v.abs();
-        if a > m {
-            a
-        } else {
-            m
-        }
-    });
+    // max |v| over the non-NaN elements (0 when none), as integers: for non-NaN floats the
+    // order of |v| is the unsigned order of their bits without the sign. A NaN (bits above
+    // infinity's) only wins this integer maximum if present; then the float fold, which
+    // skips NaN, gives the value instead.
+    let max_bits = x.iter().fold(0u32, |m, v| m.max(v.to_bits() & 0x7fff_ffff));
+    let amax = if max_bits <= f32::INFINITY.to_bits() {
+        f32::from_bits(max_bits)
+    } else {
+        x.iter().fold(0.0f32, |m, v| {
+            let a = v.abs();
+            if a > m {
+                a
+            } else {
+                m
+            }
+        })
+    };
     if !(amax.is_finite() && amax > 0.0) {
         xq.iter_mut().for_each(|q| *q = 0);
         return 0.0;
@@ -671,6 +682,24 @@ mod tests {
         assert_eq!(LeI32(&bytes).at(1), -1);
         assert_eq!(LeI32(&bytes).at(2), 0);
         assert_eq!(LeF32(&1.5f32.to_le_bytes()).at(0), 1.5);
+    }
+
+    #[test]
+    fn quantize_dynamic_max_skips_nan_like_the_float_fold() {
+        let mut xq = [0i8; 4];
+        let s = quantize_dynamic(&[1.0, f32::NAN, -3.0, 2.0], &mut xq);
+        assert_eq!(s, 3.0 / 127.0);
+        assert_eq!(xq, [42, 0, -127, 85]);
+        assert_eq!(quantize_dynamic(&[f32::NAN, -f32::NAN], &mut xq[..2]), 0.0);
+        assert_eq!(quantize_dynamic(&[-0.0, 0.0], &mut xq[..2]), 0.0);
+        assert_eq!(
+            quantize_dynamic(&[f32::NEG_INFINITY, 1.0], &mut xq[..2]),
+            0.0
+        );
+        assert_eq!(
+            quantize_dynamic(&[1e-45, -2e-45], &mut xq[..2]),
+            2e-45 / 127.0
+        );
     }
 
     #[test]
