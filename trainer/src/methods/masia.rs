@@ -348,6 +348,21 @@ impl Method for MasiaAgent {
         }
     }
 
+    /// The squared error of the state decoded from each alive agent's `z` against the global
+    /// state (its mean, per element, is the `masia_state` MSE).
+    fn step_metric(&self, out: &MethodStep, inp: &StepInputs) -> Option<(f64, f64)> {
+        let s_hat = self.dec.forward(&out.aux[1]);
+        let s = s_hat.size()[2] as f64;
+        let se =
+            ((s_hat - inp.state.unsqueeze(1))
+                .square()
+                .sum_dim_intlist(-1, false, Kind::Float)
+                * &inp.alive)
+                .sum(Kind::Float)
+                .double_value(&[]);
+        Some((se, inp.alive.sum(Kind::Float).double_value(&[]) * s))
+    }
+
     fn aux_losses(&self, aux: &[Vec<Tensor>], batch: &EpisodeBatch) -> Vec<(&'static str, Tensor)> {
         let (b, t1) = (batch.b, batch.steps());
         let t = t1 - 1;
