@@ -26,6 +26,12 @@ pub struct BenchReport {
     pub steps_per_sec: f64,
     /// `steps_per_sec / threads`.
     pub steps_per_sec_per_thread: f64,
+    /// CPU seconds the workers spent stepping (sum of per-thread CPU clocks). Unlike `seconds`
+    /// it does not count time a worker waited for a core, so on a shared machine
+    /// `steps_per_cpu_sec` is the honest "per core" figure.
+    pub cpu_seconds: f64,
+    /// `steps / cpu_seconds`: throughput of one fully used core.
+    pub steps_per_cpu_sec: f64,
     /// Worker threads (one env each).
     pub threads: usize,
     /// The world config's stats version.
@@ -51,7 +57,7 @@ pub fn bench_world(
     let per = steps / threads as u64;
     let extra = steps % threads as u64;
     let start = Instant::now();
-    let results: Vec<Result<(u64, u64, f64), EnvError>> = std::thread::scope(|s| {
+    let results: Vec<Result<(u64, u64, f64, f64), EnvError>> = std::thread::scope(|s| {
         let handles: Vec<_> = envs
             .iter_mut()
             .enumerate()
@@ -66,12 +72,13 @@ pub fn bench_world(
             .collect()
     });
     let seconds = start.elapsed().as_secs_f64();
-    let (mut total, mut episodes, mut checksum) = (0, 0, 0.0);
+    let (mut total, mut episodes, mut checksum, mut cpu) = (0, 0, 0.0, 0.0);
     for r in results {
-        let (n, e, c) = r?;
+        let (n, e, c, t) = r?;
         total += n;
         episodes += e;
         checksum += c;
+        cpu += t;
     }
     let sps = total as f64 / seconds.max(1e-9);
     Ok(BenchReport {
@@ -82,6 +89,8 @@ pub fn bench_world(
         seconds,
         steps_per_sec: sps,
         steps_per_sec_per_thread: sps / threads as f64,
+        cpu_seconds: cpu,
+        steps_per_cpu_sec: total as f64 / cpu.max(1e-9),
         threads,
         stats_version: cfg.stats_version.clone(),
         bane_damage: match cfg.bane_damage {
@@ -92,7 +101,22 @@ pub fn bench_world(
     })
 }
 
-fn worker(env: &mut Env, steps: u64, seed: u64, w: u64) -> Result<(u64, u64, f64), EnvError> {
+/// CPU time consumed so far by the calling thread, in seconds.
+fn thread_cpu_seconds() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_THREAD_CPUTIME_ID needs no other state.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+fn worker(env: &mut Env, steps: u64, seed: u64, w: u64) -> Result<(u64, u64, f64, f64), EnvError> {
+    let cpu0 = thread_cpu_seconds();
     let (n, na) = (env.n_agents(), env.n_actions());
     let mut rng = ChaCha8Rng::seed_from_u64(splitmix64(seed ^ w));
     let mut obs = vec![0.0f32; n * env.obs_dim()];
@@ -127,5 +151,5 @@ fn worker(env: &mut Env, steps: u64, seed: u64, w: u64) -> Result<(u64, u64, f64
             env.reset(episode_seed(seed, &name, w, episode))?;
         }
     }
-    Ok((steps, episode, checksum))
+    Ok((steps, episode, checksum, thread_cpu_seconds() - cpu0))
 }
