@@ -292,10 +292,11 @@ impl Learner {
         let q_mean = ((&q_tot * mask).sum(Kind::Float) / &n_real).double_value(&[]);
         let y_mean = ((&y * mask).sum(Kind::Float) / &n_real).double_value(&[]);
         let aux_losses = self.online.method.aux_losses(&aux, batch);
-        let mut total = td_loss.shallow_clone();
-        for (_, l) in &aux_losses {
-            total += l;
-        }
+        // A new tensor (not an in-place add on a shallow clone, which would also overwrite the
+        // logged `td_loss`).
+        let total = aux_losses
+            .iter()
+            .fold(&td_loss * 1.0, |acc, (_, l)| acc + l);
         (total, td_loss, aux_losses, q_mean, y_mean)
     }
 

@@ -119,3 +119,18 @@ fn tiny_budget_baseline_runs_on_the_real_map_stay_finite() {
         assert!(info.contains(&format!("\"{method}\"")), "{info}");
     }
 }
+
+/// The logged parts of the loss add up: `loss = td_loss + sum(aux)`, with `td_loss` the TD part
+/// alone (an in-place add once made the logged `td_loss` equal the total).
+#[test]
+fn logged_td_loss_excludes_the_auxiliary_losses() {
+    tch::set_num_threads(1);
+    tch::manual_seed(11);
+    let (mut learner, batch) = toy_batch("masia");
+    let s = learner.train_step(&batch);
+    let aux: f64 = s.aux.iter().map(|(_, v)| v).sum();
+    assert!(aux > 0.0, "{s:?}");
+    assert!(s.td_loss < s.loss, "{s:?}");
+    let err = (s.loss - (s.td_loss + aux)).abs();
+    assert!(err <= 1e-4 * s.loss.abs().max(1.0), "{s:?}");
+}
