@@ -133,3 +133,169 @@ pub fn training_curve(metrics: &Path, png: &Path) -> Result<(), PlotError> {
     root.present().map_err(|e| d(&e))?;
     Ok(())
 }
+
+/// One curve of [`compare_curves`]: a label and the `metrics.csv` files of its seeds.
+#[derive(Clone, Debug)]
+pub struct CurveGroup {
+    /// Legend label (e.g. the method name).
+    pub label: String,
+    /// One `metrics.csv` per training seed.
+    pub metrics: Vec<std::path::PathBuf>,
+}
+
+/// Mean over seeds of `column` at the env-step marks all seeds of a group share, with the
+/// min and max over seeds: `(t_env, mean, min, max)` rows.
+pub fn group_mean(
+    group: &CurveGroup,
+    column: &str,
+) -> Result<Vec<(f64, f64, f64, f64)>, PlotError> {
+    let mut per_seed = Vec::new();
+    for m in &group.metrics {
+        let (xs, ys) = read_columns(m, "t_env", &[column])?;
+        // Test rows land on multiples of the test interval (to within one batch of steps):
+        // key them by the rounded step count in thousands.
+        let rows: std::collections::BTreeMap<i64, f64> = xs
+            .iter()
+            .zip(&ys[0])
+            .filter(|(_, y)| y.is_finite())
+            .map(|(&x, &y)| (((x / 10_000.0).round() * 10.0) as i64, y))
+            .collect();
+        per_seed.push(rows);
+    }
+    let Some(first) = per_seed.first() else {
+        return Ok(Vec::new());
+    };
+    let mut out = Vec::new();
+    for (&k, _) in first.iter() {
+        let vals: Vec<f64> = per_seed.iter().filter_map(|r| r.get(&k).copied()).collect();
+        if vals.len() != per_seed.len() {
+            continue;
+        }
+        let mean = vals.iter().sum::<f64>() / vals.len() as f64;
+        let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        out.push((k as f64 * 1000.0, mean, lo, hi));
+    }
+    Ok(out)
+}
+
+/// Draws `column` (e.g. `test_win_rate` or `test_return`) against env steps for several
+/// groups of runs: the mean over each group's seeds as a line, the min..max band shaded.
+pub fn compare_curves(
+    groups: &[CurveGroup],
+    column: &str,
+    x_max: Option<f64>,
+    png: &Path,
+) -> Result<(), PlotError> {
+    const COLORS: [RGBColor; 8] = [
+        RGBColor(31, 119, 180),
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(255, 127, 14),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(23, 190, 207),
+    ];
+    let curves: Vec<Vec<(f64, f64, f64, f64)>> = groups
+        .iter()
+        .map(|g| group_mean(g, column))
+        .collect::<Result<_, _>>()?;
+    let all = curves.iter().flatten();
+    let data_x = all.clone().map(|r| r.0).fold(1.0, f64::max);
+    let x_max = x_max.unwrap_or(data_x);
+    let y_max = all.map(|r| r.3).fold(0.0, f64::max);
+    let y_max = if column.contains("win") || column.contains("rate") {
+        1.0
+    } else {
+        (y_max * 1.1).max(1e-6)
+    };
+    let text = font_ready();
+    let root = BitMapBackend::new(png, (900, 540)).into_drawing_area();
+    let d = |e: &dyn std::fmt::Display| PlotError::Draw(e.to_string());
+    root.fill(&WHITE).map_err(|e| d(&e))?;
+    let mut builder = ChartBuilder::on(&root);
+    builder
+        .margin(20)
+        .x_label_area_size(if text { 40 } else { 5 })
+        .y_label_area_size(if text { 60 } else { 5 });
+    if text {
+        builder.caption(
+            format!("{column} vs env steps (mean over seeds, band: min..max)"),
+            ("sans-serif", 20),
+        );
+    }
+    let mut chart = builder
+        .build_cartesian_2d(0.0..x_max, 0.0..y_max)
+        .map_err(|e| d(&e))?;
+    let mut mesh = chart.configure_mesh();
+    if text {
+        mesh.x_desc("env steps").y_desc(column);
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(|e| d(&e))?;
+    for (k, (g, rows)) in groups.iter().zip(&curves).enumerate() {
+        let color = COLORS[k % COLORS.len()];
+        let rows: Vec<_> = rows.iter().filter(|r| r.0 <= x_max).collect();
+        let band: Vec<(f64, f64)> = rows
+            .iter()
+            .map(|r| (r.0, r.3))
+            .chain(rows.iter().rev().map(|r| (r.0, r.2)))
+            .collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                band,
+                color.mix(0.15).filled(),
+            )))
+            .map_err(|e| d(&e))?;
+        let s = chart
+            .draw_series(LineSeries::new(
+                rows.iter().map(|r| (r.0, r.1)),
+                color.stroke_width(2),
+            ))
+            .map_err(|e| d(&e))?;
+        if text {
+            let label = format!("{} ({} seeds)", g.label, g.metrics.len());
+            s.label(label).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+        }
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| d(&e))?;
+    }
+    root.present().map_err(|e| d(&e))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn group_mean_averages_shared_marks_only() {
+        let dir = std::env::temp_dir().join(format!("cop-plot-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let a = dir.join("a.csv");
+        let b = dir.join("b.csv");
+        std::fs::write(&a, "t_env,test_return\n0,1\n10040,3\n20000,5\n").unwrap();
+        std::fs::write(&b, "t_env,test_return\n0,3\n9990,5\n").unwrap();
+        let g = CurveGroup {
+            label: "m".into(),
+            metrics: vec![a, b],
+        };
+        let rows = group_mean(&g, "test_return").unwrap();
+        assert_eq!(rows, vec![(0.0, 2.0, 1.0, 3.0), (10_000.0, 4.0, 3.0, 5.0)]);
+        let png = dir.join("c.png");
+        compare_curves(&[g], "test_return", None, &png).unwrap();
+        assert!(std::fs::metadata(&png).unwrap().len() > 100);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

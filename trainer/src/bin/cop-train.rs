@@ -36,6 +36,26 @@ enum Cmd {
     /// Export a trained COP run to the runtime's int8 model file (calibrated in the world,
     /// written atomically) and report float-vs-quantized greedy-action agreement.
     Export(ExportArgs),
+    /// Plot a metrics column against env steps for several methods (mean over seeds, min..max
+    /// band) into a PNG, e.g. to compare training curves.
+    Plot(PlotArgs),
+}
+
+#[derive(Args)]
+struct PlotArgs {
+    /// A curve: `LABEL=RUN_DIR[,RUN_DIR...]` (one run directory per seed, each with its
+    /// `metrics.csv`). Repeat for each method.
+    #[arg(long = "curve", required = true)]
+    curves: Vec<String>,
+    /// The `metrics.csv` column to plot (e.g. test_win_rate, test_return, train_return).
+    #[arg(long, default_value = "test_win_rate")]
+    column: String,
+    /// Right end of the x axis in env steps (default: the longest curve).
+    #[arg(long)]
+    x_max: Option<f64>,
+    /// PNG file to write.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -277,8 +297,14 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
 
 fn cmd_export(a: ExportArgs) -> Result<()> {
     use std::sync::Arc;
-    use trainer::export::{export_run, load_run, seeds, win_rate, ExportOptions, QuantTeam, TchTeam, Team};
-    let opts = ExportOptions { calib_episodes: a.calib_episodes, parity_episodes: a.parity_episodes, seed: a.seed };
+    use trainer::export::{
+        export_run, load_run, seeds, win_rate, ExportOptions, QuantTeam, TchTeam, Team,
+    };
+    let opts = ExportOptions {
+        calib_episodes: a.calib_episodes,
+        parity_episodes: a.parity_episodes,
+        seed: a.seed,
+    };
     let r = export_run(&a.run, &a.out, &opts)?;
     println!(
         "wrote {} ({} bytes, int8 weights {} bytes); learned clips {:?}",
@@ -302,9 +328,13 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
     );
     if a.compare_episodes > 0 {
         let run = load_run(&a.run)?;
-        let lay = Arc::new(firmware_sim::laydown::Laydown::resolve(run.map, &run.cfg.laydown)?);
+        let lay = Arc::new(firmware_sim::laydown::Laydown::resolve(
+            run.map,
+            &run.cfg.laydown,
+        )?);
         let bytes = std::fs::read(&a.out)?;
-        let model = runtime::model::Model::new_checked(&bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let model =
+            runtime::model::Model::new_checked(&bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
         let s = seeds(a.seed, "export-compare", a.compare_episodes);
         let range = run.cfg.cop.comm_range;
         let pb = run.spec.msg_bytes as usize;
@@ -322,7 +352,9 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
             }
             Ok::<_, anyhow::Error>((wins as f64 / s.len() as f64, ret / s.len() as f64))
         })()?;
-        let (wq, rq) = win_rate(run.map, lay, range, pb, &s, || Box::new(QuantTeam::new(&model)))?;
+        let (wq, rq) = win_rate(run.map, lay, range, pb, &s, || {
+            Box::new(QuantTeam::new(&model))
+        })?;
         println!(
             "greedy win rate over {} episodes (train laydown): float (tch) {:.2}% (return {:.2}), exported int8 {:.2}% (return {:.2}), difference {:+.2} points",
             s.len(),
@@ -336,11 +368,40 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
     Ok(())
 }
 
+fn cmd_plot(a: PlotArgs) -> Result<()> {
+    use trainer::plot::{compare_curves, CurveGroup};
+    let mut groups = Vec::new();
+    for c in &a.curves {
+        let (label, dirs) = c
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("--curve '{c}': expected LABEL=RUN_DIR[,RUN_DIR...]"))?;
+        let metrics: Vec<PathBuf> = dirs
+            .split(',')
+            .filter(|d| !d.is_empty())
+            .map(|d| PathBuf::from(d).join("metrics.csv"))
+            .collect();
+        if let Some(m) = metrics.iter().find(|m| !m.exists()) {
+            anyhow::bail!("--curve '{c}': {} does not exist", m.display());
+        }
+        if metrics.is_empty() {
+            anyhow::bail!("--curve '{c}': no run directory given");
+        }
+        groups.push(CurveGroup {
+            label: label.to_string(),
+            metrics,
+        });
+    }
+    compare_curves(&groups, &a.column, a.x_max, &a.out)?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
 fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Train(a) => cmd_train(a),
         Cmd::Eval(a) => cmd_eval(a),
         Cmd::Export(a) => cmd_export(a),
+        Cmd::Plot(a) => cmd_plot(a),
         Cmd::DefaultConfig => {
             print!("{}", TrainConfig::default().to_toml());
             Ok(())
