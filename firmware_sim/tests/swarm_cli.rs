@@ -58,6 +58,9 @@ fn run_json_reports_every_metric() {
     assert!(v["messages"]["drops"]["loss"].as_u64().unwrap() > 0);
     assert!(v["timing"]["inference"]["p50_us"].as_f64().unwrap() > 0.0);
     assert_eq!(v["radio"]["range"], 9.0);
+    // The world's knobs are logged with the result.
+    assert_eq!(v["world"]["stats_version"], "sc2_4_10");
+    assert!(v["world"]["sight"].is_number());
     // Whichever model was picked, its provenance is stated.
     assert!(v["model"]["untrained"].is_boolean());
 }

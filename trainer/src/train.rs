@@ -68,6 +68,10 @@ pub struct RunInfo {
     pub laydown: String,
     /// Runner description (logged because it changes results).
     pub runner: String,
+    /// The world's configuration (stats version, `bane_damage`, sight and shoot range, enemy
+    /// AI knobs...), logged because it changes results; `None` for the built-in toy game.
+    #[serde(default)]
+    pub world: Option<firmware_sim::world::WorldConfig>,
 }
 
 /// Accumulators between two metric rows.
@@ -331,6 +335,8 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             "parallel, {} worlds, 1 training step per batch of {} episodes",
             cfg.n_envs, cfg.n_envs
         ),
+        world: firmware_sim::world::MapId::from_name(&opts.map)
+            .map(firmware_sim::world::WorldConfig::new),
     };
     let metrics_path = out.join("metrics.csv");
     tch::manual_seed(stream_seed(cfg.seed, "torch") as i64 & i64::MAX);

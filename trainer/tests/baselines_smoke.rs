@@ -117,6 +117,8 @@ fn tiny_budget_baseline_runs_on_the_real_map_stay_finite() {
         }
         let info = std::fs::read_to_string(dir.path().join("run.json")).unwrap();
         assert!(info.contains(&format!("\"{method}\"")), "{info}");
+        // The world's knobs (stats version, bane damage...) are logged with the run.
+        assert!(info.contains("\"stats_version\": \"sc2_4_10\""), "{info}");
     }
 }
 

@@ -316,6 +316,8 @@ struct RunReport<'a> {
     map: &'static str,
     laydown: &'a str,
     model: ModelInfo,
+    /// The world's knobs (stats version, bane damage, sight...), logged with every result.
+    world: &'a firmware_sim::world::WorldConfig,
     radio: RadioConfig,
     no_messages: bool,
     seed: u64,
@@ -414,6 +416,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         map: lm.map.name(),
         laydown: swarm.config().laydown.name(),
         model: ModelInfo::new(&lm, &model),
+        world: &swarm.config().world,
         radio: swarm.radio_config(),
         no_messages: a.no_messages,
         seed: a.seed,
