@@ -118,6 +118,15 @@ CM4_GEN_ELF=$CARGO_TARGET_DIR/$CM4/release/fw-cm4-generated
 cp "$CM4_ELF" "$CM4_GEN_ELF"
 run cm4-generated "$CM4_GEN_ELF" qemu-system-arm -cpu cortex-m4 -machine mps2-an386
 cargo build --quiet --release --manifest-path firmware/Cargo.toml -p fw-cm4 --target "$CM4"
+# Likewise the RISC-V image with the model as generated source (fw-rv32 feature `generated`),
+# run under the same QEMU flags and plugin as the rv32 run; then the parsed one is rebuilt.
+echo "== firmware: RISC-V rv32imac, model from generated source"
+cargo build --quiet --release --manifest-path firmware/Cargo.toml -p fw-rv32 --target "$RV" \
+  --features generated
+RV_GEN_ELF=$CARGO_TARGET_DIR/$RV/release/fw-rv32-generated
+cp "$RV_ELF" "$RV_GEN_ELF"
+run rv32-generated "$RV_GEN_ELF" qemu-system-riscv32 -machine virt -bios none
+cargo build --quiet --release --manifest-path firmware/Cargo.toml -p fw-rv32 --target "$RV"
 echo "== firmware: codegen report of the model"
 cargo run --quiet --manifest-path codegen/Cargo.toml --bin cop-codegen -- report "$DATA/model.cop" --json \
   | sed 's/^{/{"bench":"codegen_report",/'

@@ -24,4 +24,14 @@ fn main() {
     println!("cargo::rustc-link-arg-bins=-Tmemory.x");
     println!("cargo::rustc-link-arg-bins=-Tlink.x");
     println!("cargo::rerun-if-changed=build.rs");
+    // Feature `generated`: the model as Rust source in OUT_DIR/cop_model.rs; `embed` prints
+    // rerun-if-changed for the model file, so a new model rebuilds the image.
+    #[cfg(feature = "generated")]
+    {
+        let model = PathBuf::from(env::var_os("CARGO_MANIFEST_DIR").expect("CARGO_MANIFEST_DIR"))
+            .join("../data/model.cop");
+        if let Err(e) = codegen::build::embed(&model) {
+            panic!("generating the model source from {}: {e}", model.display());
+        }
+    }
 }

@@ -17,13 +17,21 @@ static EPISODE_BIN: &[u8] =
     include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/episode.bin"));
 
 /// 16-byte alignment for the model file (its tensor payloads are aligned within the file).
+#[cfg(not(feature = "generated"))]
 #[repr(C, align(16))]
 struct Align16<B: ?Sized>(B);
 
+#[cfg(not(feature = "generated"))]
 static MODEL_COP: &Align16<[u8]> = &Align16(*include_bytes!(concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/../data/model.cop"
 )));
+
+/// Feature `generated`: the same model as static tensors (`cop-codegen`, from build.rs).
+#[cfg(feature = "generated")]
+mod generated {
+    include!(concat!(env!("OUT_DIR"), "/cop_model.rs"));
+}
 
 /// `mcycle`: executed instructions under `-icount shift=0`.
 struct McycleCounter;
@@ -121,10 +129,31 @@ fn main() -> ! {
     let (fast, portable, matvec) = bench.unwrap_or((0, 0, 0));
     let macs = (fw_common::dotcheck::BENCH_DIM * fw_common::dotcheck::BENCH_DIM) as u64;
     let probe = Probe(core::cell::Cell::new(usize::MAX));
-    let ep = fw_common::episode::run(&meter, &probe, &MODEL_COP.0, EPISODE_BIN);
+    // Region `model_load`: parsing and validating the embedded file, or (generated) taking
+    // the static model's address.
+    #[cfg(not(feature = "generated"))]
+    let (parsed, load_instr) = meter.measure(|| runtime::model::Model::new_checked(&MODEL_COP.0));
+    #[cfg(not(feature = "generated"))]
+    let (model, model_source, model_file_bytes) = (parsed.as_ref().ok(), "file", MODEL_COP.0.len());
+    #[cfg(feature = "generated")]
+    let (model, load_instr) =
+        meter.measure(|| Some(core::hint::black_box(&generated::cop_model::MODEL)));
+    #[cfg(feature = "generated")]
+    let (model_source, model_file_bytes) = ("generated", 0usize);
+    let ep = match model {
+        Some(m) => fw_common::episode::run_model(&meter, &probe, m, EPISODE_BIN),
+        None => fw_common::episode::EpisodeRun::default(),
+    };
     let (agent_bytes, model_view_bytes) = fw_common::episode::sizes();
-    let (weight_bytes, tensor_bytes, macs_full) =
-        fw_common::episode::model_numbers(&MODEL_COP.0).unwrap_or((0, 0, 0));
+    let (weight_bytes, tensor_bytes, macs_full) = model
+        .map(|m| {
+            (
+                m.spec().weight_bytes(),
+                fw_common::episode::view_tensor_bytes(m),
+                m.spec().macs_per_step(),
+            )
+        })
+        .unwrap_or((0, 0, 0));
 
     // SAFETY: the painted range, read after the run.
     let touched =
@@ -147,7 +176,11 @@ fn main() -> ! {
         r.str("target", "riscv32imac-unknown-none-elf")?
             .str("machine", "virt")?
             .str("counter", meter.method())?
-            .str("regions", "bench64,bench64_portable,bench64_matvec")?
+            .str("model_source", model_source)?
+            .str(
+                "regions",
+                "bench64,bench64_portable,bench64_matvec,model_load",
+            )?
             .bool("dsp_kernels", runtime::arch::DSP_KERNELS)?
             .int("dot_cases", dot.cases)?
             .int("dot_mismatches", dot.mismatches)?
@@ -175,7 +208,8 @@ fn main() -> ! {
             .ratio("instr_per_mac", ep.step_instr_sum, ep.macs)?
             .int("weight_bytes", weight_bytes as i64)?
             .int("tensor_bytes", tensor_bytes as i64)?
-            .int("model_file_bytes", MODEL_COP.0.len() as i64)?
+            .int("model_file_bytes", model_file_bytes as i64)?
+            .int("model_load_instr", load_instr as i64)?
             .int("agent_ram_bytes", agent_bytes as i64)?
             .int("model_view_ram_bytes", model_view_bytes as i64)?
             .int("step_stack_bytes", ep.step_stack_bytes as i64)?
