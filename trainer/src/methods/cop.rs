@@ -37,8 +37,8 @@ use super::{linear, GruCell, Method, MethodError, MethodStep, StepInputs};
 use crate::config::{CopConfig, TdGradient, TrainConfig};
 use crate::env::EnvDims;
 use crate::replay::EpisodeBatch;
-use firmware_sim::world::{EgoUnit, MapId, World, WorldConfig};
-use runtime::spec::{MergeEntry, MsgBits, ObsLayout, QuantScheme, Spec, NO_OBS};
+use firmware_sim::world::{MapId, WorldConfig};
+use runtime::spec::{MsgBits, Spec, NO_OBS};
 use tch::{nn, nn::Module, Device, Kind, Tensor};
 
 /// The message quantizer's code tensor (float-valued integer codes `0..=2^bits-1`) for `x`
@@ -106,126 +106,23 @@ fn setup(msg: String) -> MethodError {
 /// table and observation layout come from the world's [`firmware_sim::world::EgoLayout`]; every
 /// agent's sources are checked against the runtime's block rule.
 pub fn cop_spec(map: MapId, cfg: &TrainConfig) -> Result<Spec, MethodError> {
-    let world = World::new(WorldConfig::new(map));
-    let lay = world.ego_layout();
-    let (na, ne) = (world.n_agents(), world.n_enemies());
     let c = &cfg.cop;
-    let unit_slot = |u: EgoUnit| match u {
-        EgoUnit::Ally(j) => j,
-        EgoUnit::Enemy(e) => na + e,
-    };
-    // Block (start, width) of unit slot u in agent i's observation, from the layout's gates.
-    let gate = |i: usize, u: usize| -> Option<(usize, usize)> {
-        (0..lay.ego_dim)
-            .filter(|&d| unit_slot(lay.dims[d].unit) == u)
-            .find_map(|d| lay.source(i, d).map(|s| (s.gate_start, s.gate_len)))
-    };
-    if na < 2 {
-        return Err(setup("the COP spec needs at least 2 agents".into()));
-    }
-    let (enemy_start, enemy_block) = if ne > 0 {
-        gate(0, na).ok_or_else(|| setup("enemy block".into()))?
-    } else {
-        (0, 0)
-    };
-    let (ally_start, ally_block) = gate(0, 1).ok_or_else(|| setup("ally block".into()))?;
-    let (own_start, own_block) = gate(0, 0).ok_or_else(|| setup("own block".into()))?;
     let u16_ = |v: usize| u16::try_from(v).map_err(|_| setup(format!("{v} does not fit the spec")));
-    let obs_layout = ObsLayout {
-        enemy_start: u16_(enemy_start)?,
-        enemy_block: u16_(enemy_block)?,
-        ally_start: u16_(ally_start)?,
-        ally_block: u16_(ally_block)?,
-        own_start: u16_(own_start)?,
-        own_block: u16_(own_block)?,
-    };
-    let block = |i: usize, u: usize| -> (usize, usize) {
-        if u == i {
-            (own_start, own_block)
-        } else if u < na {
-            let slot = if u < i { u } else { u - 1 };
-            (ally_start + slot * ally_block, ally_block)
-        } else {
-            (enemy_start + (u - na) * enemy_block, enemy_block)
-        }
-    };
-    let mut merge = heapless::Vec::new();
-    for d in 0..lay.ego_dim {
-        let u = unit_slot(lay.dims[d].unit);
-        // The entry agent i's observation gives for dim d: None, or (offset in block, scale).
-        let entry = |i: usize| -> Result<Option<(u16, f32)>, MethodError> {
-            let Some(s) = lay.source(i, d) else {
-                return Ok(None);
-            };
-            let (bs, bw) = block(i, u);
-            if (s.gate_start, s.gate_len) != (bs, bw) {
-                return Err(setup(format!(
-                    "ego dim {d}, agent {i}: obs block differs from the runtime's rule"
-                )));
-            }
-            s.obs_index
-                .map(|k| u16_(k - bs).map(|o| (o, s.scale)))
-                .transpose()
-        };
-        let own = if u < na { entry(u)? } else { None };
-        let mut other: Option<Option<(u16, f32)>> = None;
-        for i in (0..na).filter(|&i| i != u) {
-            let e = entry(i)?;
-            match other {
-                None => other = Some(e),
-                Some(prev) if prev == e => {}
-                Some(_) => {
-                    return Err(setup(format!(
-                        "ego dim {d}: obs offsets differ between agents"
-                    )))
-                }
-            }
-        }
-        let other = other.flatten();
-        let (other_offset, s_other) = other.unwrap_or((NO_OBS, 1.0));
-        let (own_offset, s_own) = own.unwrap_or((NO_OBS, s_other));
-        let scale = if other_offset != NO_OBS {
-            s_other
-        } else {
-            s_own
-        };
-        if other_offset != NO_OBS && own_offset != NO_OBS && s_other != s_own {
-            return Err(setup(format!("ego dim {d}: own and other scales differ")));
-        }
-        merge
-            .push(MergeEntry {
-                unit: u as u8,
-                other_offset,
-                own_offset,
-                scale,
-            })
-            .map_err(|_| setup("ego state too large for the runtime".into()))?;
-    }
-    let bits = msg_bits(c);
-    let mut spec = Spec {
-        map: heapless::String::new(),
-        n_agents: na as u8,
-        n_enemies: ne as u8,
-        obs_dim: u16_(lay.obs_dim)?,
-        ego_dim: u16_(lay.ego_dim)?,
-        n_actions: world.n_actions() as u8,
-        lop_hidden: u16_(c.lop_hidden as usize)?,
-        z_lop: u16_(c.z_lop as usize)?,
-        hidden: u16_(cfg.agent.hidden as usize)?,
-        heads: c.resolved_heads(),
-        head_dim: u16_(c.head_dim as usize)?,
-        q_hidden: u16_(c.q_hidden as usize)?,
-        msg_bytes: c.message_bytes,
-        msg_bits: bits,
-        quant: QuantScheme::Int8V1,
-        msg_clip: heapless::Vec::new(),
-        obs_layout,
-        merge,
-    };
-    let _ = spec.map.push_str(map.name());
-    for _ in 0..spec.msg_elems() {
-        let _ = spec.msg_clip.push(c.clip_init as f32);
-    }
+    // One definition of the world-to-runtime layout (dims, observation blocks, merge table):
+    // the swarm's, which the deployed agents are checked against.
+    let mut spec = firmware_sim::swarm::spec_for_map(
+        &WorldConfig::new(map),
+        c.message_bytes,
+        msg_bits(c),
+        c.clip_init as f32,
+    )
+    .map_err(|e| setup(e.to_string()))?;
+    spec.lop_hidden = u16_(c.lop_hidden as usize)?;
+    spec.z_lop = u16_(c.z_lop as usize)?;
+    spec.hidden = u16_(cfg.agent.hidden as usize)?;
+    spec.heads = c.resolved_heads();
+    spec.head_dim = u16_(c.head_dim as usize)?;
+    spec.q_hidden = u16_(c.q_hidden as usize)?;
     spec.validate()
         .map_err(|e| setup(format!("COP spec: {e}")))?;
     Ok(spec)
