@@ -459,10 +459,79 @@ pub struct Model<'a> {
     act: [ActQuant; ActPoint::COUNT],
 }
 
-fn as_i8(b: &[u8]) -> &[i8] {
+pub(crate) fn as_i8(b: &[u8]) -> &[i8] {
     // SAFETY: i8 and u8 have the same size (1) and alignment (1) and every bit pattern is a
     // valid i8, so the same memory reinterpreted with the same length and lifetime is sound.
     unsafe { core::slice::from_raw_parts(b.as_ptr() as *const i8, b.len()) }
+}
+
+/// Checks the values of one tensor (the `index`-th of the table) and stores its slice in
+/// `layers` / `act`: shared by the parser and [`crate::model_static`].
+pub(crate) fn attach_tensor<'a>(
+    index: usize,
+    t: &TensorSpec,
+    data: &'a [u8],
+    layers: &mut [DenseView<'a>; Layer::COUNT],
+    act: &mut [ActQuant; ActPoint::COUNT],
+) -> Result<(), ModelError> {
+    let bad = ModelError::Value { index };
+    let n = t.dims[0] as usize * t.dims[1] as usize;
+    if t.id.layer == ACT_LAYER {
+        let v = LeF32(data);
+        for (p, slot) in act.iter_mut().enumerate() {
+            let scale = v.at(2 * p);
+            let zp = v.at(2 * p + 1);
+            let scale_ok = scale.is_finite() && scale > 0.0;
+            let zp_ok = (-128.0..=127.0).contains(&zp) && zp as i32 as f32 == zp;
+            if !(scale_ok && zp_ok) {
+                return Err(bad);
+            }
+            *slot = ActQuant {
+                scale,
+                zero_point: zp as i32,
+            };
+        }
+        return Ok(());
+    }
+    let layer = Layer::from_code(t.id.layer).ok_or(bad)?;
+    let path = layer.path();
+    let view = &mut layers[layer as usize];
+    match t.id.part {
+        Part::Weight => {
+            view.rows = t.dims[0] as usize;
+            view.cols = t.dims[1] as usize;
+            view.weight = as_i8(data);
+        }
+        Part::Bias => {
+            if matches!(path, LayerPath::Hybrid) && (0..n).any(|i| !LeF32(data).at(i).is_finite()) {
+                return Err(bad);
+            }
+            view.bias = data;
+        }
+        Part::Multiplier => {
+            if (0..n).any(|i| LeI32(data).at(i) < 0) {
+                return Err(bad);
+            }
+            view.multiplier = data;
+        }
+        Part::Shift => {
+            if (0..n).any(|i| !(-31..=30).contains(&LeI32(data).at(i))) {
+                return Err(bad);
+            }
+            view.shift = data;
+        }
+        Part::Scale => {
+            if (0..n).any(|i| {
+                let s = LeF32(data).at(i);
+                !(s.is_finite() && s >= 0.0)
+            }) {
+                return Err(bad);
+            }
+            view.scale = data;
+        }
+        Part::Act => return Err(bad),
+    }
+    Ok(())
 }
 
 impl<'a> Model<'a> {
@@ -591,7 +660,7 @@ impl<'a> Model<'a> {
             }
             prev_end = offset + len;
             let data = &bytes[offset..offset + len];
-            if let Err(e) = model.attach(index, &want, data) {
+            if let Err(e) = attach_tensor(index, &want, data, &mut model.layers, &mut model.act) {
                 err = Some(e);
             }
             index += 1;
@@ -600,70 +669,6 @@ impl<'a> Model<'a> {
             return Err(e);
         }
         Ok(model)
-    }
-
-    /// Checks the values of one tensor and stores its slice.
-    fn attach(&mut self, index: usize, t: &TensorSpec, data: &'a [u8]) -> Result<(), ModelError> {
-        let bad = ModelError::Value { index };
-        let n = t.dims[0] as usize * t.dims[1] as usize;
-        if t.id.layer == ACT_LAYER {
-            let v = LeF32(data);
-            for p in 0..ActPoint::COUNT {
-                let scale = v.at(2 * p);
-                let zp = v.at(2 * p + 1);
-                let scale_ok = scale.is_finite() && scale > 0.0;
-                let zp_ok = (-128.0..=127.0).contains(&zp) && zp as i32 as f32 == zp;
-                if !(scale_ok && zp_ok) {
-                    return Err(bad);
-                }
-                self.act[p] = ActQuant {
-                    scale,
-                    zero_point: zp as i32,
-                };
-            }
-            return Ok(());
-        }
-        let layer = Layer::from_code(t.id.layer).ok_or(bad)?;
-        let path = layer.path();
-        let view = &mut self.layers[layer as usize];
-        match t.id.part {
-            Part::Weight => {
-                view.rows = t.dims[0] as usize;
-                view.cols = t.dims[1] as usize;
-                view.weight = as_i8(data);
-            }
-            Part::Bias => {
-                if matches!(path, LayerPath::Hybrid)
-                    && (0..n).any(|i| !LeF32(data).at(i).is_finite())
-                {
-                    return Err(bad);
-                }
-                view.bias = data;
-            }
-            Part::Multiplier => {
-                if (0..n).any(|i| LeI32(data).at(i) < 0) {
-                    return Err(bad);
-                }
-                view.multiplier = data;
-            }
-            Part::Shift => {
-                if (0..n).any(|i| !(-31..=30).contains(&LeI32(data).at(i))) {
-                    return Err(bad);
-                }
-                view.shift = data;
-            }
-            Part::Scale => {
-                if (0..n).any(|i| {
-                    let s = LeF32(data).at(i);
-                    !(s.is_finite() && s >= 0.0)
-                }) {
-                    return Err(bad);
-                }
-                view.scale = data;
-            }
-            Part::Act => return Err(bad),
-        }
-        Ok(())
     }
 
     /// The model's spec.

@@ -13,13 +13,11 @@
 
 use heapless::{String, Vec};
 
-use crate::kernels::{LeF32, LeI32, Values};
 use crate::model::{
-    for_each_tensor, ActQuant, DenseView, Model, ModelError, Part, TensorSpec, ACT_LAYER,
-    MAX_SPEC_LEN, TENSOR_COUNT,
+    for_each_tensor, ActQuant, DenseView, Model, ModelError, TensorSpec, MAX_SPEC_LEN, TENSOR_COUNT,
 };
 use crate::spec::{
-    ActPoint, Layer, LayerPath, MergeEntry, QuantScheme, Spec, MAX_EGO, MAX_MAP_NAME, MAX_MSG_ELEMS,
+    ActPoint, Layer, MergeEntry, QuantScheme, Spec, MAX_EGO, MAX_MAP_NAME, MAX_MSG_ELEMS,
 };
 
 #[cfg(target_endian = "big")]
@@ -99,12 +97,6 @@ pub fn decode_spec(bytes: &[u8]) -> Result<Spec, ModelError> {
     Ok(spec)
 }
 
-fn as_i8(b: &[u8]) -> &[i8] {
-    // SAFETY: i8 and u8 have the same size and alignment and every bit pattern is a valid i8;
-    // the slice keeps its length and lifetime.
-    unsafe { core::slice::from_raw_parts(b.as_ptr() as *const i8, b.len()) }
-}
-
 /// Builds a checked model from a spec and its [`TENSOR_COUNT`] tensors in canonical order
 /// ([`for_each_tensor`]), each the little-endian payload the file would hold. Every tensor's
 /// length must match its dims (`ModelError::TableEntry { index }`) and its values must pass
@@ -149,65 +141,7 @@ fn check_part<'a>(
     if data.len() != t.byte_len() {
         return Err(ModelError::TableEntry { index });
     }
-    let bad = ModelError::Value { index };
-    let n = t.dims[0] as usize * t.dims[1] as usize;
-    if t.id.layer == ACT_LAYER {
-        let v = LeF32(data);
-        for (p, slot) in act.iter_mut().enumerate() {
-            let scale = v.at(2 * p);
-            let zp = v.at(2 * p + 1);
-            let scale_ok = scale.is_finite() && scale > 0.0;
-            let zp_ok = (-128.0..=127.0).contains(&zp) && zp as i32 as f32 == zp;
-            if !(scale_ok && zp_ok) {
-                return Err(bad);
-            }
-            *slot = ActQuant {
-                scale,
-                zero_point: zp as i32,
-            };
-        }
-        return Ok(());
-    }
-    let layer = Layer::from_code(t.id.layer).ok_or(bad)?;
-    let view = &mut layers[layer as usize];
-    match t.id.part {
-        Part::Weight => {
-            view.rows = t.dims[0] as usize;
-            view.cols = t.dims[1] as usize;
-            view.weight = as_i8(data);
-        }
-        Part::Bias => {
-            if matches!(layer.path(), LayerPath::Hybrid)
-                && (0..n).any(|i| !LeF32(data).at(i).is_finite())
-            {
-                return Err(bad);
-            }
-            view.bias = data;
-        }
-        Part::Multiplier => {
-            if (0..n).any(|i| LeI32(data).at(i) < 0) {
-                return Err(bad);
-            }
-            view.multiplier = data;
-        }
-        Part::Shift => {
-            if (0..n).any(|i| !(-31..=30).contains(&LeI32(data).at(i))) {
-                return Err(bad);
-            }
-            view.shift = data;
-        }
-        Part::Scale => {
-            if (0..n).any(|i| {
-                let s = LeF32(data).at(i);
-                !(s.is_finite() && s >= 0.0)
-            }) {
-                return Err(bad);
-            }
-            view.scale = data;
-        }
-        Part::Act => return Err(bad),
-    }
-    Ok(())
+    crate::model::attach_tensor(index, t, data, layers, act)
 }
 
 #[cfg(test)]
