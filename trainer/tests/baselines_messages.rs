@@ -4,12 +4,22 @@
 //! change a receiver's Q values, while an in-range sender's can. QMIX_wState: the `s0` variant
 //! never reads the global state, the `st` variant does.
 
+use std::sync::{Mutex, MutexGuard};
 use tch::{nn, Device, Kind, Tensor};
 use trainer::config::{TrainConfig, WStateKind};
 use trainer::env::EnvDims;
 use trainer::methods::cop::{dequantize_codes, message_codes};
 use trainer::methods::qmix_att::{Budget, QmixAttAgent};
 use trainer::methods::{self, masia, ndq, qmix_wstate, tarmac, Method, StepInputs};
+
+/// torch's random generator is process-global and libtest runs this file's tests on parallel
+/// threads: tests that reseed it (NDQ's sampled messages) hold this lock so that no other test
+/// draws from the generator in between.
+static TORCH_RNG: Mutex<()> = Mutex::new(());
+
+fn torch_rng() -> MutexGuard<'static, ()> {
+    TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 fn dims() -> EnvDims {
     let f = trainer::sim::factory("1o_10b_vs_1r", "train").unwrap();
@@ -166,6 +176,7 @@ fn cfg(method: &str, budget: bool) -> TrainConfig {
 
 #[test]
 fn out_of_range_and_dead_senders_are_masked() {
+    let _rng = torch_rng();
     tch::set_num_threads(1);
     let d = dims();
     for method in ["qmix-att", "tarmac", "ndq", "masia"] {
@@ -179,6 +190,7 @@ fn out_of_range_and_dead_senders_are_masked() {
 
 #[test]
 fn message_sizes_without_a_budget() {
+    let _rng = torch_rng();
     tch::set_num_threads(1);
     let d = dims();
     let n = d.n_agents as i64;
@@ -232,6 +244,7 @@ fn check_on_grid(sent: &Tensor, budget: &Budget, m_expected: i64, label: &str) {
 
 #[test]
 fn budgeted_messages_fit_the_cop_byte_budget_on_the_codec_grid() {
+    let _rng = torch_rng();
     tch::set_num_threads(1);
     let d = dims();
     let inp = inputs(&d, 9);
@@ -262,6 +275,7 @@ fn budgeted_messages_fit_the_cop_byte_budget_on_the_codec_grid() {
 
 #[test]
 fn qmix_wstate_s0_reads_only_s0_and_st_reads_the_state() {
+    let _rng = torch_rng();
     tch::set_num_threads(1);
     let d = dims();
     let inp = inputs(&d, 10);
