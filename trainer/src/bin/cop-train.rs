@@ -86,7 +86,8 @@ struct TrainArgs {
     /// Map: 1o_10b_vs_1r, 1o_2r_vs_4r, bane_vs_hM, or `toy` (a tiny built-in test game).
     #[arg(long)]
     map: Option<String>,
-    /// Method name (known: qmix).
+    /// Method name: qmix, cop, qmix-wstate (or qmix-wstate-s0 / qmix-wstate-st), qmix-att,
+    /// tarmac, ndq, masia (docs/BASELINES.md).
     #[arg(long)]
     method: Option<String>,
     /// Training laydown: a built-in name (train, test1, ...) or a laydown file [default: train].
@@ -290,7 +291,12 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
             "{} on {} ({} greedy episodes per laydown, eval seed {})\n",
             cfg.method, cfg.map, a.episodes, a.seed
         );
-        print!("{}", markdown_table(&rows, "COP MSE"));
+        // COP reports the MSE of its COP, MASIA that of its state decoding.
+        let metric = match cfg.method.as_str() {
+            "masia" => "state MSE",
+            _ => "COP MSE",
+        };
+        print!("{}", markdown_table(&rows, metric));
     }
     Ok(())
 }
