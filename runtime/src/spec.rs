@@ -489,6 +489,16 @@ pub enum ActPoint {
 impl ActPoint {
     /// Number of activation points.
     pub const COUNT: usize = 7;
+    /// All points in `act` tensor row order.
+    pub const ALL: [ActPoint; ActPoint::COUNT] = [
+        ActPoint::Obs,
+        ActPoint::LopEnc1,
+        ActPoint::ZLop,
+        ActPoint::LopDec1,
+        ActPoint::ObsHat,
+        ActPoint::QIn,
+        ActPoint::Q1,
+    ];
 }
 
 /// The 1o_10b_vs_1r (SMAC-like) spec of `docs/RUNTIME.md`, with message clips all `clip`:

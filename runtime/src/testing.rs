@@ -55,6 +55,35 @@ impl FloatWeights {
         &self.layers[l as usize]
     }
 
+    /// The weights as the model file stores them: each row rounded to int8 with its own
+    /// symmetric scale (biases unchanged).
+    pub fn int8_rounded(&self) -> Self {
+        self.int8_rounded_where(|_| true)
+    }
+
+    /// Like [`FloatWeights::int8_rounded`] for the layers where `pick` is true only.
+    pub fn int8_rounded_where(&self, pick: impl Fn(Layer) -> bool) -> Self {
+        FloatWeights {
+            layers: self
+                .layers
+                .iter()
+                .zip(Layer::ALL)
+                .map(|(l, layer)| {
+                    if !pick(layer) {
+                        return l.clone();
+                    }
+                    let (q, scales) = round_rows(l);
+                    let w = q
+                        .iter()
+                        .enumerate()
+                        .map(|(k, &v)| f32::from(v) * scales[k / l.cols.max(1)])
+                        .collect();
+                    FloatLayer { w, ..l.clone() }
+                })
+                .collect(),
+        }
+    }
+
     /// Random weights for `spec`, PyTorch-default-like `U(-1/sqrt(in), 1/sqrt(in))`.
     pub fn random(spec: &Spec, seed: u64) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -80,6 +109,91 @@ fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
+/// Which rounding steps of the deployed int8 pipeline a [`FloatAgent`] imitates, to attribute
+/// the float-vs-quantized disagreement to its sources (see `cop-train export --attribute`).
+///
+/// The default imitates nothing (the plain f32 reference). Weight rounding is a property of
+/// the weights: use [`FloatWeights::int8_rounded`].
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FakeQuant {
+    /// Integer-path activation points rounded to their calibrated int8 grid
+    /// `(point, (scale, zero point))`, as [`Calibration::quant`] gives them.
+    pub points: Vec<(ActPoint, (f32, i32))>,
+    /// Activation points rounded like hybrid-layer inputs (one symmetric per-call scale)
+    /// instead of to a calibrated grid: a what-if for moving a layer to the hybrid path.
+    pub dynamic_points: Vec<ActPoint>,
+    /// Inputs of the hybrid layers rounded to int8 with one symmetric per-call scale
+    /// `max|x| / 127` (what `kernels::quantize_dynamic` does).
+    pub hybrid_inputs: bool,
+    /// exp, sigmoid and tanh from `kernels` (the runtime's micromath-based forms) instead of
+    /// `std`'s.
+    pub runtime_math: bool,
+}
+
+impl FakeQuant {
+    /// Every integer-path point of `cal` rounded, plus hybrid inputs and runtime math: the
+    /// whole deployed pipeline in float arithmetic.
+    pub fn all(cal: &Calibration) -> Self {
+        FakeQuant {
+            points: ActPoint::ALL.iter().map(|&p| (p, cal.quant(p))).collect(),
+            dynamic_points: Vec::new(),
+            hybrid_inputs: true,
+            runtime_math: true,
+        }
+    }
+
+    fn point(&self, p: ActPoint, x: &mut [f32]) {
+        if self.dynamic_points.contains(&p) {
+            let r = self.hybrid_always(x);
+            x.copy_from_slice(&r);
+            return;
+        }
+        if let Some(&(_, (s, zp))) = self.points.iter().find(|(q, _)| *q == p) {
+            for v in x.iter_mut() {
+                let q = crate::kernels::quantize_act(*v, s, zp);
+                *v = (i32::from(q) - zp) as f32 * s;
+            }
+        }
+    }
+
+    fn hybrid(&self, x: &[f32]) -> Vec<f32> {
+        if !self.hybrid_inputs {
+            return x.to_vec();
+        }
+        self.hybrid_always(x)
+    }
+
+    fn hybrid_always(&self, x: &[f32]) -> Vec<f32> {
+        let mut q = vec![0i8; x.len()];
+        let s = crate::kernels::quantize_dynamic(x, &mut q);
+        q.iter().map(|&v| f32::from(v) * s).collect()
+    }
+
+    fn sigmoid(&self, x: f32) -> f32 {
+        if self.runtime_math {
+            crate::kernels::sigmoid(x)
+        } else {
+            sigmoid(x)
+        }
+    }
+
+    fn tanh(&self, x: f32) -> f32 {
+        if self.runtime_math {
+            crate::kernels::tanh(x)
+        } else {
+            x.tanh()
+        }
+    }
+
+    fn exp(&self, x: f32) -> f32 {
+        if self.runtime_math {
+            crate::kernels::exp(x)
+        } else {
+            x.exp()
+        }
+    }
+}
+
 /// What one float reference step produced.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FloatStep {
@@ -95,6 +209,9 @@ pub struct FloatStep {
     pub msg: Vec<f32>,
     /// Activations at each integer-path point (for calibration), by [`ActPoint`].
     pub acts: Vec<Vec<f32>>,
+    /// The input of every dense layer this step, `(layer, input)` (the attention key and
+    /// value layers once per decoded message; the initial-state encoder is not stepped).
+    pub inputs: Vec<(Layer, Vec<f32>)>,
 }
 
 /// A plain f32 reference agent of the architecture in `docs/RUNTIME.md`.
@@ -107,16 +224,28 @@ pub struct FloatAgent<'w> {
     pub h: Vec<f32>,
     /// Previous action.
     pub last_action: Option<usize>,
+    fq: FakeQuant,
 }
 
 impl<'w> FloatAgent<'w> {
     /// `h_0 = tanh(W_init s0 + b)`.
     pub fn new(spec: &Spec, w: &'w FloatWeights, index: usize, s0: &[f32]) -> Self {
+        Self::with_fake_quant(spec, w, index, s0, FakeQuant::default())
+    }
+
+    /// Like [`FloatAgent::new`], imitating the rounding steps `fq` of the deployed pipeline.
+    pub fn with_fake_quant(
+        spec: &Spec,
+        w: &'w FloatWeights,
+        index: usize,
+        s0: &[f32],
+        fq: FakeQuant,
+    ) -> Self {
         let h = w
             .layer(Layer::Init)
-            .forward(s0)
+            .forward(&fq.hybrid(s0))
             .iter()
-            .map(|v| v.tanh())
+            .map(|&v| fq.tanh(v))
             .collect();
         FloatAgent {
             spec: spec.clone(),
@@ -124,6 +253,7 @@ impl<'w> FloatAgent<'w> {
             index,
             h,
             last_action: None,
+            fq,
         }
     }
 
@@ -131,14 +261,29 @@ impl<'w> FloatAgent<'w> {
     pub fn step(&mut self, obs: &[f32], avail: &[bool], inbox: &[(usize, Vec<u8>)]) -> FloatStep {
         let s = &self.spec;
         let w = self.w;
+        let fq = &self.fq;
         let relu = |v: Vec<f32>| v.into_iter().map(|x| x.max(0.0)).collect::<Vec<f32>>();
-        let e = relu(w.layer(Layer::LopEnc1).forward(obs));
-        let z = w.layer(Layer::LopEnc2).forward(&e);
-        let d1 = relu(w.layer(Layer::LopDec1).forward(&z));
-        let ohat = w.layer(Layer::LopDec2).forward(&d1);
+        let at = |p: ActPoint, mut v: Vec<f32>| {
+            fq.point(p, &mut v);
+            v
+        };
+        let inputs = core::cell::RefCell::new(Vec::new());
+        let hy = |l: Layer, x: &[f32]| {
+            let xi = fq.hybrid(x);
+            inputs.borrow_mut().push((l, xi.clone()));
+            w.layer(l).forward(&xi)
+        };
+        let obs_q = at(ActPoint::Obs, obs.to_vec());
+        let e = at(
+            ActPoint::LopEnc1,
+            relu(w.layer(Layer::LopEnc1).forward(&obs_q)),
+        );
+        let z = at(ActPoint::ZLop, w.layer(Layer::LopEnc2).forward(&e));
+        let d1 = at(ActPoint::LopDec1, relu(w.layer(Layer::LopDec1).forward(&z)));
+        let ohat = at(ActPoint::ObsHat, w.layer(Layer::LopDec2).forward(&d1));
         // Attention.
         let feat: Vec<f32> = z.iter().chain(&self.h).copied().collect();
-        let q = w.layer(Layer::AttQ).forward(&feat);
+        let q = hy(Layer::AttQ, &feat);
         let (heads, dh) = (s.heads as usize, s.head_dim as usize);
         let mut zcop = vec![0.0f32; heads * dh];
         let mut keys = Vec::new();
@@ -146,8 +291,8 @@ impl<'w> FloatAgent<'w> {
         for (_, p) in inbox {
             let mut m = vec![0.0f32; s.msg_elems()];
             if codec::decode(p, &s.msg_clip, s.msg_bits, &mut m).is_ok() {
-                keys.push(w.layer(Layer::AttK).forward(&m));
-                vals.push(w.layer(Layer::AttV).forward(&m));
+                keys.push(hy(Layer::AttK, &m));
+                vals.push(hy(Layer::AttV, &m));
             }
         }
         if !keys.is_empty() {
@@ -165,7 +310,7 @@ impl<'w> FloatAgent<'w> {
                     })
                     .collect();
                 let mx = sc.iter().cloned().fold(f32::MIN, f32::max);
-                let ex: Vec<f32> = sc.iter().map(|v| (v - mx).exp()).collect();
+                let ex: Vec<f32> = sc.iter().map(|v| fq.exp(v - mx)).collect();
                 let tot: f32 = ex.iter().sum();
                 for (a, v) in ex.iter().zip(&vals) {
                     for i in r.clone() {
@@ -181,20 +326,20 @@ impl<'w> FloatAgent<'w> {
             onehot[a] = 1.0;
         }
         x.extend(onehot);
-        let gi = w.layer(Layer::GruIh).forward(&x);
-        let gh = w.layer(Layer::GruHh).forward(&self.h);
+        let gi = hy(Layer::GruIh, &x);
+        let gh = hy(Layer::GruHh, &self.h);
         let hn = s.hidden as usize;
         let hnew: Vec<f32> = (0..hn)
             .map(|k| {
-                let r = sigmoid(gi[k] + gh[k]);
-                let zg = sigmoid(gi[hn + k] + gh[hn + k]);
-                let n = (gi[2 * hn + k] + r * gh[2 * hn + k]).tanh();
+                let r = fq.sigmoid(gi[k] + gh[k]);
+                let zg = fq.sigmoid(gi[hn + k] + gh[hn + k]);
+                let n = fq.tanh(gi[2 * hn + k] + r * gh[2 * hn + k]);
                 (1.0 - zg) * n + zg * self.h[k]
             })
             .collect();
         self.h = hnew;
         // State decoder and merge.
-        let mut cop = w.layer(Layer::StateDec).forward(&self.h);
+        let mut cop = hy(Layer::StateDec, &self.h);
         let lay = &s.obs_layout;
         let n_agents = s.n_agents as usize;
         let me = self.index;
@@ -231,8 +376,8 @@ impl<'w> FloatAgent<'w> {
             }
         }
         // Q head.
-        let qin: Vec<f32> = cop.iter().chain(&self.h).copied().collect();
-        let q1 = relu(w.layer(Layer::Q1).forward(&qin));
+        let qin = at(ActPoint::QIn, cop.iter().chain(&self.h).copied().collect());
+        let q1 = at(ActPoint::Q1, relu(w.layer(Layer::Q1).forward(&qin)));
         let qv = w.layer(Layer::Q2).forward(&q1);
         let mut action = usize::MAX;
         for (i, &ok) in avail.iter().enumerate() {
@@ -242,14 +387,24 @@ impl<'w> FloatAgent<'w> {
         }
         self.last_action = Some(action);
         let mfeat: Vec<f32> = z.iter().chain(&self.h).copied().collect();
-        let msg = w.layer(Layer::MsgEnc).forward(&mfeat);
+        let msg = hy(Layer::MsgEnc, &mfeat);
+        let mut inputs = inputs.into_inner();
+        inputs.extend([
+            (Layer::LopEnc1, obs_q.clone()),
+            (Layer::LopEnc2, e.clone()),
+            (Layer::LopDec1, z.clone()),
+            (Layer::LopDec2, d1.clone()),
+            (Layer::Q1, qin.clone()),
+            (Layer::Q2, q1.clone()),
+        ]);
         FloatStep {
+            inputs,
             q: qv,
             action,
             cop,
             seen,
             msg,
-            acts: vec![obs.to_vec(), e, z, d1, ohat, qin, q1],
+            acts: vec![obs_q, e, z, d1, ohat, qin, q1],
         }
     }
 }
@@ -365,7 +520,9 @@ pub fn random_inbox(spec: &Spec, me: usize, rng: &mut impl Rng) -> Vec<(usize, V
     inbox
 }
 
-fn quantize_rows(l: &FloatLayer) -> (Vec<i8>, Vec<f32>) {
+/// Per-output-channel symmetric int8 rounding to nearest: row `r` gets scale
+/// `max|w_r| / 127` (1 for an all-zero row).
+pub fn round_rows(l: &FloatLayer) -> (Vec<i8>, Vec<f32>) {
     let mut q = Vec::with_capacity(l.w.len());
     let mut scales = Vec::with_capacity(l.rows);
     for r in 0..l.rows {
@@ -407,22 +564,26 @@ pub fn export_model(
     w: &FloatWeights,
     cal: &Calibration,
 ) -> Result<Vec<u8>, crate::model::WriteError> {
+    export_model_with(spec, w, cal, |_, l| round_rows(l))
+}
+
+/// [`export_model`] with the int8 weights and per-row scales of each layer chosen by `round`
+/// (e.g. an error-compensating rounding); `round` must return `rows * cols` values and `rows`
+/// scales, each value `q` standing for `q * scale` (the default is [`round_rows`]).
+pub fn export_model_with(
+    spec: &Spec,
+    w: &FloatWeights,
+    cal: &Calibration,
+    round: impl Fn(Layer, &FloatLayer) -> (Vec<i8>, Vec<f32>),
+) -> Result<Vec<u8>, crate::model::WriteError> {
     let mut tensors: Vec<Vec<u8>> = Vec::new();
     let mut list: Vec<TensorSpec> = Vec::new();
     for_each_tensor(spec, |t| list.push(t));
+    let mut rounded: Vec<Option<(Vec<i8>, Vec<f32>)>> = vec![None; Layer::COUNT];
     for t in &list {
         if t.id.layer == ACT_LAYER {
             let mut v = Vec::new();
-            for p in 0..ActPoint::COUNT {
-                let point = [
-                    ActPoint::Obs,
-                    ActPoint::LopEnc1,
-                    ActPoint::ZLop,
-                    ActPoint::LopDec1,
-                    ActPoint::ObsHat,
-                    ActPoint::QIn,
-                    ActPoint::Q1,
-                ][p];
+            for point in ActPoint::ALL {
                 let (s, zp) = cal.quant(point);
                 v.push(s);
                 v.push(zp as f32);
@@ -436,7 +597,12 @@ pub fn export_model(
             });
         };
         let fl = w.layer(layer);
-        let (wq, sw) = quantize_rows(fl);
+        let (wq, sw) = &*rounded[layer as usize].get_or_insert_with(|| round(layer, fl));
+        if wq.len() != fl.rows * fl.cols || sw.len() != fl.rows {
+            return Err(crate::model::WriteError::Tensor {
+                index: tensors.len(),
+            });
+        }
         let bytes = match (layer.path(), t.id.part) {
             (_, Part::Weight) => wq.iter().map(|&x| x as u8).collect(),
             (LayerPath::Requant | LayerPath::Dequant, part) => {
@@ -472,7 +638,7 @@ pub fn export_model(
                     _ => Vec::new(),
                 }
             }
-            (_, Part::Scale) => le_f32(&sw),
+            (_, Part::Scale) => le_f32(sw),
             (_, Part::Bias) => le_f32(&fl.b),
             _ => Vec::new(),
         };

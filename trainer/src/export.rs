@@ -21,6 +21,7 @@
 
 use crate::config::TrainConfig;
 use crate::env::EnvDims;
+use crate::gptq::Grams;
 use crate::learner::{Learner, LearnerError, Nets};
 use crate::methods::cop::cop_spec;
 use crate::methods::{Method, MethodError, StepInputs};
@@ -34,8 +35,10 @@ use rayon::prelude::*;
 use runtime::agent::{Agent, Inbox, Received};
 use runtime::codec;
 use runtime::model::Model;
-use runtime::spec::{Layer, Spec};
-use runtime::testing::{export_model, Calibration, FloatAgent, FloatLayer, FloatWeights};
+use runtime::spec::{ActPoint, Layer, Spec};
+use runtime::testing::{
+    export_model, export_model_with, Calibration, FakeQuant, FloatAgent, FloatLayer, FloatWeights,
+};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -360,6 +363,24 @@ pub trait Team {
     ) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError>;
 }
 
+/// A team whose agents expose the Q-values of their last step (for parity checks).
+pub trait QTeam: Team {
+    /// Q-values of agent `i` at the last step.
+    fn q(&self, i: usize) -> &[f32];
+}
+
+impl QTeam for FloatTeam<'_> {
+    fn q(&self, i: usize) -> &[f32] {
+        &self.last_q[i]
+    }
+}
+
+impl QTeam for QuantTeam<'_, '_> {
+    fn q(&self, i: usize) -> &[f32] {
+        self.agents[i].q_values()
+    }
+}
+
 fn observe(world: &World, i: usize, obs: &mut Vec<f32>, avail: &mut Vec<bool>) {
     obs.resize(world.obs_dim(), 0.0);
     avail.resize(world.n_actions(), false);
@@ -372,9 +393,12 @@ fn observe(world: &World, i: usize, obs: &mut Vec<f32>, avail: &mut Vec<bool>) {
 pub struct FloatTeam<'w> {
     spec: Spec,
     w: &'w FloatWeights,
+    fq: FakeQuant,
     agents: Vec<FloatAgent<'w>>,
     /// Calibration ranges observed so far (when recording).
     pub calibration: Option<Calibration>,
+    /// Second moments of every layer's inputs observed so far (when recording).
+    pub grams: Option<Grams>,
     /// Q-values of the last step per agent.
     pub last_q: Vec<Vec<f32>>,
 }
@@ -382,11 +406,23 @@ pub struct FloatTeam<'w> {
 impl<'w> FloatTeam<'w> {
     /// A team for `spec` with weights `w`; `calibrate` records activation ranges.
     pub fn new(spec: &Spec, w: &'w FloatWeights, calibrate: bool) -> Self {
+        Self::with_fake_quant(spec, w, calibrate, FakeQuant::default())
+    }
+
+    /// A team whose agents imitate the rounding steps `fq` of the deployed pipeline.
+    pub fn with_fake_quant(
+        spec: &Spec,
+        w: &'w FloatWeights,
+        calibrate: bool,
+        fq: FakeQuant,
+    ) -> Self {
         FloatTeam {
             spec: spec.clone(),
             w,
+            fq,
             agents: Vec::new(),
             calibration: calibrate.then(Calibration::default),
+            grams: calibrate.then(Grams::default),
             last_q: Vec::new(),
         }
     }
@@ -396,8 +432,13 @@ impl Team for FloatTeam<'_> {
     fn reset(&mut self, world: &World) -> Result<(), ExportError> {
         let (spec, w) = (&self.spec, self.w);
         self.agents = (0..world.n_agents())
-            .map(|i| FloatAgent::new(spec, w, i, world.ego_s0(i)))
+            .map(|i| FloatAgent::with_fake_quant(spec, w, i, world.ego_s0(i), self.fq.clone()))
             .collect();
+        if let Some(g) = self.grams.as_mut() {
+            for i in 0..world.n_agents() {
+                g.observe(Layer::Init, world.ego_s0(i));
+            }
+        }
         Ok(())
     }
 
@@ -414,9 +455,14 @@ impl Team for FloatTeam<'_> {
         for (i, agent) in self.agents.iter_mut().enumerate() {
             observe(world, i, &mut obs, &mut avail);
             let st = agent.step(&obs, &avail, &inboxes[i]);
-            if let Some(c) = self.calibration.as_mut() {
-                if world.unit(i).alive {
+            if world.unit(i).alive {
+                if let Some(c) = self.calibration.as_mut() {
                     c.observe(&st.acts);
+                }
+                if let Some(g) = self.grams.as_mut() {
+                    for (l, x) in &st.inputs {
+                        g.observe(*l, x);
+                    }
                 }
             }
             let mut p = vec![0u8; self.spec.msg_bytes as usize];
@@ -645,23 +691,41 @@ pub fn calibrate_in_world(
     comm_range: f32,
     episode_seeds: &[u64],
 ) -> Result<Calibration, ExportError> {
-    let parts: Vec<Calibration> = episode_seeds
+    Ok(record_in_world(spec, w, map, laydown, comm_range, episode_seeds)?.0)
+}
+
+/// [`calibrate_in_world`] that also returns the second moments of every layer's inputs on
+/// the same steps (for [`crate::gptq`]).
+pub fn record_in_world(
+    spec: &Spec,
+    w: &FloatWeights,
+    map: MapId,
+    laydown: Arc<Laydown>,
+    comm_range: f32,
+    episode_seeds: &[u64],
+) -> Result<(Calibration, Grams), ExportError> {
+    let parts: Vec<(Calibration, Grams)> = episode_seeds
         .par_iter()
         .map(|&s| {
             let mut h = Harness::new(map, laydown.clone(), comm_range, spec.msg_bytes as usize)?;
             let mut team = FloatTeam::new(spec, w, true);
             run_episode(&mut h, &mut team, s)?;
-            Ok(team.calibration.unwrap_or_default())
+            Ok((
+                team.calibration.unwrap_or_default(),
+                team.grams.unwrap_or_default(),
+            ))
         })
         .collect::<Result<_, ExportError>>()?;
     let mut cal = Calibration::default();
-    for p in parts {
+    let mut grams = Grams::default();
+    for (p, g) in parts {
         for (r, q) in cal.ranges.iter_mut().zip(&p.ranges) {
             r.0 = r.0.min(q.0);
             r.1 = r.1.max(q.1);
         }
+        grams.merge(&g);
     }
-    Ok(cal)
+    Ok((cal, grams))
 }
 
 /// Greedy-action agreement of the quantized runtime agents with the float agents.
@@ -734,13 +798,35 @@ pub fn parity_in_world(
     episode_seeds: &[u64],
 ) -> Result<Parity, ExportError> {
     let model = Model::new_checked(model_bytes).map_err(|e| ExportError::Model(e.to_string()))?;
+    agreement_in_world(
+        spec,
+        w,
+        || QuantTeam::new(&model),
+        map,
+        laydown,
+        comm_range,
+        episode_seeds,
+    )
+}
+
+/// Like [`parity_in_world`] with any candidate team (made fresh per episode by `make`) in
+/// place of the quantized runtime agents.
+pub fn agreement_in_world<T: QTeam>(
+    spec: &Spec,
+    w: &FloatWeights,
+    make: impl Fn() -> T + Sync,
+    map: MapId,
+    laydown: Arc<Laydown>,
+    comm_range: f32,
+    episode_seeds: &[u64],
+) -> Result<Parity, ExportError> {
     let parts: Vec<Parity> = episode_seeds
         .par_iter()
         .map(|&seed| {
             let mut h = Harness::new(map, laydown.clone(), comm_range, spec.msg_bytes as usize)?;
             h.reset(seed)?;
             let mut ft = FloatTeam::new(spec, w, false);
-            let mut qt = QuantTeam::new(&model);
+            let mut qt = make();
             ft.reset(h.world())?;
             qt.reset(h.world())?;
             let (mut fr, mut qr) = (h.radio()?, h.radio()?);
@@ -765,7 +851,7 @@ pub fn parity_in_world(
                         p.decisive_steps += 1;
                         p.decisive_agree += u64::from(fa[i] == qa[i]);
                     }
-                    let qq = qt.agents()[i].q_values();
+                    let qq = qt.q(i);
                     qerr += ft.last_q[i]
                         .iter()
                         .zip(qq)
@@ -789,6 +875,98 @@ pub fn parity_in_world(
     }
     total.mean_abs_q_err /= total.steps.max(1) as f64;
     Ok(total)
+}
+
+/// Where the float-vs-quantized disagreement comes from: the agreement of float agents that
+/// imitate one rounding step of the deployed pipeline at a time (and all of them together),
+/// each against the plain float agents on the same episodes as [`parity_in_world`].
+///
+/// `rounded` holds the float values of the exported int8 weights (see [`build_model_gptq`];
+/// `w.int8_rounded()` for round-to-nearest).
+#[allow(clippy::too_many_arguments)]
+pub fn parity_attribution(
+    spec: &Spec,
+    w: &FloatWeights,
+    rounded: &FloatWeights,
+    cal: &Calibration,
+    map: MapId,
+    laydown: Arc<Laydown>,
+    comm_range: f32,
+    episode_seeds: &[u64],
+) -> Result<Vec<(String, Parity)>, ExportError> {
+    let wq = rounded;
+    let per_layer: Vec<(Layer, FloatWeights)> = Layer::ALL
+        .iter()
+        .map(|&l| {
+            let mut one = w.clone();
+            one.layers[l as usize] = rounded.layers[l as usize].clone();
+            (l, one)
+        })
+        .collect();
+    let mut variants: Vec<(String, &FloatWeights, FakeQuant)> = vec![
+        ("int8 weights".into(), wq, FakeQuant::default()),
+        (
+            "hybrid-layer inputs".into(),
+            w,
+            FakeQuant {
+                hybrid_inputs: true,
+                ..FakeQuant::default()
+            },
+        ),
+        (
+            "runtime exp/sigmoid/tanh".into(),
+            w,
+            FakeQuant {
+                runtime_math: true,
+                ..FakeQuant::default()
+            },
+        ),
+    ];
+    for (l, lw) in &per_layer {
+        variants.push((format!("int8 weights of {l:?}"), lw, FakeQuant::default()));
+    }
+    for p in ActPoint::ALL {
+        variants.push((
+            format!("act point {p:?}"),
+            w,
+            FakeQuant {
+                points: vec![(p, cal.quant(p))],
+                ..FakeQuant::default()
+            },
+        ));
+    }
+    variants.push(("all of the above".into(), wq, FakeQuant::all(cal)));
+    variants.push((
+        "all, Q head on the hybrid path (what-if)".into(),
+        wq,
+        FakeQuant {
+            dynamic_points: vec![ActPoint::QIn, ActPoint::Q1],
+            ..FakeQuant::all(cal)
+        },
+    ));
+    variants.push((
+        "all, LOP and Q head on the hybrid path (what-if)".into(),
+        wq,
+        FakeQuant {
+            dynamic_points: ActPoint::ALL.to_vec(),
+            ..FakeQuant::all(cal)
+        },
+    ));
+    variants
+        .into_iter()
+        .map(|(name, vw, fq)| {
+            let p = agreement_in_world(
+                spec,
+                w,
+                || FloatTeam::with_fake_quant(spec, vw, false, fq.clone()),
+                map,
+                laydown.clone(),
+                comm_range,
+                episode_seeds,
+            )?;
+            Ok((name, p))
+        })
+        .collect()
 }
 
 /// Greedy win rate and mean return of a team made by `make` (one per episode) over the seeds.
@@ -824,6 +1002,20 @@ pub struct ExportOptions {
     pub parity_episodes: usize,
     /// Seed of the calibration and parity episode seeds. Default 7.
     pub seed: u64,
+    /// Also run [`parity_attribution`] on the parity episodes. Default false.
+    pub attribute: bool,
+    /// Weight rounding. Default [`Rounding::Gptq`].
+    pub rounding: Rounding,
+}
+
+/// How [`export_run`] rounds the weights to int8 (per-row symmetric scales either way).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub enum Rounding {
+    /// Each weight to its nearest int8 step.
+    Nearest,
+    /// GPTQ on the calibration rollouts' layer inputs ([`crate::gptq`]).
+    #[default]
+    Gptq,
 }
 
 impl Default for ExportOptions {
@@ -832,6 +1024,8 @@ impl Default for ExportOptions {
             calib_episodes: 64,
             parity_episodes: 50,
             seed: 7,
+            attribute: false,
+            rounding: Rounding::default(),
         }
     }
 }
@@ -849,6 +1043,8 @@ pub struct ExportReport {
     pub clips: Vec<f32>,
     /// Greedy-action agreement, quantized vs float.
     pub parity: Parity,
+    /// With [`ExportOptions::attribute`]: [`parity_attribution`]'s rows.
+    pub attribution: Vec<(String, Parity)>,
 }
 
 /// Quantizes `weights` for `spec` with `cal` and checks the bytes with the runtime's parser.
@@ -860,6 +1056,21 @@ pub fn build_model(
     let bytes = export_model(spec, weights, cal).map_err(|e| ExportError::Model(e.to_string()))?;
     Model::new_checked(&bytes).map_err(|e| ExportError::Model(e.to_string()))?;
     Ok(bytes)
+}
+
+/// Like [`build_model`] with the weights rounded by GPTQ on the recorded input statistics
+/// `grams` ([`crate::gptq`]); also returns the float weights the int8 values stand for.
+pub fn build_model_gptq(
+    spec: &Spec,
+    weights: &FloatWeights,
+    cal: &Calibration,
+    grams: &Grams,
+) -> Result<(Vec<u8>, FloatWeights), ExportError> {
+    let rows = crate::gptq::round_all(weights, grams);
+    let bytes = export_model_with(spec, weights, cal, |l, _| rows[l as usize].clone())
+        .map_err(|e| ExportError::Model(e.to_string()))?;
+    Model::new_checked(&bytes).map_err(|e| ExportError::Model(e.to_string()))?;
+    Ok((bytes, crate::gptq::rounded_weights(weights, &rows)))
 }
 
 /// Writes `bytes` to `path` atomically (`path.tmp`, fsync, rename).
@@ -891,7 +1102,7 @@ pub fn export_run(
             .map_err(|e| ExportError::World(e.to_string()))?,
     );
     let range = run.cfg.cop.comm_range;
-    let cal = calibrate_in_world(
+    let (cal, grams) = record_in_world(
         &run.spec,
         &run.weights,
         run.map,
@@ -899,22 +1110,44 @@ pub fn export_run(
         range,
         &seeds(opts.seed, "export-calibration", opts.calib_episodes),
     )?;
-    let bytes = build_model(&run.spec, &run.weights, &cal)?;
+    let (bytes, rounded) = match opts.rounding {
+        Rounding::Nearest => (
+            build_model(&run.spec, &run.weights, &cal)?,
+            run.weights.int8_rounded(),
+        ),
+        Rounding::Gptq => build_model_gptq(&run.spec, &run.weights, &cal, &grams)?,
+    };
     write_atomic(out, &bytes)?;
+    let parity_seeds = seeds(opts.seed, "export-parity", opts.parity_episodes);
     let parity = parity_in_world(
         &run.spec,
         &run.weights,
         &bytes,
         run.map,
-        lay,
+        lay.clone(),
         range,
-        &seeds(opts.seed, "export-parity", opts.parity_episodes),
+        &parity_seeds,
     )?;
+    let attribution = if opts.attribute {
+        parity_attribution(
+            &run.spec,
+            &run.weights,
+            &rounded,
+            &cal,
+            run.map,
+            lay,
+            range,
+            &parity_seeds,
+        )?
+    } else {
+        Vec::new()
+    };
     Ok(ExportReport {
         path: out.to_path_buf(),
         bytes: bytes.len(),
         weight_bytes: run.spec.weight_bytes(),
         clips: run.spec.msg_clip.iter().copied().collect(),
         parity,
+        attribution,
     })
 }

@@ -211,3 +211,54 @@ fn atomic_write_replaces_the_file() {
     assert_eq!(std::fs::read(&p).unwrap(), b"second");
     assert!(!dir.path().join("m.cop.tmp").exists());
 }
+
+#[test]
+fn gptq_export_parses_and_lowers_the_weight_rounding_error() {
+    use trainer::export::{agreement_in_world, build_model_gptq, record_in_world};
+    let c = cfg(8, 8);
+    let nets = nets(&c, 23);
+    let (spec, w) = spec_and_weights(&nets, MapId::O1B10VsR1, &c).unwrap();
+    let lay = laydown();
+    let range = c.cop.comm_range;
+    let (cal, grams) = record_in_world(
+        &spec,
+        &w,
+        MapId::O1B10VsR1,
+        lay.clone(),
+        range,
+        &seeds(1, "cal", 12),
+    )
+    .unwrap();
+    // Every layer saw inputs on the calibration rollouts.
+    for l in runtime::spec::Layer::ALL {
+        assert!(grams.get(l).is_some_and(|g| g.n > 0), "{l:?}");
+    }
+    let (bytes, rounded) = build_model_gptq(&spec, &w, &cal, &grams).unwrap();
+    let model = runtime::model::Model::new_checked(&bytes).unwrap();
+    assert_eq!(model.spec(), &spec);
+    assert_eq!(bytes.len(), build_model(&spec, &w, &cal).unwrap().len());
+    assert_ne!(bytes, build_model(&spec, &w, &cal).unwrap());
+    // Float agents on the GPTQ-rounded weights stay closer to the float model than agents on
+    // round-to-nearest weights (fresh episodes, not the calibration ones).
+    let s = seeds(2, "par", 6);
+    let nearest = w.int8_rounded();
+    let err = |ww: &runtime::testing::FloatWeights| {
+        agreement_in_world(
+            &spec,
+            &w,
+            || FloatTeam::new(&spec, ww, false),
+            MapId::O1B10VsR1,
+            lay.clone(),
+            range,
+            &s,
+        )
+        .unwrap()
+        .mean_abs_q_err
+    };
+    let (e_gptq, e_near) = (err(&rounded), err(&nearest));
+    eprintln!("weights-only mean |dQ|: gptq {e_gptq:.6}, nearest {e_near:.6}");
+    assert!(e_gptq < e_near, "gptq {e_gptq} vs nearest {e_near}");
+    // The quantized runtime agents still parse and act on this model.
+    let p = parity_in_world(&spec, &w, &bytes, MapId::O1B10VsR1, lay, range, &s).unwrap();
+    assert!(p.steps > 0 && p.share() >= 0.9, "agreement {}", p.share());
+}

@@ -79,6 +79,22 @@ struct ExportArgs {
     /// Seed of the calibration / parity / comparison episode seeds.
     #[arg(long, default_value_t = 7)]
     seed: u64,
+    /// Also attribute the parity loss: the agreement of float agents that imitate one
+    /// rounding step of the int8 pipeline at a time (weights, hybrid-layer inputs, runtime
+    /// math, each integer-path activation point) on the parity episodes.
+    #[arg(long)]
+    attribute: bool,
+    /// Weight rounding: `gptq` (error-compensating, on the calibration rollouts' layer
+    /// inputs; docs/TRAINER.md) or `nearest` (each weight to its nearest int8 step).
+    #[arg(long, value_enum, default_value_t = RoundingArg::Gptq)]
+    rounding: RoundingArg,
+}
+
+/// `--rounding` values.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum RoundingArg {
+    Gptq,
+    Nearest,
 }
 
 #[derive(Args)]
@@ -310,6 +326,11 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
         calib_episodes: a.calib_episodes,
         parity_episodes: a.parity_episodes,
         seed: a.seed,
+        attribute: a.attribute,
+        rounding: match a.rounding {
+            RoundingArg::Gptq => trainer::export::Rounding::Gptq,
+            RoundingArg::Nearest => trainer::export::Rounding::Nearest,
+        },
     };
     let r = export_run(&a.run, &a.out, &opts)?;
     println!(
@@ -332,6 +353,19 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
         100.0 * r.parity.decisive_share(),
         r.parity.decisive_steps
     );
+    if !r.attribution.is_empty() {
+        println!("parity attribution (float agents imitating one rounding step vs plain float):");
+        println!("| imitated step | agreement % | decisive % | mean abs dQ |");
+        println!("|---|---|---|---|");
+        for (name, p) in &r.attribution {
+            println!(
+                "| {name} | {:.2} | {:.2} | {:.4} |",
+                100.0 * p.share(),
+                100.0 * p.decisive_share(),
+                p.mean_abs_q_err
+            );
+        }
+    }
     if a.compare_episodes > 0 {
         let run = load_run(&a.run)?;
         let lay = Arc::new(firmware_sim::laydown::Laydown::resolve(
