@@ -84,6 +84,10 @@ pub struct LearnerConfig {
     pub buffer_size: usize,
     /// Episodes per training batch. Default 32.
     pub batch_size: usize,
+    /// Training steps after each batch of `n_envs` rollout episodes (each on a fresh sample
+    /// of `batch_size` episodes). Default 1 (pymarl2's parallel runner); higher values raise
+    /// the replay ratio.
+    pub updates_per_batch: usize,
     /// Discount. Default 0.99.
     pub gamma: f64,
     /// Adam learning rate. Default 5e-4.
@@ -195,6 +199,7 @@ impl Default for LearnerConfig {
         LearnerConfig {
             buffer_size: 5000,
             batch_size: 32,
+            updates_per_batch: 1,
             gamma: 0.99,
             lr: 5e-4,
             adam_beta1: 0.9,
@@ -391,6 +396,9 @@ impl TrainConfig {
         }
         if self.learner.batch_size == 0 || self.learner.buffer_size < self.learner.batch_size {
             return bad("need 1 <= learner.batch_size <= learner.buffer_size");
+        }
+        if !(1..=64).contains(&self.learner.updates_per_batch) {
+            return bad("need 1 <= learner.updates_per_batch <= 64");
         }
         if !(0.0..=1.0).contains(&self.learner.gamma) {
             return bad("learner.gamma must be in [0, 1]");
@@ -600,6 +608,7 @@ mod tests {
         let c = TrainConfig::default();
         assert_eq!(c.learner.buffer_size, 5000);
         assert_eq!(c.learner.batch_size, 32);
+        assert_eq!(c.learner.updates_per_batch, 1);
         assert_eq!(c.learner.lr, 5e-4);
         assert_eq!(c.learner.grad_norm_clip, 10.0);
         assert_eq!(c.mixer.embed, 32);
@@ -631,6 +640,12 @@ mod tests {
             TrainConfig::from_toml_str("n_envs = 0\n", "x"),
             Err(ConfigError::Invalid(_))
         ));
+        assert!(matches!(
+            TrainConfig::from_toml_str("[learner]\nupdates_per_batch = 0\n", "x"),
+            Err(ConfigError::Invalid(_))
+        ));
+        let c = TrainConfig::from_toml_str("[learner]\nupdates_per_batch = 4\n", "x").unwrap();
+        assert_eq!(c.learner.updates_per_batch, 4);
     }
 
     #[test]

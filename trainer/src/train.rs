@@ -332,8 +332,15 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         method: cfg.method.clone(),
         laydown: cfg.laydown.clone(),
         runner: format!(
-            "parallel, {} worlds, 1 training step per batch of {} episodes",
-            cfg.n_envs, cfg.n_envs
+            "parallel, {} worlds, {} training step{} per batch of {} episodes",
+            cfg.n_envs,
+            cfg.learner.updates_per_batch,
+            if cfg.learner.updates_per_batch == 1 {
+                ""
+            } else {
+                "s"
+            },
+            cfg.n_envs
         ),
         world: firmware_sim::world::MapId::from_name(&opts.map)
             .map(firmware_sim::world::WorldConfig::new),
@@ -497,8 +504,11 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             progress.window.return_sum += ep.ret() as f64;
             buffer.push(ep);
         }
-        // One training step per batch of episodes.
-        if buffer.len() >= cfg.learner.batch_size {
+        // `updates_per_batch` training steps (default one) per batch of episodes.
+        for _ in 0..cfg.learner.updates_per_batch {
+            if buffer.len() < cfg.learner.batch_size {
+                break;
+            }
             let sample = buffer.sample(cfg.learner.batch_size, &mut progress.sample_rng);
             let batch = EpisodeBatch::from_episodes(dims, &sample, device);
             let stats = learner.train_step(&batch);
