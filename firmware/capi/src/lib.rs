@@ -122,7 +122,12 @@ unsafe fn put_model(storage: *mut u8, model: Model<'static>) -> i32 {
         return COP_ERR_ARG;
     }
     // SAFETY: checked non-null and aligned; the storage is large enough (const assert above).
-    unsafe { (storage as *mut ModelSlot).write(ModelSlot { tag: MODEL_TAG, model }) };
+    unsafe {
+        (storage as *mut ModelSlot).write(ModelSlot {
+            tag: MODEL_TAG,
+            model,
+        })
+    };
     COP_OK
 }
 
@@ -201,9 +206,9 @@ pub unsafe extern "C" fn cop_model_from_parts(
         return COP_ERR_ARG;
     }
     // SAFETY: caller contract.
-    let (Some(spec_bytes), Some(table)) =
-        (unsafe { slice(spec, spec_len) }, unsafe { slice(tensors, count) })
-    else {
+    let (Some(spec_bytes), Some(table)) = (unsafe { slice(spec, spec_len) }, unsafe {
+        slice(tensors, count)
+    }) else {
         return COP_ERR_ARG;
     };
     let mut parts: [&'static [u8]; TENSOR_COUNT] = [&[]; TENSOR_COUNT];
@@ -239,8 +244,9 @@ pub unsafe extern "C" fn cop_agent_new(
     ego_len: usize,
 ) -> i32 {
     // SAFETY: caller contract.
-    let (Some(m), Some(s0)) = (unsafe { get_model(model) }, unsafe { slice(ego_s0, ego_len) })
-    else {
+    let (Some(m), Some(s0)) = (unsafe { get_model(model) }, unsafe {
+        slice(ego_s0, ego_len)
+    }) else {
         return COP_ERR_ARG;
     };
     if agent.is_null() || !(agent as usize).is_multiple_of(16) {
@@ -302,7 +308,9 @@ pub unsafe extern "C" fn cop_agent_step(
         };
         // Over-long payloads and a full inbox are the agent's "malformed message" case:
         // dropped, never an error.
-        let Ok(p) = Payload::from_slice(p) else { continue };
+        let Ok(p) = Payload::from_slice(p) else {
+            continue;
+        };
         let _ = ib.push(Received {
             sender: msg.sender,
             age: msg.age,

@@ -8,12 +8,15 @@
 //! - [`Counter`], [`mark`]: the per-target instruction counter and the marker function a
 //!   QEMU TCG plugin can watch for exact counts.
 //! - [`Report`]: the single JSON line an image prints.
+//! - [`image`]: the stages, verdict and report every image runs between its target-specific
+//!   start and exit, and the stack probes.
 #![no_std]
 #![deny(missing_docs)]
 
 pub mod data;
 pub mod dotcheck;
 pub mod episode;
+pub mod image;
 pub mod report;
 pub mod stack;
 
