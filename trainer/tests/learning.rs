@@ -162,3 +162,41 @@ fn tiny_qmix_run_on_the_real_map_is_finite() {
         }
     }
 }
+
+#[test]
+fn updates_per_batch_multiplies_the_training_steps() {
+    // 4 worlds give 4 episodes per rollout batch; the buffer holds a training batch of 8
+    // episodes from the second rollout batch on.
+    let steps = |upb: usize| {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = TrainConfig::from_toml_str(
+            &format!(
+                "method = \"qmix\"\nmap = \"toy\"\nt_max = 320\nn_envs = 4\nseed = 2\n\
+                 [learner]\nbatch_size = 8\nbuffer_size = 64\nupdates_per_batch = {upb}\n\
+                 [schedule]\ntest_interval = 1000\ntest_episodes = 2\ncheckpoint_interval = 0\n"
+            ),
+            "inline",
+        )
+        .unwrap();
+        let make = |_w: usize| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>);
+        let opts = TrainOptions {
+            out: dir.path().to_path_buf(),
+            resume: false,
+            progress: false,
+            map: "toy".into(),
+            make_env: &make,
+        };
+        let s = train(&cfg, &opts).unwrap();
+        let run = std::fs::read_to_string(dir.path().join("run.json")).unwrap();
+        (s.episodes, s.train_steps, run)
+    };
+    let (e1, n1, run1) = steps(1);
+    let (e3, n3, run3) = steps(3);
+    assert_eq!(e1 % 4, 0);
+    assert!(e1 >= 40 && e3 >= 40, "{e1} / {e3} episodes");
+    // Every rollout batch but the first is followed by training.
+    assert_eq!(n1, e1 / 4 - 1);
+    assert_eq!(n3, 3 * (e3 / 4 - 1));
+    assert!(run1.contains("1 training step per batch"), "{run1}");
+    assert!(run3.contains("3 training steps per batch"), "{run3}");
+}
