@@ -240,3 +240,54 @@ fn gru_kernel_matches_float() {
         }
     }
 }
+
+/// `FakeQuant::all` on int8-rounded weights (the float emulation `cop-train export
+/// --attribute` builds on) tracks the quantized agent much more closely than the plain float
+/// reference does: it imitates the rounding steps that matter.
+#[test]
+fn fake_quant_emulation_tracks_the_quantized_agent() {
+    use runtime::testing::{calibrate, export_model, FakeQuant, FloatWeights};
+    let spec = spec_1o_10b(8, MsgBits::Eight, 2.0);
+    let w = FloatWeights::random(&spec, 19);
+    let cal = calibrate(&spec, &w, 19 ^ 0x5eed, 24);
+    let bytes = export_model(&spec, &w, &cal).unwrap();
+    let model = Model::new_checked(&bytes).unwrap();
+    let wq = w.int8_rounded();
+    let mut rng = ChaCha8Rng::seed_from_u64(20);
+    let (mut e_plain, mut e_emul, mut n) = (0.0f64, 0.0f64, 0usize);
+    for ep in 0..12 {
+        let idx = ep % spec.n_agents as usize;
+        let s0 = random_ego(&spec, &mut rng);
+        let mut qa = Agent::new(&model, idx, &s0).unwrap();
+        let mut fa = FloatAgent::new(&spec, &w, idx, &s0);
+        let mut ea = FloatAgent::with_fake_quant(&spec, &wq, idx, &s0, FakeQuant::all(&cal));
+        for _ in 0..10 {
+            let obs = random_obs(&spec, &mut rng);
+            let avail = random_avail(&spec, &mut rng);
+            let inbox = random_inbox(&spec, idx, &mut rng);
+            let rx: Vec<Received> = inbox
+                .iter()
+                .map(|(s, p)| Received {
+                    sender: *s as u8,
+                    age: 1,
+                    payload: heapless::Vec::from_slice(p).unwrap(),
+                })
+                .collect();
+            let out = qa.step(&obs, &avail, &rx).unwrap();
+            let (fl, em) = (fa.step(&obs, &avail, &inbox), ea.step(&obs, &avail, &inbox));
+            fa.last_action = Some(out.action as usize);
+            ea.last_action = Some(out.action as usize);
+            for ((q, f), e) in qa.q_values().iter().zip(&fl.q).zip(&em.q) {
+                e_plain += f64::from((q - f).abs());
+                e_emul += f64::from((q - e).abs());
+                n += 1;
+            }
+        }
+    }
+    let (e_plain, e_emul) = (e_plain / n as f64, e_emul / n as f64);
+    println!("mean |Q - Q_quant|: plain float {e_plain:.6}, emulation {e_emul:.6}");
+    assert!(
+        e_emul < 0.5 * e_plain,
+        "emulation {e_emul} vs plain {e_plain}"
+    );
+}
