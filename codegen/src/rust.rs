@@ -381,15 +381,7 @@ fn emit(l: &Loaded<'_>, opts: &Options) -> String {
     let _ = writeln!(o, "    #[rustfmt::skip]");
     let _ = writeln!(o, "    #[allow(clippy::approx_constant)]");
     let _ = writeln!(o, "    pub const ACT: [ActQuant; {}] = [", ActPoint::COUNT);
-    for p in [
-        ActPoint::Obs,
-        ActPoint::LopEnc1,
-        ActPoint::ZLop,
-        ActPoint::LopDec1,
-        ActPoint::ObsHat,
-        ActPoint::QIn,
-        ActPoint::Q1,
-    ] {
+    for p in ActPoint::ALL {
         let a = l.model.act(p);
         let _ = writeln!(
             o,

@@ -27,15 +27,7 @@ fn static_model_equals_parsed_file_bit_for_bit() {
         assert_eq!(a.shift, b.shift, "{l:?} shift");
         assert_eq!(a.scale, b.scale, "{l:?} scale");
     }
-    for p in [
-        ActPoint::Obs,
-        ActPoint::LopEnc1,
-        ActPoint::ZLop,
-        ActPoint::LopDec1,
-        ActPoint::ObsHat,
-        ActPoint::QIn,
-        ActPoint::Q1,
-    ] {
+    for p in ActPoint::ALL {
         let (a, b) = (st.act(p), parsed.act(p));
         assert_eq!(a.scale.to_bits(), b.scale.to_bits(), "{p:?}");
         assert_eq!(a.zero_point, b.zero_point, "{p:?}");

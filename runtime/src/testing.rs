@@ -73,12 +73,7 @@ impl FloatWeights {
                         return l.clone();
                     }
                     let (q, scales) = round_rows(l);
-                    let w = q
-                        .iter()
-                        .enumerate()
-                        .map(|(k, &v)| f32::from(v) * scales[k / l.cols.max(1)])
-                        .collect();
-                    FloatLayer { w, ..l.clone() }
+                    dequantize_rows(l, &q, &scales)
                 })
                 .collect(),
         }
@@ -518,6 +513,18 @@ pub fn random_inbox(spec: &Spec, me: usize, rng: &mut impl Rng) -> Vec<(usize, V
         }
     }
     inbox
+}
+
+/// The float layer that int8 values `q` with per-row `scales` stand for (`q * scale`; the
+/// bias from `l`).
+pub fn dequantize_rows(l: &FloatLayer, q: &[i8], scales: &[f32]) -> FloatLayer {
+    FloatLayer {
+        w: q.iter()
+            .enumerate()
+            .map(|(k, &v)| f32::from(v) * scales[k / l.cols.max(1)])
+            .collect(),
+        ..l.clone()
+    }
 }
 
 /// Per-output-channel symmetric int8 rounding to nearest: row `r` gets scale

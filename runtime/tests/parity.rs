@@ -21,6 +21,18 @@ struct Stats {
     units: usize,
 }
 
+/// The runtime's inbox entries for `(sender, payload)` pairs (all of age 1).
+fn received(inbox: &[(usize, Vec<u8>)]) -> Vec<Received> {
+    inbox
+        .iter()
+        .map(|(s, p)| Received {
+            sender: *s as u8,
+            age: 1,
+            payload: heapless::Vec::from_slice(p).unwrap(),
+        })
+        .collect()
+}
+
 /// Runs `episodes` episodes of `len` steps, both agents fed identical inputs, each carrying its
 /// own hidden state (errors may accumulate through the GRU, as in deployment).
 fn run(spec: &Spec, seed: u64, episodes: usize, len: usize) -> Stats {
@@ -46,14 +58,7 @@ fn run(spec: &Spec, seed: u64, episodes: usize, len: usize) -> Stats {
             let obs = random_obs(spec, &mut rng);
             let avail = random_avail(spec, &mut rng);
             let inbox = random_inbox(spec, idx, &mut rng);
-            let rx: Vec<Received> = inbox
-                .iter()
-                .map(|(s, p)| Received {
-                    sender: *s as u8,
-                    age: 1,
-                    payload: heapless::Vec::from_slice(p).unwrap(),
-                })
-                .collect();
+            let rx = received(&inbox);
             let out = qa.step(&obs, &avail, &rx).unwrap();
             assert_eq!(out.inbox.accepted as usize, inbox.len());
             let fl = fa.step(&obs, &avail, &inbox);
@@ -265,14 +270,7 @@ fn fake_quant_emulation_tracks_the_quantized_agent() {
             let obs = random_obs(&spec, &mut rng);
             let avail = random_avail(&spec, &mut rng);
             let inbox = random_inbox(&spec, idx, &mut rng);
-            let rx: Vec<Received> = inbox
-                .iter()
-                .map(|(s, p)| Received {
-                    sender: *s as u8,
-                    age: 1,
-                    payload: heapless::Vec::from_slice(p).unwrap(),
-                })
-                .collect();
+            let rx = received(&inbox);
             let out = qa.step(&obs, &avail, &rx).unwrap();
             let (fl, em) = (fa.step(&obs, &avail, &inbox), ea.step(&obs, &avail, &inbox));
             fa.last_action = Some(out.action as usize);

@@ -15,7 +15,7 @@
 //! of disagreement; `cop-train export --attribute` shows the breakdown).
 
 use runtime::spec::Layer;
-use runtime::testing::{round_rows, FloatLayer, FloatWeights};
+use runtime::testing::{dequantize_rows, round_rows, FloatLayer, FloatWeights};
 
 /// Second moments `sum x x^T` of one layer's inputs.
 #[derive(Clone, Debug, PartialEq)]
@@ -219,17 +219,6 @@ pub fn gptq_rows(l: &FloatLayer, g: &Gram) -> (Vec<i8>, Vec<f32>) {
     (q, scales)
 }
 
-/// The float weights that int8 values `q` with per-row `scales` stand for (biases from `l`).
-pub fn dequantized(l: &FloatLayer, q: &[i8], scales: &[f32]) -> FloatLayer {
-    FloatLayer {
-        w: q.iter()
-            .enumerate()
-            .map(|(k, &v)| f32::from(v) * scales[k / l.cols.max(1)])
-            .collect(),
-        ..l.clone()
-    }
-}
-
 /// Every layer of `w` rounded by GPTQ where `grams` has its inputs (to nearest otherwise),
 /// as `(int8 values, scales)` in [`Layer::ALL`] order.
 pub fn round_all(w: &FloatWeights, grams: &Grams) -> Vec<(Vec<i8>, Vec<f32>)> {
@@ -252,7 +241,7 @@ pub fn rounded_weights(w: &FloatWeights, rows: &[(Vec<i8>, Vec<f32>)]) -> FloatW
             .layers
             .iter()
             .zip(rows)
-            .map(|(l, (q, s))| dequantized(l, q, s))
+            .map(|(l, (q, s))| dequantize_rows(l, q, s))
             .collect(),
     }
 }
@@ -291,7 +280,7 @@ mod tests {
     }
 
     fn output_error(l: &FloatLayer, q: &[i8], s: &[f32], xs: &[Vec<f32>]) -> f64 {
-        let d = dequantized(l, q, s);
+        let d = dequantize_rows(l, q, s);
         xs.iter()
             .map(|x| {
                 l.forward(x)

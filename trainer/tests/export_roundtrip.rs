@@ -30,7 +30,12 @@ fn cfg(bytes: u8, bits: u32) -> TrainConfig {
     c
 }
 
+/// Serializes seeding and initialisation on torch's global generator: the tests of this file
+/// run in parallel and each seeds it, so unguarded they would draw each other's weights.
+static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn nets(c: &TrainConfig, seed: i64) -> Nets {
+    let _g = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(seed);
     Nets::new(&world_dims(MapId::O1B10VsR1), c, Device::Cpu).unwrap()
 }

@@ -9,7 +9,7 @@ use trainer::env::{MarlEnv, ToyEnv};
 use trainer::learner::Learner;
 use trainer::replay::EpisodeBatch;
 use trainer::runner::{Policy, Runner};
-use trainer::train::{train, TrainOptions};
+use trainer::train::{train, TrainError, TrainOptions, TrainSummary};
 
 fn toy_runner(k: usize) -> Runner {
     let envs: Vec<Box<dyn MarlEnv>> = (0..k)
@@ -18,8 +18,31 @@ fn toy_runner(k: usize) -> Runner {
     Runner::new(envs, Device::Cpu).unwrap()
 }
 
+/// Serializes the tests of this file that seed torch's global generator (every `train` does):
+/// run in parallel they would draw each other's initial weights and batches.
+static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn torch_rng() -> std::sync::MutexGuard<'static, ()> {
+    TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Trains `cfg` on the toy game (3 agents, 4 actions, 8-step episodes) into `out`.
+fn train_toy(cfg: &TrainConfig, out: &std::path::Path) -> Result<TrainSummary, TrainError> {
+    let _g = torch_rng();
+    let make = |_w: usize| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>);
+    let opts = TrainOptions {
+        out: out.to_path_buf(),
+        resume: false,
+        progress: false,
+        map: "toy".into(),
+        make_env: &make,
+    };
+    train(cfg, &opts)
+}
+
 #[test]
 fn loss_decreases_on_a_fixed_batch() {
+    let _g = torch_rng();
     tch::manual_seed(11);
     tch::set_num_threads(1);
     let mut runner = toy_runner(8);
@@ -62,15 +85,7 @@ fn tiny_qmix_training_run_is_finite_and_writes_its_artifacts() {
     )
     .unwrap();
     cfg.seed = 5;
-    let make = |_w: usize| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>);
-    let opts = TrainOptions {
-        out: dir.path().to_path_buf(),
-        resume: false,
-        progress: false,
-        map: "toy".into(),
-        make_env: &make,
-    };
-    let s = train(&cfg, &opts).unwrap();
+    let s = train_toy(&cfg, dir.path()).unwrap();
     assert!(s.t_env >= 600);
     assert!(s.train_steps > 0);
     let metrics = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
@@ -93,7 +108,7 @@ fn tiny_qmix_training_run_is_finite_and_writes_its_artifacts() {
         assert!(dir.path().join(f).exists(), "missing {f}");
     }
     // A second `train` into the same directory without --resume is refused.
-    assert!(train(&cfg, &opts).is_err());
+    assert!(train_toy(&cfg, dir.path()).is_err());
 }
 
 #[test]
@@ -107,15 +122,7 @@ fn qmix_learns_the_toy_game() {
         "inline",
     )
     .unwrap();
-    let make = |_w: usize| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>);
-    let opts = TrainOptions {
-        out: dir.path().to_path_buf(),
-        resume: false,
-        progress: false,
-        map: "toy".into(),
-        make_env: &make,
-    };
-    let s = train(&cfg, &opts).unwrap();
+    let s = train_toy(&cfg, dir.path()).unwrap();
     // A uniformly random policy earns about a quarter per step (about 1.5 per episode here);
     // the optimum is one per step.
     let metrics = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
@@ -153,7 +160,10 @@ fn tiny_qmix_run_on_the_real_map_is_finite() {
         map: "1o_10b_vs_1r".into(),
         make_env: make.as_ref(),
     };
-    let s = train(&cfg, &opts).unwrap();
+    let s = {
+        let _g = torch_rng();
+        train(&cfg, &opts).unwrap()
+    };
     assert!(s.t_env >= 300 && s.train_steps > 0);
     let metrics = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
     for r in metrics.lines().skip(1) {
@@ -178,15 +188,7 @@ fn updates_per_batch_multiplies_the_training_steps() {
             "inline",
         )
         .unwrap();
-        let make = |_w: usize| Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>);
-        let opts = TrainOptions {
-            out: dir.path().to_path_buf(),
-            resume: false,
-            progress: false,
-            map: "toy".into(),
-            make_env: &make,
-        };
-        let s = train(&cfg, &opts).unwrap();
+        let s = train_toy(&cfg, dir.path()).unwrap();
         let run = std::fs::read_to_string(dir.path().join("run.json")).unwrap();
         (s.episodes, s.train_steps, run)
     };
