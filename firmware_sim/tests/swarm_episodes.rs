@@ -41,6 +41,8 @@ fn behaviour(s: &EpisodeStats) -> impl PartialEq + std::fmt::Debug {
         s.steps,
         s.dead_allies,
         s.dead_enemies,
+        s.enemy_hp_left.to_bits(),
+        s.enemy_hp_max.to_bits(),
         s.agent_steps,
         s.cop,
         s.hallucinations,
@@ -233,4 +235,33 @@ fn cop_error_and_hallucinations_are_scored_on_every_alive_agent_step() {
     let h = s.hallucinations;
     assert!(h.within_sight + h.beyond_sight + h.missed <= s.agent_steps * units_per_step);
     assert!(s.cop.sum_sq_seen.is_finite() && s.cop.sum_sq_tracked.is_finite());
+}
+
+#[test]
+fn non_wins_record_what_the_roach_had_left() {
+    let model = Model::new_checked(untrained_model(MAP)).unwrap();
+    let swarm = Swarm::new(&model, cfg(RadioConfig::default())).unwrap();
+    let runs = swarm.run(6, 1, &|| {}).unwrap();
+    for r in &runs {
+        let s = &r.stats;
+        // One roach: 145 HP, no shields (SC2 4.10 stats).
+        assert_eq!(s.enemy_hp_max, 145.0, "episode {}", s.episode);
+        assert!(
+            (0.0..=145.0).contains(&s.enemy_hp_left),
+            "{}",
+            s.enemy_hp_left
+        );
+        assert_eq!(s.won, s.enemy_hp_left == 0.0, "episode {}", s.episode);
+        assert_eq!(s.dead_enemies == 1, s.enemy_hp_left == 0.0);
+    }
+    let nw = swarm.summarize(&runs).non_wins;
+    let lost: Vec<_> = runs.iter().filter(|r| !r.stats.won).collect();
+    assert_eq!(nw.episodes, lost.len());
+    assert_eq!(nw.enemy_hp_left_buckets.iter().sum::<usize>(), lost.len());
+    let mean = lost
+        .iter()
+        .map(|r| f64::from(r.stats.enemy_hp_left))
+        .sum::<f64>()
+        / lost.len().max(1) as f64;
+    assert!((nw.mean_enemy_hp_left - mean).abs() < 1e-9);
 }

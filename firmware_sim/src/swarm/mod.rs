@@ -63,13 +63,13 @@ mod stats;
 pub use draw::{line_plot, render_step, Series};
 pub use stats::{
     summarize, CopError, Hallucinations, Histogram, InboxCounts, InferenceSummary, MessageStats,
-    SwarmSummary, TimingSummary,
+    NonWins, SwarmSummary, TimingSummary,
 };
 
 use crate::env::{episode_seed, splitmix64, Env, EnvError};
 use crate::laydown::Laydown;
 use crate::radio::{Radio, RadioConfig, RadioError};
-use crate::world::{EgoField, EgoLayout, EgoUnit, MapId, World, WorldConfig};
+use crate::world::{EgoField, EgoLayout, EgoUnit, MapId, Side, World, WorldConfig};
 use rayon::prelude::*;
 use runtime::agent::{Agent, AgentError, Cop, Payload, Provenance, Received};
 use runtime::model::Model;
@@ -202,6 +202,10 @@ pub struct EpisodeStats {
     pub dead_allies: usize,
     /// Dead enemies at the end.
     pub dead_enemies: usize,
+    /// Hit points plus shields the enemies have left at the end (summed over enemies).
+    pub enemy_hp_left: f32,
+    /// The enemies' total maximum hit points plus shields.
+    pub enemy_hp_max: f32,
     /// Steps taken by alive agents (the denominator of per-agent-step rates).
     pub agent_steps: u64,
     /// COP error sums.
@@ -754,6 +758,12 @@ impl<'m, 'a> Swarm<'m, 'a> {
                 st.timeout = outcome.info.timeout;
                 st.dead_allies = outcome.info.dead_allies;
                 st.dead_enemies = outcome.info.dead_enemies;
+                for v in env.units().filter(|v| v.side == Side::Enemy) {
+                    st.enemy_hp_max += v.hp_max + v.shield_max;
+                    if v.alive {
+                        st.enemy_hp_left += v.hp + v.shield;
+                    }
+                }
                 break;
             }
         }

@@ -284,6 +284,57 @@ pub struct Outcome {
     pub mean_steps: f64,
 }
 
+/// How the episodes that were not won ended: what the enemies had left and how many allies
+/// were lost. On `1o_10b_vs_1r` a non-win with the roach at 1 HP is one baneling short of a win
+/// (10 x 16 damage against 145 HP), while an untouched roach means the banelings never reached
+/// it.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct NonWins {
+    /// Episodes not won.
+    pub episodes: usize,
+    /// Mean enemy hit points plus shields left at the end (summed over enemies).
+    pub mean_enemy_hp_left: f64,
+    /// Mean of the same as a fraction of the enemies' maximum.
+    pub mean_enemy_hp_left_fraction: f64,
+    /// Episode counts by the enemies' fraction of hit points plus shields left: at most 10%,
+    /// (10%, 25%], (25%, 50%], (50%, 100%) and untouched (100%).
+    pub enemy_hp_left_buckets: [usize; 5],
+    /// Mean number of dead allies at the end.
+    pub mean_dead_allies: f64,
+}
+
+impl NonWins {
+    /// Upper edges of [`NonWins::enemy_hp_left_buckets`] (the last bucket is exactly 1).
+    pub const BUCKET_EDGES: [f64; 4] = [0.10, 0.25, 0.50, 1.0];
+
+    /// Summarizes the non-won episodes among `stats`.
+    pub fn of<'s>(stats: impl IntoIterator<Item = &'s EpisodeStats>) -> NonWins {
+        let mut nw = NonWins::default();
+        let (mut hp, mut frac, mut dead) = (0.0f64, 0.0f64, 0usize);
+        for s in stats.into_iter().filter(|s| !s.won) {
+            nw.episodes += 1;
+            let f = if s.enemy_hp_max > 0.0 {
+                (f64::from(s.enemy_hp_left) / f64::from(s.enemy_hp_max)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let b = Self::BUCKET_EDGES
+                .iter()
+                .position(|&e| f <= e && e < 1.0)
+                .unwrap_or(if f < 1.0 { 3 } else { 4 });
+            nw.enemy_hp_left_buckets[b] += 1;
+            hp += f64::from(s.enemy_hp_left);
+            frac += f;
+            dead += s.dead_allies;
+        }
+        let n = nw.episodes.max(1) as f64;
+        nw.mean_enemy_hp_left = hp / n;
+        nw.mean_enemy_hp_left_fraction = frac / n;
+        nw.mean_dead_allies = dead as f64 / n;
+        nw
+    }
+}
+
 /// COP error summary.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct CopSummary {
@@ -365,6 +416,8 @@ pub struct TimingSummary {
 pub struct SwarmSummary {
     /// Win, return, timeouts.
     pub outcome: Outcome,
+    /// How the episodes that were not won ended.
+    pub non_wins: NonWins,
     /// COP error.
     pub cop: CopSummary,
     /// Hallucinations.
@@ -429,6 +482,7 @@ pub fn summarize(runs: &[EpisodeRun]) -> SwarmSummary {
     let share = |x: u64| ratio(x as f64, total_ns);
     SwarmSummary {
         outcome,
+        non_wins: NonWins::of(stats.iter().copied()),
         cop: CopSummary {
             mse: cop.mse(),
             mse_seen: cop.mse_seen(),
@@ -481,6 +535,39 @@ pub fn summarize(runs: &[EpisodeRun]) -> SwarmSummary {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn ended(won: bool, hp_left: f32, dead_allies: usize) -> EpisodeStats {
+        EpisodeStats {
+            won,
+            timeout: !won,
+            enemy_hp_left: hp_left,
+            enemy_hp_max: 145.0,
+            dead_allies,
+            ..EpisodeStats::default()
+        }
+    }
+
+    #[test]
+    fn non_wins_bucket_what_the_enemy_had_left() {
+        let eps = [
+            ended(true, 0.0, 10),
+            ended(false, 1.0, 10),  // one baneling short: <= 10%
+            ended(false, 14.5, 9),  // exactly 10%: still the first bucket
+            ended(false, 30.0, 8),  // (10%, 25%]
+            ended(false, 72.5, 5),  // 50%: (25%, 50%]
+            ended(false, 100.0, 3), // (50%, 100%)
+            ended(false, 145.0, 0), // untouched
+            ended(false, 145.0, 0), // untouched
+        ];
+        let nw = NonWins::of(&eps);
+        assert_eq!(nw.episodes, 7);
+        assert_eq!(nw.enemy_hp_left_buckets, [2, 1, 1, 1, 2]);
+        let hp = (1.0 + 14.5 + 30.0 + 72.5 + 100.0 + 145.0 + 145.0) / 7.0;
+        assert!((nw.mean_enemy_hp_left - hp).abs() < 1e-9);
+        assert!((nw.mean_enemy_hp_left_fraction - hp / 145.0).abs() < 1e-9);
+        assert!((nw.mean_dead_allies - 35.0 / 7.0).abs() < 1e-9);
+        assert_eq!(NonWins::of(&eps[..1]), NonWins::default());
+    }
 
     #[test]
     fn histogram_quantiles_are_within_a_bucket() {

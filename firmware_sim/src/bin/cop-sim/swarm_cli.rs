@@ -524,6 +524,22 @@ fn print_table(r: &RunReport<'_>) {
         "return:         {:.3} +- {:.3}   timeouts {:.4}   mean length {:.1} steps",
         o.mean_return, o.std_return, o.timeout_rate, o.mean_steps
     );
+    let nw = &s.non_wins;
+    if nw.episodes > 0 {
+        let b = &nw.enemy_hp_left_buckets;
+        println!(
+            "non-wins:       {}: enemy HP left {:.1} on average ({:.1}% of max); <=10% {}, 10-25% {}, 25-50% {}, 50-99% {}, untouched {}; {:.1} allies dead",
+            nw.episodes,
+            nw.mean_enemy_hp_left,
+            100.0 * nw.mean_enemy_hp_left_fraction,
+            b[0],
+            b[1],
+            b[2],
+            b[3],
+            b[4],
+            nw.mean_dead_allies
+        );
+    }
     println!(
         "COP MSE:        all {:.5}   seen {:.5}   tracked {:.5}   (seen entries {:.1}%)",
         s.cop.mse,
