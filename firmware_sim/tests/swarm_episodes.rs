@@ -265,3 +265,27 @@ fn non_wins_record_what_the_roach_had_left() {
         / lost.len().max(1) as f64;
     assert!((nw.mean_enemy_hp_left - mean).abs() < 1e-9);
 }
+
+#[test]
+fn a_radio_range_over_the_whole_map_is_warned_about() {
+    let model = Model::new_checked(untrained_model(MAP)).unwrap();
+    let warns = |range: Option<f32>, no_messages: bool| {
+        let mut c = cfg(RadioConfig {
+            profile: Profile::Ideal,
+            range,
+            ..RadioConfig::default()
+        });
+        c.no_messages = no_messages;
+        let swarm = Swarm::new(&model, c).unwrap();
+        swarm
+            .warnings()
+            .iter()
+            .any(|w| w.contains("covers the whole map"))
+    };
+    // The ideal profile's default range is unlimited.
+    assert!(warns(None, false));
+    assert!(warns(Some(64.0), false));
+    assert!(!warns(Some(16.0), false));
+    // Nothing is heard anyway.
+    assert!(!warns(None, true));
+}

@@ -69,6 +69,7 @@ pub use stats::{
 use crate::env::{episode_seed, splitmix64, Env, EnvError};
 use crate::laydown::Laydown;
 use crate::radio::{Radio, RadioConfig, RadioError};
+use crate::world::terrain::MAP_SIZE_F;
 use crate::world::{EgoField, EgoLayout, EgoUnit, MapId, Side, World, WorldConfig};
 use rayon::prelude::*;
 use runtime::agent::{Agent, AgentError, Cop, Payload, Provenance, Received};
@@ -182,6 +183,9 @@ impl SwarmConfig {
         }
     }
 }
+
+/// A radio range above the map's diagonal reaches every cell of the map.
+const WHOLE_MAP_RANGE: f32 = MAP_SIZE_F * core::f32::consts::SQRT_2;
 
 /// Deterministic results of one episode (identical for any thread count).
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
@@ -512,7 +516,15 @@ impl<'m, 'a> Swarm<'m, 'a> {
     /// model's payload size (a payload over the profile's limit is
     /// [`RadioError::PayloadOverProfileLimit`]).
     pub fn new(model: &'m Model<'a>, cfg: SwarmConfig) -> Result<Self, SwarmError> {
-        let warnings = check_model(model.spec(), &cfg.world)?;
+        let mut warnings = check_model(model.spec(), &cfg.world)?;
+        let range = cfg.radio.resolved_range();
+        if !cfg.no_messages && range > WHOLE_MAP_RANGE {
+            warnings.push(format!(
+                "radio range {range} covers the whole map, so every ally hears every other; a model \
+                 trained with a finite range (the trainer's default is 16 cells) can do much worse \
+                 hearing teammates beyond it: give the training range (cop-sim --range R)"
+            ));
+        }
         Env::new(cfg.world.clone(), cfg.laydown.clone())?;
         let spec = model.spec();
         Radio::new(
