@@ -318,10 +318,11 @@ impl NonWins {
             } else {
                 0.0
             };
-            let b = Self::BUCKET_EDGES
-                .iter()
-                .position(|&e| f <= e && e < 1.0)
-                .unwrap_or(if f < 1.0 { 3 } else { 4 });
+            let b = if f >= 1.0 {
+                4
+            } else {
+                Self::BUCKET_EDGES.iter().position(|&e| f <= e).unwrap_or(3)
+            };
             nw.enemy_hp_left_buckets[b] += 1;
             hp += f64::from(s.enemy_hp_left);
             frac += f;
