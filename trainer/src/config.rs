@@ -92,6 +92,12 @@ pub struct LearnerConfig {
     pub gamma: f64,
     /// Adam learning rate. Default 5e-4.
     pub lr: f64,
+    /// Linear learning-rate decay: over the first `lr_decay_steps` env steps the rate goes
+    /// from `lr` to `lr_final` and stays there. Default 0 (off: `lr` throughout).
+    pub lr_decay_steps: u64,
+    /// The learning rate at and after `lr_decay_steps` (used only when that is not 0).
+    /// Default 0.
+    pub lr_final: f64,
     /// Adam beta1. Default 0.9.
     pub adam_beta1: f64,
     /// Adam beta2. Default 0.999.
@@ -194,6 +200,18 @@ impl Default for TrainConfig {
     }
 }
 
+impl LearnerConfig {
+    /// The learning rate after `t_env` env steps (`lr`, or the linear decay to `lr_final` over
+    /// `lr_decay_steps`).
+    pub fn lr_at(&self, t_env: u64) -> f64 {
+        if self.lr_decay_steps == 0 {
+            return self.lr;
+        }
+        let f = (t_env as f64 / self.lr_decay_steps as f64).min(1.0);
+        self.lr + (self.lr_final - self.lr) * f
+    }
+}
+
 impl Default for LearnerConfig {
     fn default() -> Self {
         LearnerConfig {
@@ -202,6 +220,8 @@ impl Default for LearnerConfig {
             updates_per_batch: 1,
             gamma: 0.99,
             lr: 5e-4,
+            lr_decay_steps: 0,
+            lr_final: 0.0,
             adam_beta1: 0.9,
             adam_beta2: 0.999,
             adam_eps: 1e-8,
@@ -399,6 +419,9 @@ impl TrainConfig {
         }
         if !(1..=64).contains(&self.learner.updates_per_batch) {
             return bad("need 1 <= learner.updates_per_batch <= 64");
+        }
+        if !(self.learner.lr_final >= 0.0 && self.learner.lr_final <= self.learner.lr) {
+            return bad("need 0 <= learner.lr_final <= learner.lr");
         }
         if !(0.0..=1.0).contains(&self.learner.gamma) {
             return bad("learner.gamma must be in [0, 1]");
@@ -646,6 +669,30 @@ mod tests {
         ));
         let c = TrainConfig::from_toml_str("[learner]\nupdates_per_batch = 4\n", "x").unwrap();
         assert_eq!(c.learner.updates_per_batch, 4);
+    }
+
+    #[test]
+    fn learning_rate_is_constant_or_decays_linearly_then_stays() {
+        let l = LearnerConfig::default();
+        assert_eq!(l.lr_at(0), 5e-4);
+        assert_eq!(l.lr_at(5_000_000), 5e-4);
+        let c = TrainConfig::from_toml_str(
+            "[learner]\nlr_decay_steps = 2000000\nlr_final = 0.0001\n",
+            "x",
+        )
+        .unwrap();
+        let l = &c.learner;
+        assert_eq!(l.lr_at(0), 5e-4);
+        assert!((l.lr_at(1_000_000) - 3e-4).abs() < 1e-15);
+        assert!((l.lr_at(2_000_000) - 1e-4).abs() < 1e-15);
+        assert!((l.lr_at(9_000_000) - 1e-4).abs() < 1e-15);
+        // A final rate above the start, or negative, is refused.
+        for bad in ["lr_final = 0.001", "lr_final = -0.1"] {
+            assert!(matches!(
+                TrainConfig::from_toml_str(&format!("[learner]\n{bad}\n"), "x"),
+                Err(ConfigError::Invalid(_))
+            ));
+        }
     }
 
     #[test]

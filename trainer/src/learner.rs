@@ -115,6 +115,16 @@ impl Adam {
         }
     }
 
+    /// The learning rate of the next steps.
+    pub fn lr(&self) -> f64 {
+        self.lr
+    }
+
+    /// Sets the learning rate of the next steps (the moment estimates are kept).
+    pub fn set_lr(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
     /// Applies one update from the gradients of `params` (same order as at creation).
     pub fn step(&mut self, params: &[(String, Tensor)]) {
         self.steps += 1;

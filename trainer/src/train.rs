@@ -504,7 +504,9 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             progress.window.return_sum += ep.ret() as f64;
             buffer.push(ep);
         }
-        // `updates_per_batch` training steps (default one) per batch of episodes.
+        // `updates_per_batch` training steps (default one) per batch of episodes, at the
+        // learning rate of the env steps so far (a function of `t_env`, so resumes agree).
+        learner.opt.set_lr(cfg.learner.lr_at(progress.t_env));
         for _ in 0..cfg.learner.updates_per_batch {
             if buffer.len() < cfg.learner.batch_size {
                 break;
