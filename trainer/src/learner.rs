@@ -115,11 +115,6 @@ impl Adam {
         }
     }
 
-    /// The learning rate of the next steps.
-    pub fn lr(&self) -> f64 {
-        self.lr
-    }
-
     /// Sets the learning rate of the next steps (the moment estimates are kept).
     pub fn set_lr(&mut self, lr: f64) {
         self.lr = lr;

@@ -3,7 +3,7 @@
 # per run, the two budgets next to each other (see docs/RESULTS.md):
 #   default (1 training step per rollout batch), seed 1, stopped after 1.5M env steps;
 #   4 training steps per rollout batch, seeds 1 and 2, up to 1M env steps.
-# A snapshot loop (../snapshot.sh, with the run names edited) kept the weights of every 250k
+# A snapshot loop (`../snapshot.sh default_s1 upb4_s1 upb4_s2`) kept the weights of every 250k
 # checkpoint; eval_snaps.sh evaluated each on the training laydown (1000 episodes).
 set -eu
 BIN=${BIN:-cop-train}
