@@ -116,6 +116,12 @@ pub struct LearnerConfig {
     /// treatment: a timeout is not a terminal). `false` treats every episode end as terminal.
     /// Default true.
     pub bootstrap_timeouts: bool,
+    /// TD(lambda) targets (pymarl2's `td_lambda`): each target mixes the one-step bootstrap
+    /// with the next step's own target, `y_t = r_t + gamma (1 - d_t) [(1 - lambda) Q'_{t+1} +
+    /// lambda y_{t+1}]`, cut at the episode end (where `y_{t+1}` is replaced by `Q'_{t+1}`).
+    /// 0 gives the one-step targets of PyMARL's QMIX, 1 Monte Carlo returns bootstrapped at the
+    /// episode end. Default 0.
+    pub td_lambda: f64,
 }
 
 /// Agent network settings.
@@ -228,6 +234,7 @@ impl Default for LearnerConfig {
             grad_norm_clip: 10.0,
             target_update_episodes: 200,
             double_q: true,
+            td_lambda: 0.0,
             bootstrap_timeouts: true,
         }
     }
@@ -422,6 +429,9 @@ impl TrainConfig {
         }
         if !(self.learner.lr_final >= 0.0 && self.learner.lr_final <= self.learner.lr) {
             return bad("need 0 <= learner.lr_final <= learner.lr");
+        }
+        if !(0.0..=1.0).contains(&self.learner.td_lambda) {
+            return bad("learner.td_lambda must be in [0, 1]");
         }
         if !(0.0..=1.0).contains(&self.learner.gamma) {
             return bad("learner.gamma must be in [0, 1]");
@@ -688,6 +698,19 @@ mod tests {
         assert!((l.lr_at(9_000_000) - 1e-4).abs() < 1e-15);
         // A final rate above the start, or negative, is refused.
         for bad in ["lr_final = 0.001", "lr_final = -0.1"] {
+            assert!(matches!(
+                TrainConfig::from_toml_str(&format!("[learner]\n{bad}\n"), "x"),
+                Err(ConfigError::Invalid(_))
+            ));
+        }
+    }
+
+    #[test]
+    fn td_lambda_defaults_to_one_step_and_is_checked() {
+        assert_eq!(LearnerConfig::default().td_lambda, 0.0);
+        let c = TrainConfig::from_toml_str("[learner]\ntd_lambda = 0.6\n", "x").unwrap();
+        assert_eq!(c.learner.td_lambda, 0.6);
+        for bad in ["td_lambda = 1.5", "td_lambda = -0.1"] {
             assert!(matches!(
                 TrainConfig::from_toml_str(&format!("[learner]\n{bad}\n"), "x"),
                 Err(ConfigError::Invalid(_))

@@ -1,5 +1,5 @@
 //! The shared learner: online and target networks (method + QMIX mixer), double-Q targets,
-//! the masked 1-step TD loss plus the method's auxiliary losses, global grad-norm clipping and
+//! the masked TD loss (one-step or TD(lambda) targets) plus the method's auxiliary losses, global grad-norm clipping and
 //! Adam (implemented here so its state is checkpointed exactly).
 
 use crate::config::TrainConfig;
@@ -193,6 +193,41 @@ pub fn clip_global_grad_norm(params: &[(String, Tensor)], max: f64) -> f64 {
     total
 }
 
+/// TD targets over `[B, T]` tensors: `reward_t`, `not_done_t` (0 where the transition ends
+/// the episode without bootstrapping), `next_value_t` (the target network's value of the state
+/// after step t) and `next_filled_t` (1 where step t + 1 is a real step of the same episode).
+///
+/// `lambda = 0` gives one-step targets `r_t + gamma not_done_t next_value_t`; otherwise
+/// `y_t = r_t + gamma not_done_t [(1 - lambda) next_value_t + lambda y_{t+1}]`, with
+/// `y_{t+1}` replaced by `next_value_t` where step t + 1 is not real (the episode's end).
+pub fn lambda_targets(
+    reward: &Tensor,
+    not_done: &Tensor,
+    next_value: &Tensor,
+    next_filled: &Tensor,
+    gamma: f64,
+    lambda: f64,
+) -> Tensor {
+    if lambda == 0.0 {
+        return reward + gamma * not_done * next_value;
+    }
+    let t = reward.size()[1];
+    let mut out: Vec<Tensor> = Vec::with_capacity(t as usize);
+    let mut after: Option<Tensor> = None;
+    for i in (0..t).rev() {
+        let nv = next_value.select(1, i);
+        let mix = match &after {
+            Some(y_next) => &nv + next_filled.select(1, i) * lambda * (y_next - &nv),
+            None => nv,
+        };
+        let y = reward.select(1, i) + gamma * not_done.select(1, i) * mix;
+        out.push(y.shallow_clone());
+        after = Some(y);
+    }
+    out.reverse();
+    Tensor::stack(&out, 1)
+}
+
 /// The learner: online and target networks and the optimiser.
 pub struct Learner {
     /// Online networks.
@@ -273,23 +308,31 @@ impl Learner {
                 .mixer
                 .forward(&target_max, &batch.state.narrow(1, 1, t))
         });
+        // Whether step t + 1 is a real transition of the same episode.
+        let next_filled = Tensor::cat(
+            &[
+                batch.filled.narrow(1, 1, t - 1),
+                batch.filled.narrow(1, 0, 1).zeros_like(),
+            ],
+            1,
+        );
         let terminal: Tensor = if self.cfg.learner.bootstrap_timeouts {
             batch.terminated.shallow_clone()
         } else {
             // The last real transition of every episode is terminal.
-            let next_filled = Tensor::cat(
-                &[
-                    batch.filled.narrow(1, 1, t - 1),
-                    batch.filled.narrow(1, 0, 1).zeros_like(),
-                ],
-                1,
-            );
-            let not_next: Tensor = 1.0 - next_filled;
+            let not_next: Tensor = 1.0 - &next_filled;
             let last: Tensor = &batch.filled * not_next;
             last.maximum(&batch.terminated)
         };
         let not_done: Tensor = 1.0 - terminal;
-        let y: Tensor = &batch.reward + gamma * not_done * target_tot;
+        let y = lambda_targets(
+            &batch.reward,
+            &not_done,
+            &target_tot,
+            &next_filled,
+            gamma,
+            self.cfg.learner.td_lambda,
+        );
         let mask = &batch.filled;
         let n_real = mask.sum(Kind::Float).clamp_min(1.0);
         let td = (&q_tot - y.detach()) * mask;
@@ -402,5 +445,75 @@ impl Learner {
             tch::no_grad(|| p.shallow_clone().copy_(src));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::lambda_targets;
+    use tch::Tensor;
+
+    fn t2(rows: &[&[f32]]) -> Tensor {
+        let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().copied()).collect();
+        Tensor::from_slice(&flat).reshape([rows.len() as i64, rows[0].len() as i64])
+    }
+
+    fn rows(x: &Tensor) -> Vec<Vec<f32>> {
+        let (b, t) = (x.size()[0], x.size()[1]);
+        (0..b)
+            .map(|i| (0..t).map(|j| x.double_value(&[i, j]) as f32).collect())
+            .collect()
+    }
+
+    fn close(a: &[Vec<f32>], b: &[Vec<f32>]) -> bool {
+        a.iter()
+            .flatten()
+            .zip(b.iter().flatten())
+            .all(|(x, y)| (x - y).abs() < 1e-5)
+    }
+
+    // Episode 0: three real steps, the third terminates. Episode 1: two real steps, then a
+    // padded step; its second step ends by the time limit (bootstrapped).
+    fn batch() -> [Tensor; 4] {
+        [
+            t2(&[&[1.0, 0.5, 2.0], &[0.0, 1.0, 9.0]]), // reward
+            t2(&[&[1.0, 1.0, 0.0], &[1.0, 1.0, 1.0]]), // not_done
+            t2(&[&[3.0, 4.0, 7.0], &[2.0, 6.0, 8.0]]), // next_value
+            t2(&[&[1.0, 1.0, 0.0], &[1.0, 0.0, 0.0]]), // next_filled
+        ]
+    }
+
+    #[test]
+    fn lambda_zero_is_the_one_step_target() {
+        let [r, nd, nv, nf] = batch();
+        let y = rows(&lambda_targets(&r, &nd, &nv, &nf, 0.5, 0.0));
+        let want = vec![vec![2.5, 2.5, 2.0], vec![1.0, 4.0, 13.0]];
+        assert!(close(&y, &want), "{y:?}");
+    }
+
+    #[test]
+    fn lambda_targets_match_the_recursion_by_hand() {
+        let [r, nd, nv, nf] = batch();
+        let (g, l) = (0.5_f32, 0.6_f32);
+        let y = rows(&lambda_targets(&r, &nd, &nv, &nf, g as f64, l as f64));
+        // Episode 0, backwards: y2 = 2 (terminal); y1 = 0.5 + g (0.4 * 4 + 0.6 * y2);
+        // y0 = 1 + g (0.4 * 3 + 0.6 * y1).
+        let y2 = 2.0;
+        let y1 = 0.5 + g * ((1.0 - l) * 4.0 + l * y2);
+        let y0 = 1.0 + g * ((1.0 - l) * 3.0 + l * y1);
+        // Episode 1: its last real step (1) bootstraps from next_value 6 alone; step 0 mixes.
+        let e1 = 1.0 + g * 6.0;
+        let e0 = g * ((1.0 - l) * 2.0 + l * e1);
+        assert!(close(&y[..1], &[vec![y0, y1, y2]]), "{y:?}");
+        assert!(close(&[y[1][..2].to_vec()], &[vec![e0, e1]]), "{:?}", y[1]);
+    }
+
+    #[test]
+    fn lambda_one_is_the_discounted_return_bootstrapped_at_the_end() {
+        let [r, nd, nv, nf] = batch();
+        let y = rows(&lambda_targets(&r, &nd, &nv, &nf, 0.5, 1.0));
+        // Episode 0: 1 + 0.5 * 0.5 + 0.25 * 2; episode 1: 0 + 0.5 * (1 + 0.5 * 6).
+        assert!((y[0][0] - 1.75).abs() < 1e-6, "{y:?}");
+        assert!((y[1][0] - 2.0).abs() < 1e-6, "{y:?}");
     }
 }
