@@ -111,20 +111,20 @@ fn tiny_qmix_training_run_is_finite_and_writes_its_artifacts() {
     assert!(train_toy(&cfg, dir.path()).is_err());
 }
 
-#[test]
-fn qmix_learns_the_toy_game() {
+/// QMIX on the toy game with `learner_extra` added to `[learner]`: (first test return, last).
+fn toy_learning(learner_extra: &str) -> (f64, f64) {
     let dir = tempfile::tempdir().unwrap();
     let cfg = TrainConfig::from_toml_str(
-        "method = \"qmix\"\nmap = \"toy\"\nt_max = 6000\nn_envs = 2\nseed = 3\n\
-         [learner]\nbatch_size = 8\nbuffer_size = 200\n\
-         [schedule]\ntest_interval = 1000\ntest_episodes = 16\ncheckpoint_interval = 0\n\
-         [epsilon]\nanneal_steps = 2000\n",
+        &format!(
+            "method = \"qmix\"\nmap = \"toy\"\nt_max = 6000\nn_envs = 2\nseed = 3\n\
+             [learner]\nbatch_size = 8\nbuffer_size = 200\n{learner_extra}\n\
+             [schedule]\ntest_interval = 1000\ntest_episodes = 16\ncheckpoint_interval = 0\n\
+             [epsilon]\nanneal_steps = 2000\n"
+        ),
         "inline",
     )
     .unwrap();
     let s = train_toy(&cfg, dir.path()).unwrap();
-    // A uniformly random policy earns about a quarter per step (about 1.5 per episode here);
-    // the optimum is one per step.
     let metrics = std::fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
     let first: f64 = metrics
         .lines()
@@ -135,11 +135,21 @@ fn qmix_learns_the_toy_game() {
         .unwrap()
         .parse()
         .unwrap();
-    assert!(
-        s.last_test.mean_return > 2.0 * first.max(1.0),
-        "test return {first} -> {}",
-        s.last_test.mean_return
-    );
+    (first, s.last_test.mean_return)
+}
+
+#[test]
+fn qmix_learns_the_toy_game() {
+    // A uniformly random policy earns about a quarter per step (about 1.5 per episode here);
+    // the optimum is one per step.
+    let (first, last) = toy_learning("");
+    assert!(last > 2.0 * first.max(1.0), "test return {first} -> {last}");
+}
+
+#[test]
+fn qmix_with_td_lambda_targets_learns_the_toy_game() {
+    let (first, last) = toy_learning("td_lambda = 0.6");
+    assert!(last > 2.0 * first.max(1.0), "test return {first} -> {last}");
 }
 
 #[test]

@@ -24,6 +24,8 @@ LABELS = {
     "upb4_s2": ("4 updates/batch", "seed 2"),
     "upb4_s1_lr2e-4": ("4 updates/batch, lr 0.0002 after 1M", "seed 1"),
     "upb4_s1_lr1e-4": ("4 updates/batch, lr 0.0002 after 1M, 0.0001 after 1.25M", "seed 1"),
+    "lrdecay_s1": ("4 updates/batch, lr 0.0005 -> 0.0001 over 2.5M", "seed 1"),
+    "tdlambda_s1": ("4 updates/batch, lr 0.0005 -> 0.0001 over 2.5M, TD(lambda) 0.6", "seed 1"),
 }
 
 
