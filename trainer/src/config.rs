@@ -697,12 +697,7 @@ mod tests {
         assert!((l.lr_at(2_000_000) - 1e-4).abs() < 1e-15);
         assert!((l.lr_at(9_000_000) - 1e-4).abs() < 1e-15);
         // A final rate above the start, or negative, is refused.
-        for bad in ["lr_final = 0.001", "lr_final = -0.1"] {
-            assert!(matches!(
-                TrainConfig::from_toml_str(&format!("[learner]\n{bad}\n"), "x"),
-                Err(ConfigError::Invalid(_))
-            ));
-        }
+        assert_learner_invalid(&["lr_final = 0.001", "lr_final = -0.1"]);
     }
 
     #[test]
@@ -710,11 +705,19 @@ mod tests {
         assert_eq!(LearnerConfig::default().td_lambda, 0.0);
         let c = TrainConfig::from_toml_str("[learner]\ntd_lambda = 0.6\n", "x").unwrap();
         assert_eq!(c.learner.td_lambda, 0.6);
-        for bad in ["td_lambda = 1.5", "td_lambda = -0.1"] {
-            assert!(matches!(
-                TrainConfig::from_toml_str(&format!("[learner]\n{bad}\n"), "x"),
-                Err(ConfigError::Invalid(_))
-            ));
+        assert_learner_invalid(&["td_lambda = 1.5", "td_lambda = -0.1"]);
+    }
+
+    /// Each `[learner]` line is refused by validation.
+    fn assert_learner_invalid(lines: &[&str]) {
+        for bad in lines {
+            assert!(
+                matches!(
+                    TrainConfig::from_toml_str(&format!("[learner]\n{bad}\n"), "x"),
+                    Err(ConfigError::Invalid(_))
+                ),
+                "{bad} accepted"
+            );
         }
     }
 

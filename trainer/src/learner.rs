@@ -1,6 +1,6 @@
 //! The shared learner: online and target networks (method + QMIX mixer), double-Q targets,
-//! the masked TD loss (one-step or TD(lambda) targets) plus the method's auxiliary losses, global grad-norm clipping and
-//! Adam (implemented here so its state is checkpointed exactly).
+//! the masked TD loss (one-step or TD(lambda) targets) plus the method's auxiliary losses,
+//! global grad-norm clipping and Adam (implemented here so its state is checkpointed exactly).
 
 use crate::config::TrainConfig;
 use crate::env::EnvDims;
@@ -212,17 +212,15 @@ pub fn lambda_targets(
         return reward + gamma * not_done * next_value;
     }
     let t = reward.size()[1];
+    // Built backwards: `out.last()` is y_{t+1}.
     let mut out: Vec<Tensor> = Vec::with_capacity(t as usize);
-    let mut after: Option<Tensor> = None;
     for i in (0..t).rev() {
         let nv = next_value.select(1, i);
-        let mix = match &after {
+        let mix = match out.last() {
             Some(y_next) => &nv + next_filled.select(1, i) * lambda * (y_next - &nv),
             None => nv,
         };
-        let y = reward.select(1, i) + gamma * not_done.select(1, i) * mix;
-        out.push(y.shallow_clone());
-        after = Some(y);
+        out.push(reward.select(1, i) + gamma * not_done.select(1, i) * mix);
     }
     out.reverse();
     Tensor::stack(&out, 1)
