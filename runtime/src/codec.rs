@@ -11,7 +11,9 @@
 //! Each operation is one IEEE f32 operation in exactly that order, so a PyTorch quantizer
 //! written the same way (`torch.floor((x.clamp(-c, c) + c) / (2 * c) * (L - 1) + 0.5)`) gives the
 //! same codes. 8-bit: element `k` is byte `k`. 4-bit: element `2i` is the low nibble of byte
-//! `i`, element `2i + 1` the high nibble. Decoding any bytes gives finite values in `[-c, c]`.
+//! `i`, element `2i + 1` the high nibble. For every clip a spec accepts (finite, `0 < c <=`
+//! [`MAX_MSG_CLIP`](crate::spec::MAX_MSG_CLIP)) decoding any bytes gives finite values in
+//! `[-c, c]`; above `f32::MAX / 2` the `2 c` would overflow and decode to NaN.
 //! These are plain functions on slices, callable from `std` code (the trainer) unchanged.
 
 use crate::spec::MsgBits;
@@ -119,7 +121,8 @@ pub fn encode(
 }
 
 /// Decodes `payload` (exactly `payload_len(M, bits)` bytes) into `out` (length M =
-/// `clip.len()`). Every byte pattern decodes to finite values in `[-c_k, c_k]`.
+/// `clip.len()`). Every byte pattern decodes to finite values in `[-c_k, c_k]` for clips in
+/// `(0, MAX_MSG_CLIP]` (what [`Spec::validate`](crate::spec::Spec::validate) accepts).
 pub fn decode(
     payload: &[u8],
     clip: &[f32],

@@ -32,6 +32,13 @@ pub const MAX_Q_HIDDEN: usize = 64;
 pub const MAX_MSG_BYTES: usize = 32;
 /// Most message elements (32 bytes at 4 bits).
 pub const MAX_MSG_ELEMS: usize = MAX_MSG_BYTES * 2;
+/// Largest message clip `c_k` a spec may carry (`1e6`).
+///
+/// The codec computes `2 c_k` and `(x + c_k) / (2 c_k)` in f32, which overflow to infinity (and
+/// decode to NaN) for `c_k` above `f32::MAX / 2`; the decoded values then feed the attention
+/// layers as f32. Learned clips are O(1) (they start at 1), so `1e6` leaves six orders of
+/// magnitude of headroom while keeping every intermediate far from overflow.
+pub const MAX_MSG_CLIP: f32 = 1.0e6;
 /// Most attention heads.
 pub const MAX_HEADS: usize = 4;
 /// Largest attention head dimension.
@@ -191,8 +198,8 @@ pub enum SpecError {
         /// Entries the payload holds.
         want: usize,
     },
-    /// A clip range is not finite and positive.
-    #[error("message clip {index} is not finite and > 0")]
+    /// A clip range is not finite and in `(0, MAX_MSG_CLIP]`.
+    #[error("message clip {index} is not a finite value in (0, {max:e}]", max = MAX_MSG_CLIP)]
     ClipValue {
         /// Element index.
         index: usize,
@@ -278,8 +285,9 @@ impl Spec {
                 want: m,
             });
         }
-        for (index, c) in self.msg_clip.iter().enumerate() {
-            if !(c.is_finite() && *c > 0.0) {
+        for (index, &c) in self.msg_clip.iter().enumerate() {
+            // `c <= MAX` is false for NaN, so this also rejects NaN and infinities.
+            if !(c > 0.0 && c <= MAX_MSG_CLIP) {
                 return Err(SpecError::ClipValue { index });
             }
         }
@@ -617,5 +625,52 @@ mod tests {
         let mut s = spec_1o_10b(8, MsgBits::Eight, 1.0);
         s.merge[3].unit = 40;
         assert_eq!(s.validate(), Err(SpecError::MergeEntry { index: 3 }));
+    }
+
+    #[test]
+    fn clips_are_bounded_so_every_accepted_model_decodes_finite() {
+        // The largest accepted clip: every code of every element decodes to a finite value in
+        // [-c, c], and encoding stays finite too (issue 16: 1.9e38 decoded everything to NaN).
+        for bits in [MsgBits::Eight, MsgBits::Four] {
+            let s = spec_1o_10b(8, bits, MAX_MSG_CLIP);
+            s.validate().unwrap();
+            let m = s.msg_elems();
+            let mut out = [0f32; MAX_MSG_ELEMS];
+            for b in 0..=255u8 {
+                let payload = [b; MAX_MSG_BYTES];
+                crate::codec::decode(&payload[..8], &s.msg_clip, bits, &mut out[..m]).unwrap();
+                for &v in &out[..m] {
+                    assert!(
+                        v.is_finite() && v.abs() <= MAX_MSG_CLIP,
+                        "{bits:?} {b}: {v}"
+                    );
+                }
+            }
+            for x in [
+                -f32::MAX,
+                -MAX_MSG_CLIP,
+                -1.0,
+                0.0,
+                1.0,
+                MAX_MSG_CLIP,
+                f32::MAX,
+            ] {
+                let y = crate::codec::fake_quantize(x, MAX_MSG_CLIP, bits);
+                assert!(y.is_finite(), "{bits:?} {x}: {y}");
+            }
+        }
+        // Anything above the bound (the issue's 1.9e38 included), NaN, infinities and <= 0 are
+        // rejected with an error naming the element and the bound.
+        let above = f32::from_bits(MAX_MSG_CLIP.to_bits() + 1);
+        for bad in [above, 1.9e38, f32::MAX, f32::INFINITY, f32::NAN, 0.0, -1.0] {
+            let mut s = spec_1o_10b(8, MsgBits::Eight, 1.0);
+            s.msg_clip[5] = bad;
+            let err = s.validate().unwrap_err();
+            assert_eq!(err, SpecError::ClipValue { index: 5 }, "{bad}");
+            assert_eq!(
+                std::string::ToString::to_string(&err),
+                "message clip 5 is not a finite value in (0, 1e6]"
+            );
+        }
     }
 }
