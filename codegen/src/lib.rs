@@ -28,11 +28,15 @@ pub mod report;
 pub mod rust;
 
 /// Why code generation failed.
+///
+/// The `Display` text is this layer's context only; the cause (the I/O or parser error) is the
+/// [`source`](std::error::Error::source), so a chain printer (`anyhow`'s `{:#}`, as
+/// `cop-codegen` uses) shows each cause exactly once.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum CodegenError {
     /// The model file could not be read.
-    #[error("reading {path}: {source}")]
+    #[error("reading {path}")]
     Read {
         /// The file.
         path: PathBuf,
@@ -40,10 +44,10 @@ pub enum CodegenError {
         source: io::Error,
     },
     /// The model file was rejected by the runtime's parser.
-    #[error("invalid model file: {0}")]
+    #[error("invalid model file")]
     Model(#[from] ModelError),
     /// An output could not be written.
-    #[error("writing {path}: {source}")]
+    #[error("writing {path}")]
     Write {
         /// The file.
         path: PathBuf,
@@ -53,6 +57,21 @@ pub enum CodegenError {
     /// [`build::embed`] was called outside a build script (`OUT_DIR` is not set).
     #[error("OUT_DIR is not set: codegen::build::embed must run in a build script")]
     NoOutDir,
+}
+
+impl CodegenError {
+    /// This error and its causes, `": "`-separated, each once (what `anyhow`'s `{:#}` prints):
+    /// for callers without a chain printer, such as a build script's `panic!`.
+    pub fn display_chain(&self) -> String {
+        let mut text = self.to_string();
+        let mut cause = std::error::Error::source(self);
+        while let Some(c) = cause {
+            text.push_str(": ");
+            text.push_str(&c.to_string());
+            cause = c.source();
+        }
+        text
+    }
 }
 
 /// A validated model file with the facts every generator prints.

@@ -93,6 +93,64 @@ fn bad_models_fail_cleanly_and_write_nothing() {
     );
 }
 
+/// Each cause appears exactly once on the one error line (issue 16: the chain printer and the
+/// `Display` strings both added it, so it was printed twice).
+#[test]
+fn error_line_names_each_cause_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let magic = d.join("magic.cop");
+    std::fs::write(&magic, b"not a model file, just some bytes here").unwrap();
+    let m = magic.to_str().unwrap();
+    for args in [
+        vec!["rust", m],
+        vec!["c", m, "--out-dir", d.join("c").to_str().unwrap()],
+        vec!["report", m],
+    ] {
+        let o = cli(&args);
+        assert!(!o.status.success());
+        assert_eq!(
+            String::from_utf8_lossy(&o.stderr),
+            format!(
+                "cop-codegen: error: {m}: invalid model file: not a COP model file (bad magic)\n"
+            ),
+            "{args:?}"
+        );
+    }
+    let missing = d.join("missing.cop");
+    let m = missing.to_str().unwrap();
+    let o = cli(&["report", m]);
+    let io = std::fs::read(&missing).unwrap_err();
+    assert_eq!(
+        String::from_utf8_lossy(&o.stderr),
+        format!("cop-codegen: error: reading {m}: {io}\n")
+    );
+    // A write error: the output's directory does not exist.
+    let small = d.join("small.cop");
+    std::fs::write(&small, SMALL_COP).unwrap();
+    let out = d.join("no-such-dir").join("model.rs");
+    let o = cli(&[
+        "rust",
+        small.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let line = String::from_utf8_lossy(&o.stderr).into_owned();
+    let prefix = format!("cop-codegen: error: writing {}: ", out.display());
+    assert!(line.starts_with(&prefix), "{line}");
+    let cause = line[prefix.len()..].trim_end();
+    assert!(!cause.is_empty() && !cause.contains(": writing"), "{line}");
+    assert_eq!(line.matches(cause).count(), 1, "{line}");
+    // The same chain, once each, for callers without a chain printer (build scripts).
+    let bytes = std::fs::read(&magic).unwrap();
+    let e = codegen::rust::generate(&bytes).unwrap_err();
+    assert_eq!(e.to_string(), "invalid model file");
+    assert_eq!(
+        e.display_chain(),
+        "invalid model file: not a COP model file (bad magic)"
+    );
+}
+
 #[test]
 fn good_model_outputs() {
     let dir = tempfile::tempdir().unwrap();

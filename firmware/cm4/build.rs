@@ -24,7 +24,11 @@ fn main() {
         let model = PathBuf::from(env::var_os("CARGO_MANIFEST_DIR").expect("CARGO_MANIFEST_DIR"))
             .join("../data/model.cop");
         if let Err(e) = codegen::build::embed(&model) {
-            panic!("generating the model source from {}: {e}", model.display());
+            panic!(
+                "generating the model source from {}: {}",
+                model.display(),
+                e.display_chain()
+            );
         }
     }
 }
