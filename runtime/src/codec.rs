@@ -13,7 +13,8 @@
 //! same codes. 8-bit: element `k` is byte `k`. 4-bit: element `2i` is the low nibble of byte
 //! `i`, element `2i + 1` the high nibble. For every clip a spec accepts (finite, `0 < c <=`
 //! [`MAX_MSG_CLIP`](crate::spec::MAX_MSG_CLIP)) decoding any bytes gives finite values in
-//! `[-c, c]`; above `f32::MAX / 2` the `2 c` would overflow and decode to NaN.
+//! `[-c, c]` (for clips below `255 * f32::MIN_POSITIVE` the step is subnormal and rounding may
+//! land a few subnormal ulps outside); above `f32::MAX / 2` the `2 c` would overflow to NaN.
 //! These are plain functions on slices, callable from `std` code (the trainer) unchanged.
 
 use crate::spec::MsgBits;

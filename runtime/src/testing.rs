@@ -5,9 +5,12 @@
 //! quantized from, for parity tests in this and other crates (firmware, swarm, codegen). The
 //! float reference [`FloatAgent`] uses `std`'s `exp`/`tanh` and a two-pass softmax; it shares
 //! nothing with the runtime kernels except the message codec (the wire format itself).
+//! [`fuzz`] holds the fuzz targets' bodies, run deterministically by `tests/fuzz_paths.rs`.
 
 use std::vec;
 use std::vec::Vec;
+
+pub mod fuzz;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
