@@ -20,9 +20,10 @@
 //! name_h   = h := mix(len); for each 8-byte little-endian chunk c (last one zero-padded): h := mix(h ^ c)
 //! seed     = mix(mix(mix(mix(master) ^ name_h) ^ worker) ^ episode)
 //! ```
-//! [`Env::reset`] seeds a `ChaCha8Rng` with the episode seed to sample the scenario, and hands
-//! the world `mix(seed ^ WORLD_SALT)` for its own RNG (attack jitter), so the two streams are
-//! unrelated.
+//! [`Env::reset`] seeds a `ChaCha8Rng` with the episode seed to sample the scenario (the
+//! laydown's placements, then its start jitter, with the radius of
+//! [`WorldConfig::start_jitter`] when that is set), and hands the world
+//! `mix(seed ^ WORLD_SALT)` for its own RNG (attack jitter), so the two streams are unrelated.
 
 use crate::laydown::Laydown;
 use crate::world::{
@@ -79,6 +80,9 @@ pub enum EnvError {
     /// The world rejected the sampled scenario (a laydown bug: validation should prevent it).
     #[error("world reset failed: {0}")]
     World(#[from] WorldError),
+    /// `WorldConfig::start_jitter` is negative or not finite.
+    #[error("start_jitter {0} must be a finite radius >= 0 (0 turns the start jitter off)")]
+    StartJitter(f32),
 }
 
 /// A world and the laydown its episodes start from.
@@ -94,6 +98,11 @@ impl Env {
     /// A world for `cfg` whose episodes start from `laydown` (same map). Call
     /// [`Env::reset`] before stepping.
     pub fn new(cfg: WorldConfig, laydown: Laydown) -> Result<Env, EnvError> {
+        if let Some(r) = cfg.start_jitter {
+            if !(r.is_finite() && r >= 0.0) {
+                return Err(EnvError::StartJitter(r));
+            }
+        }
         if cfg.map != laydown.map() {
             return Err(EnvError::MapMismatch {
                 laydown: laydown.name().to_string(),
@@ -109,11 +118,13 @@ impl Env {
         })
     }
 
-    /// Start an episode: sample the scenario from a `ChaCha8Rng` seeded with `episode_seed`,
-    /// then reset the world to it. Same seed, same episode start.
+    /// Start an episode: sample the scenario from a `ChaCha8Rng` seeded with `episode_seed`
+    /// (start jitter radius: [`WorldConfig::start_jitter`], else the laydown's), then reset
+    /// the world to it. Same seed, same episode start.
     pub fn reset(&mut self, episode_seed: u64) -> Result<(), EnvError> {
         let mut rng = ChaCha8Rng::seed_from_u64(episode_seed);
-        let scenario = self.laydown.sample(&mut rng);
+        let jitter = self.world.config().start_jitter;
+        let scenario = self.laydown.sample_with_jitter(&mut rng, jitter);
         self.world
             .reset(&scenario, splitmix64(episode_seed ^ WORLD_SALT))?;
         self.scenario = Some(scenario);

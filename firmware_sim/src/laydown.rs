@@ -2,6 +2,10 @@
 //!
 //! A laydown is a TOML file naming its map, the enemy policy and groups of units, each with a
 //! placement (`point`, `rect`, `disk`, `annulus`, or a weighted `choice` of those, nestable).
+//! Groups may share a point (`with`), be placed relative to another group's point (`around`),
+//! or take another group's choice index (`choice_follows`). Every point-placed unit is offset
+//! by a seeded start jitter, uniform in a disk of radius `start_jitter` (default
+//! [`DEFAULT_START_JITTER`] = 0.5 cells; 0 turns it off).
 //! The format is documented in `docs/LAYDOWNS.md`; the built-in laydowns (`train`, `test1`,
 //! `test2`, `test3` for each map) are shipped in `firmware_sim/laydowns/<map>/<name>.toml`.
 //!
@@ -30,6 +34,11 @@ const MAX_TRIES: usize = 1000;
 
 /// Extra gap between packed units: spacing is `2 * radius + PACK_GAP`.
 pub const PACK_GAP: f32 = 0.05;
+
+/// Default start-jitter radius in cells (`start_jitter` when a laydown file gives none): every
+/// unit placed by a `point` is offset uniformly in a disk of this radius (see
+/// `docs/LAYDOWNS.md`, "Start jitter"; spec world-notes 7.8 suggests `Disk(., 0.5)`).
+pub const DEFAULT_START_JITTER: f32 = 0.5;
 
 /// Error loading or validating a laydown. Every variant names the source (file path or
 /// `builtin:<map>/<name>`).
@@ -184,6 +193,12 @@ pub struct Group {
     pub shared: bool,
     /// Where the point comes from.
     pub anchor: Anchor,
+    /// `choice_follows`: the group (index into [`Laydown::groups`]) whose top-level choice
+    /// index this group's top-level choice takes instead of drawing its own.
+    pub follows: Option<usize>,
+    /// Start-jitter radius of this group's point-placed units (the group's `start_jitter`,
+    /// else the laydown's, else [`DEFAULT_START_JITTER`]); 0 turns it off.
+    pub start_jitter: f32,
 }
 
 impl Group {
@@ -201,6 +216,7 @@ pub struct Laydown {
     source: String,
     description: String,
     enemy_policy: EnemyPolicy,
+    start_jitter: f32,
     groups: Vec<Group>,
     /// Groups in sampling order (anchors before the groups that refer to them).
     order: Vec<usize>,
@@ -313,12 +329,48 @@ impl Laydown {
         &self.groups
     }
 
+    /// The laydown-wide start-jitter radius (the file's top-level `start_jitter`, default
+    /// [`DEFAULT_START_JITTER`]); groups may override it ([`Group::start_jitter`]).
+    pub fn start_jitter(&self) -> f32 {
+        self.start_jitter
+    }
+
     /// Draw one initial state. Only `rng` is consumed, so the same RNG state gives the same
     /// scenario. Allies and enemies come out in file group order, packed slots in slot order.
+    /// Point-placed units get the groups' start jitter (see [`Laydown::sample_with_jitter`]).
     pub fn sample(&self, rng: &mut ChaCha8Rng) -> Scenario {
+        self.sample_full(rng, None).0
+    }
+
+    /// As [`Laydown::sample`], with `start_jitter = Some(r)` replacing every group's
+    /// start-jitter radius by `r` (0: no jitter; `None`: the laydown's own radii). The jitter
+    /// is drawn after every placement draw, so the same `rng` state gives the same un-jittered
+    /// positions whatever the radius, and radius 0 draws exactly what the sampler drew before
+    /// start jitter existed.
+    pub fn sample_with_jitter(&self, rng: &mut ChaCha8Rng, start_jitter: Option<f32>) -> Scenario {
+        self.sample_full(rng, start_jitter).0
+    }
+
+    /// As [`Laydown::sample`], also returning each group's top-level choice index: `Some(k)`
+    /// when the group's placement is a `choice` and the group drew (or followed, with
+    /// `choice_follows`) one index for all its units; `None` for groups without a top-level
+    /// choice, `with` groups, and independent (`shared = false`) groups that draw one index
+    /// per unit without following another group.
+    pub fn sample_choices(&self, rng: &mut ChaCha8Rng) -> (Scenario, Vec<Option<usize>>) {
+        self.sample_full(rng, None)
+    }
+
+    fn sample_full(
+        &self,
+        rng: &mut ChaCha8Rng,
+        jitter: Option<f32>,
+    ) -> (Scenario, Vec<Option<usize>>) {
         let n = self.groups.len();
         let mut points: Vec<(f32, f32)> = vec![(0.0, 0.0); n];
-        let mut singles: Vec<Vec<(f32, f32)>> = vec![Vec::new(); n];
+        // Whether the group point came from a `point` leaf (then its units are jittered).
+        let mut exact = vec![false; n];
+        let mut chosen: Vec<Option<usize>> = vec![None; n];
+        let mut singles: Vec<Vec<((f32, f32), bool)>> = vec![Vec::new(); n];
         for &g in &self.order {
             let group = &self.groups[g];
             let (placement, origin) = match &group.anchor {
@@ -326,15 +378,26 @@ impl Laydown {
                 Anchor::Around(a, p) => (p, points[*a]),
                 Anchor::With(a) => {
                     points[g] = points[*a];
+                    exact[g] = exact[*a];
                     continue;
                 }
             };
+            // Validation: a followed group is single-point with a top-level choice and draws
+            // before its followers.
+            let follow = group.follows.map(|f| {
+                chosen[f].expect("a followed group draws its choice before its followers")
+            });
             if group.single_point() {
-                points[g] = self.draw(placement, origin, rng);
+                let (p, ex, k) = self.draw_top(placement, follow, origin, rng);
+                (points[g], exact[g], chosen[g]) = (p, ex, k);
             } else {
                 singles[g] = (0..group.count)
-                    .map(|_| self.draw(placement, origin, rng))
+                    .map(|_| {
+                        let (p, ex, _) = self.draw_top(placement, follow, origin, rng);
+                        (p, ex)
+                    })
                     .collect();
+                chosen[g] = follow;
             }
         }
         let mut spawns = Vec::with_capacity(self.map.n_agents() + self.map.n_enemies());
@@ -342,8 +405,12 @@ impl Laydown {
             let stats = group.kind.stats(BaneDamage::default());
             let ground = !stats.air;
             let r = stats.radius;
-            let mut put = |x: f32, y: f32| {
-                let (x, y) = self.settle(x, y, r, ground);
+            let radius = jitter.unwrap_or(group.start_jitter);
+            let mut put = |x: f32, y: f32, ex: bool, rng: &mut ChaCha8Rng| {
+                let (mut x, mut y) = self.settle(x, y, r, ground);
+                if ex && radius > 0.0 {
+                    (x, y) = self.jitter(x, y, r, ground, radius, rng);
+                }
                 spawns.push(Spawn {
                     kind: group.kind,
                     side: group.side,
@@ -366,18 +433,19 @@ impl Laydown {
                 py = py.clamp(lo - ay, MAP_SIZE_F - lo - by);
                 let (px, py) = self.settle(px, py, r, ground);
                 for (dx, dy) in offsets {
-                    put(px + dx, py + dy);
+                    put(px + dx, py + dy, exact[g], rng);
                 }
             } else {
-                for &(x, y) in &singles[g] {
-                    put(x, y);
+                for &((x, y), ex) in &singles[g] {
+                    put(x, y, ex, rng);
                 }
             }
         }
-        Scenario {
+        let scenario = Scenario {
             spawns,
             enemy_policy: self.enemy_policy,
-        }
+        };
+        (scenario, chosen)
     }
 
     /// Clamp a unit center into the map (`[r, 32 - r]`) and snap ground units out of blocked
@@ -394,10 +462,59 @@ impl Laydown {
         }
     }
 
-    fn draw(&self, p: &Placement, origin: (f32, f32), rng: &mut ChaCha8Rng) -> (f32, f32) {
+    /// Start jitter of a settled unit center: a uniform point of the disk of `radius` around
+    /// it, drawn again while it lies outside `[min(r, 0.5), 32 - min(r, 0.5)]^2` or (ground
+    /// units) in a blocked cell, so it is uniform over the allowed part of the disk. After
+    /// [`MAX_TRIES`] rejected draws the unit keeps its un-jittered (valid) position.
+    fn jitter(
+        &self,
+        x: f32,
+        y: f32,
+        r: f32,
+        ground: bool,
+        radius: f32,
+        rng: &mut ChaCha8Rng,
+    ) -> (f32, f32) {
+        let lo = r.min(0.5);
+        let hi = MAP_SIZE_F - lo;
+        for _ in 0..MAX_TRIES {
+            let (jx, jy) = ring_draw(x, y, 0.0, radius, rng);
+            let inside = (lo..=hi).contains(&jx) && (lo..=hi).contains(&jy);
+            if inside && !(ground && self.terrain.blocked_at(jx, jy)) {
+                return (jx, jy);
+            }
+        }
+        (x, y)
+    }
+
+    /// One draw of a group's placement: a top-level choice takes index `follow` when given
+    /// (`choice_follows`), else draws its own. Returns the point, whether it came from a
+    /// `point` leaf, and the top-level choice index (if the placement is a choice).
+    fn draw_top(
+        &self,
+        p: &Placement,
+        follow: Option<usize>,
+        origin: (f32, f32),
+        rng: &mut ChaCha8Rng,
+    ) -> ((f32, f32), bool, Option<usize>) {
+        match p {
+            Placement::Choice { options, weights } => {
+                let k = follow.unwrap_or_else(|| pick(weights, rng));
+                let (q, ex) = self.draw(&options[k], origin, rng);
+                (q, ex, Some(k))
+            }
+            _ => {
+                let (q, ex) = self.draw(p, origin, rng);
+                (q, ex, None)
+            }
+        }
+    }
+
+    /// One draw of a placement (relative to `origin`) and whether it came from a `point` leaf.
+    fn draw(&self, p: &Placement, origin: (f32, f32), rng: &mut ChaCha8Rng) -> ((f32, f32), bool) {
         let (ox, oy) = origin;
         let blocked = match p {
-            Placement::Point { x, y } => return (ox + x, oy + y),
+            Placement::Point { x, y } => return ((ox + x, oy + y), true),
             Placement::Choice { options, weights } => {
                 let k = pick(weights, rng);
                 return self.draw(&options[k], origin, rng);
@@ -406,6 +523,18 @@ impl Laydown {
             | Placement::Disk { blocked, .. }
             | Placement::Annulus { blocked, .. } => *blocked,
         };
+        (self.region(p, origin, blocked, rng), false)
+    }
+
+    /// A rejection-sampled draw of a rect, disk or annulus (see `docs/LAYDOWNS.md`).
+    fn region(
+        &self,
+        p: &Placement,
+        origin: (f32, f32),
+        blocked: Blocked,
+        rng: &mut ChaCha8Rng,
+    ) -> (f32, f32) {
+        let (ox, oy) = origin;
         let region_draw = |rng: &mut ChaCha8Rng| match *p {
             Placement::Rect { x0, y0, x1, y1, .. } => {
                 let x = x0 + (x1 - x0) * rng.random::<f32>();
@@ -559,6 +688,49 @@ fn region_has_free(t: &Terrain, p: &Placement) -> bool {
     }
 }
 
+/// The shape key of a placement, for messages.
+fn shape_name(p: &Placement) -> &'static str {
+    match p {
+        Placement::Point { .. } => "point",
+        Placement::Rect { .. } => "rect",
+        Placement::Disk { .. } => "disk",
+        Placement::Annulus { .. } => "annulus",
+        Placement::Choice { .. } => "choice",
+    }
+}
+
+/// Depth-first post-order visit of group `g` and its dependencies (`deps[g]`): pushes every
+/// group after the groups it depends on. Returns the cycle `[c0, c1, .., c0]` if one is met.
+fn visit(
+    g: usize,
+    deps: &[[Option<usize>; 2]],
+    state: &mut [u8],
+    stack: &mut Vec<usize>,
+    order: &mut Vec<usize>,
+) -> Option<Vec<usize>> {
+    match state[g] {
+        2 => return None,
+        1 => {
+            let k = stack.iter().position(|&c| c == g).unwrap_or(0);
+            let mut cycle = stack[k..].to_vec();
+            cycle.push(g);
+            return Some(cycle);
+        }
+        _ => {}
+    }
+    state[g] = 1;
+    stack.push(g);
+    for &d in deps[g].iter().flatten() {
+        if let Some(cycle) = visit(d, deps, state, stack, order) {
+            return Some(cycle);
+        }
+    }
+    stack.pop();
+    state[g] = 2;
+    order.push(g);
+    None
+}
+
 /// Raw group before reference resolution.
 struct RawGroup {
     name: String,
@@ -569,6 +741,8 @@ struct RawGroup {
     placement: Option<Placement>,
     with: Option<String>,
     around: Option<String>,
+    choice_follows: Option<String>,
+    start_jitter: Option<f32>,
 }
 
 impl<'a> Parser<'a> {
@@ -664,7 +838,14 @@ impl<'a> Parser<'a> {
         self.check_keys(
             t,
             "",
-            &["map", "name", "description", "enemy_policy", "groups"],
+            &[
+                "map",
+                "name",
+                "description",
+                "enemy_policy",
+                "start_jitter",
+                "groups",
+            ],
         )?;
         let map_v = t.get("map").ok_or_else(|| self.err("map", "missing"))?;
         let map_s = self.string(map_v, "map")?;
@@ -695,6 +876,10 @@ impl<'a> Parser<'a> {
             t.get("enemy_policy")
                 .ok_or_else(|| self.err("enemy_policy", "missing"))?,
         )?;
+        let start_jitter = match t.get("start_jitter") {
+            Some(v) => self.jitter_radius(v, "start_jitter")?,
+            None => DEFAULT_START_JITTER,
+        };
         let groups_v = t
             .get("groups")
             .ok_or_else(|| self.err("groups", "missing (add [[groups]] tables)"))?;
@@ -716,7 +901,7 @@ impl<'a> Parser<'a> {
             .map(|(i, v)| self.group(i, v))
             .collect::<Result<_, _>>()?;
         let terrain = map.terrain();
-        let (groups, order) = self.link(raw)?;
+        let (groups, order) = self.link(raw, start_jitter)?;
         self.check_roster(map, &groups)?;
         self.check_regions(&terrain, &groups)?;
         Ok(Laydown {
@@ -725,10 +910,23 @@ impl<'a> Parser<'a> {
             source: self.source.to_string(),
             description,
             enemy_policy,
+            start_jitter,
             groups,
             order,
             terrain,
         })
+    }
+
+    /// A start-jitter radius: a finite number `>= 0`.
+    fn jitter_radius(&self, v: &toml::Value, field: &str) -> Result<f32, LaydownError> {
+        let r = self.number(v, field)?;
+        if r < 0.0 {
+            return Err(self.err(
+                field,
+                format!("negative start jitter radius {r} (0 turns the jitter off)"),
+            ));
+        }
+        Ok(r as f32)
     }
 
     fn policy(&self, v: &toml::Value) -> Result<EnemyPolicy, LaydownError> {
@@ -782,6 +980,8 @@ impl<'a> Parser<'a> {
                 "placement",
                 "with",
                 "around",
+                "choice_follows",
+                "start_jitter",
             ],
         )?;
         let field = |k: &str| format!("{path}.{k}");
@@ -848,6 +1048,11 @@ impl<'a> Parser<'a> {
         };
         let with = refname("with")?;
         let around = refname("around")?;
+        let choice_follows = refname("choice_follows")?;
+        let start_jitter = t
+            .get("start_jitter")
+            .map(|v| self.jitter_radius(v, &field("start_jitter")))
+            .transpose()?;
         let placement = t
             .get("placement")
             .map(|v| self.placement(v, &field("placement")))
@@ -876,6 +1081,18 @@ impl<'a> Parser<'a> {
             }
             _ => {}
         }
+        let has_weights = t
+            .get("placement")
+            .and_then(toml::Value::as_table)
+            .is_some_and(|p| p.contains_key("weights"));
+        if let (Some(target), true) = (&choice_follows, has_weights) {
+            return Err(self.err(
+                format!("{}.weights", field("placement")),
+                format!(
+                    "a choice that follows group {target:?} takes that group's index: its weights would do nothing (remove them)"
+                ),
+            ));
+        }
         Ok(RawGroup {
             name,
             kind,
@@ -885,6 +1102,8 @@ impl<'a> Parser<'a> {
             placement,
             with,
             around,
+            choice_follows,
+            start_jitter,
         })
     }
 
@@ -1041,8 +1260,13 @@ impl<'a> Parser<'a> {
         })
     }
 
-    /// Resolve `with` / `around` names, reject cycles, and compute the sampling order.
-    fn link(&self, raw: Vec<RawGroup>) -> Result<(Vec<Group>, Vec<usize>), LaydownError> {
+    /// Resolve `with` / `around` / `choice_follows` names, check what `choice_follows` needs,
+    /// reject cycles, and compute the sampling order.
+    fn link(
+        &self,
+        raw: Vec<RawGroup>,
+        start_jitter: f32,
+    ) -> Result<(Vec<Group>, Vec<usize>), LaydownError> {
         let n = raw.len();
         for (i, g) in raw.iter().enumerate() {
             if let Some(j) = raw[..i].iter().position(|h| h.name == g.name) {
@@ -1052,6 +1276,12 @@ impl<'a> Parser<'a> {
                 ));
             }
         }
+        let find = |field: &str, target: &str| {
+            raw.iter()
+                .position(|h| h.name == target)
+                .ok_or_else(|| self.err(field, format!("no group named {target:?}")))
+        };
+        let single = |t: &RawGroup| t.count == 1 || t.shared || t.with.is_some();
         let mut anchor_of: Vec<Option<usize>> = vec![None; n];
         for (i, g) in raw.iter().enumerate() {
             let (key, target) = match (&g.with, &g.around) {
@@ -1060,13 +1290,9 @@ impl<'a> Parser<'a> {
                 _ => continue,
             };
             let field = format!("groups[{i}].{key}");
-            let j = raw
-                .iter()
-                .position(|h| &h.name == target)
-                .ok_or_else(|| self.err(&field, format!("no group named {target:?}")))?;
+            let j = find(&field, target)?;
             let t = &raw[j];
-            let t_single = t.count == 1 || t.shared || t.with.is_some();
-            if !t_single {
+            if !single(t) {
                 return Err(self.err(
                     field,
                     format!(
@@ -1077,46 +1303,93 @@ impl<'a> Parser<'a> {
             }
             anchor_of[i] = Some(j);
         }
-        // Cycle check and topological order (anchors first, else file order).
-        let mut order = Vec::with_capacity(n);
-        let mut state = vec![0u8; n]; // 0 new, 1 on stack, 2 done
-        for start in 0..n {
-            let mut chain = vec![];
-            let mut g = start;
-            loop {
-                match state[g] {
-                    2 => break,
-                    1 => {
-                        let k = chain.iter().position(|&c| c == g).unwrap_or(0);
-                        let names: Vec<&str> = chain[k..]
-                            .iter()
-                            .chain(std::iter::once(&g))
-                            .map(|&c: &usize| raw[c].name.as_str())
-                            .collect();
-                        let key = if raw[g].with.is_some() {
-                            "with"
-                        } else {
-                            "around"
-                        };
-                        return Err(self.err(
-                            format!("groups[{g}].{key}"),
-                            format!("reference cycle: {}", names.join(" -> ")),
-                        ));
-                    }
-                    _ => {}
+        let mut follows: Vec<Option<usize>> = vec![None; n];
+        for (i, g) in raw.iter().enumerate() {
+            let Some(target) = &g.choice_follows else {
+                continue;
+            };
+            let field = format!("groups[{i}].choice_follows");
+            let own = match &g.placement {
+                Some(Placement::Choice { options, .. }) => options.len(),
+                Some(other) => {
+                    return Err(self.err(
+                        field,
+                        format!(
+                            "this group's placement is a {}, but choice_follows needs a top-level choice",
+                            shape_name(other)
+                        ),
+                    ))
                 }
-                state[g] = 1;
-                chain.push(g);
-                match anchor_of[g] {
-                    Some(a) => g = a,
-                    None => break,
+                None => {
+                    return Err(self.err(
+                        field,
+                        "this group takes its point `with` another group and has no choice of its own",
+                    ))
                 }
+            };
+            let j = find(&field, target)?;
+            let t = &raw[j];
+            let theirs = match (&t.with, &t.placement) {
+                (Some(w), _) => {
+                    return Err(self.err(
+                        field,
+                        format!(
+                            "group {target:?} takes its point `with` group {w:?} and draws no choice to follow"
+                        ),
+                    ))
+                }
+                (None, Some(Placement::Choice { options, .. })) => options.len(),
+                (None, Some(other)) => {
+                    return Err(self.err(
+                        field,
+                        format!(
+                            "group {target:?} has no choice to follow (its placement is a {})",
+                            shape_name(other)
+                        ),
+                    ))
+                }
+                (None, None) => unreachable!("checked in group()"),
+            };
+            if !single(t) {
+                return Err(self.err(
+                    field,
+                    format!(
+                        "group {target:?} places its {} units independently (shared = false), so it draws no single choice to follow",
+                        t.count
+                    ),
+                ));
             }
-            for &c in chain.iter().rev() {
-                if state[c] == 1 {
-                    state[c] = 2;
-                    order.push(c);
-                }
+            if own != theirs {
+                return Err(self.err(
+                    field,
+                    format!(
+                        "option counts differ: group {target:?}'s choice has {theirs} options, this group's has {own}"
+                    ),
+                ));
+            }
+            follows[i] = Some(j);
+        }
+        // Cycle check and topological order: depth first from each group in file order, a
+        // group's anchor (`with` / `around`) then the group it follows drawing before it.
+        let deps: Vec<[Option<usize>; 2]> = (0..n).map(|i| [anchor_of[i], follows[i]]).collect();
+        let mut order = Vec::with_capacity(n);
+        let mut state = vec![0u8; n]; // 0 new, 1 on the stack, 2 done
+        let mut stack = Vec::new();
+        for start in 0..n {
+            if let Some(cycle) = visit(start, &deps, &mut state, &mut stack, &mut order) {
+                let (g, next) = (cycle[0], cycle[1]);
+                let key = if anchor_of[g] != Some(next) {
+                    "choice_follows"
+                } else if raw[g].with.is_some() {
+                    "with"
+                } else {
+                    "around"
+                };
+                let names: Vec<&str> = cycle.iter().map(|&c| raw[c].name.as_str()).collect();
+                return Err(self.err(
+                    format!("groups[{g}].{key}"),
+                    format!("reference cycle: {}", names.join(" -> ")),
+                ));
             }
         }
         let groups = raw
@@ -1136,6 +1409,8 @@ impl<'a> Parser<'a> {
                     count: g.count,
                     shared: g.shared,
                     anchor,
+                    follows: follows[i],
+                    start_jitter: g.start_jitter.unwrap_or(start_jitter),
                 }
             })
             .collect();

@@ -342,3 +342,160 @@ fn every_builtin_parses_for_its_map() {
         }
     }
 }
+
+/// A valid 3s_vs_5z laydown whose zealots' choice follows the stalkers' choice.
+fn follows_base() -> String {
+    base()
+        .replace(
+            "placement = { point = [9, 16] }",
+            "placement = { choice = [{ point = [9, 16] }, { point = [16, 9] }] }",
+        )
+        .replace(
+            "placement = { point = [23, 16] }",
+            "choice_follows = \"stalkers\"\nplacement = { choice = [{ point = [23, 16] }, { point = [16, 23] }] }",
+        )
+}
+
+#[test]
+fn choice_follows_problems() {
+    let l = Laydown::from_toml_str(&follows_base(), SRC).unwrap();
+    assert_eq!(l.groups()[1].follows, Some(0));
+    let f = "groups[1].choice_follows";
+    expect(
+        &follows_base().replace(
+            "choice_follows = \"stalkers\"",
+            "choice_follows = \"nobody\"",
+        ),
+        f,
+        "no group named \"nobody\"",
+    );
+    expect(
+        &follows_base().replace("choice_follows = \"stalkers\"", "choice_follows = 3"),
+        f,
+        "expected a string, found an integer",
+    );
+    // The followed group has no choice.
+    expect(
+        &follows_base().replace(
+            "placement = { choice = [{ point = [9, 16] }, { point = [16, 9] }] }",
+            "placement = { disk = [9, 16, 2] }",
+        ),
+        f,
+        "group \"stalkers\" has no choice to follow (its placement is a disk)",
+    );
+    // The following group has no choice.
+    expect(
+        &follows_base().replace(
+            "placement = { choice = [{ point = [23, 16] }, { point = [16, 23] }] }",
+            "placement = { point = [23, 16] }",
+        ),
+        f,
+        "this group's placement is a point, but choice_follows needs a top-level choice",
+    );
+    expect(
+        &follows_base().replace(
+            "placement = { choice = [{ point = [23, 16] }, { point = [16, 23] }] }",
+            "with = \"stalkers\"",
+        ),
+        f,
+        "no choice of its own",
+    );
+    // Option counts differ.
+    expect(
+        &follows_base().replace(
+            "{ point = [16, 23] }] }",
+            "{ point = [16, 23] }, { point = [20, 20] }] }",
+        ),
+        f,
+        "option counts differ: group \"stalkers\"'s choice has 2 options, this group's has 3",
+    );
+    // The followed group draws one index per unit.
+    expect(
+        &follows_base().replace(
+            "shared = true\nplacement = { choice = [{ point = [9, 16] }",
+            "shared = false\nplacement = { choice = [{ point = [9, 16] }",
+        ),
+        f,
+        "group \"stalkers\" places its 3 units independently (shared = false), so it draws no single choice to follow",
+    );
+    // Weights on a following choice would do nothing.
+    expect(
+        &follows_base().replace(
+            "{ point = [16, 23] }] }",
+            "{ point = [16, 23] }], weights = [1, 3] }",
+        ),
+        "groups[1].placement.weights",
+        "takes that group's index",
+    );
+    // Cycles: mutual, self, and through `around`.
+    let mutual = follows_base().replace(
+        "name = \"stalkers\"\n",
+        "name = \"stalkers\"\nchoice_follows = \"zealots\"\n",
+    );
+    expect(
+        &mutual,
+        "groups[0].choice_follows",
+        "reference cycle: stalkers -> zealots -> stalkers",
+    );
+    expect(
+        &follows_base().replace(
+            "choice_follows = \"stalkers\"",
+            "choice_follows = \"zealots\"",
+        ),
+        f,
+        "reference cycle: zealots -> zealots",
+    );
+    let around = follows_base().replace(
+        "name = \"stalkers\"\n",
+        "name = \"stalkers\"\naround = \"zealots\"\n",
+    );
+    expect(
+        &around,
+        "groups[0].around",
+        "reference cycle: stalkers -> zealots -> stalkers",
+    );
+}
+
+#[test]
+fn choice_follows_a_group_that_takes_its_point_with_another() {
+    // Zealots split into a `with` group and a group that tries to follow it.
+    let text = follows_base().replace("count = 5", "count = 4")
+        + r#"
+[[groups]]
+name = "lone"
+kind = "zealot"
+side = "enemy"
+with = "stalkers"
+"#;
+    Laydown::from_toml_str(&text, SRC).unwrap();
+    expect(
+        &text.replace("choice_follows = \"stalkers\"", "choice_follows = \"lone\""),
+        "groups[1].choice_follows",
+        "group \"lone\" takes its point `with` group \"stalkers\" and draws no choice to follow",
+    );
+}
+
+#[test]
+fn start_jitter_problems() {
+    expect(
+        &format!("start_jitter = -0.5\n{}", base()),
+        "start_jitter",
+        "negative start jitter radius -0.5",
+    );
+    expect(
+        &format!("start_jitter = \"big\"\n{}", base()),
+        "start_jitter",
+        "expected a number, found a string",
+    );
+    expect(
+        &base().replace(
+            "name = \"zealots\"\n",
+            "name = \"zealots\"\nstart_jitter = -1\n",
+        ),
+        "groups[1].start_jitter",
+        "negative start jitter radius -1",
+    );
+    let l = Laydown::from_toml_str(&format!("start_jitter = 2\n{}", base()), SRC).unwrap();
+    assert_eq!(l.start_jitter(), 2.0);
+    assert!(l.groups().iter().all(|g| g.start_jitter == 2.0));
+}

@@ -64,15 +64,20 @@ fn eight_banelings_suffice_at_damage_20() {
     assert!(!won && hp > 0.0);
 }
 
-#[test]
-fn stalker_kills_zealot_in_13_shots() {
-    // Zealots made passive (no acquisition, no retaliation) so the stalker stands and fires.
+/// 3s_vs_5z with the zealots made passive (no acquisition, no retaliation), so that a stalker
+/// ordered to attack stands and fires.
+fn passive_zealots(attack_jitter: bool) -> WorldConfig {
     let mut cfg = WorldConfig::new(MapId::S3VsZ5);
     cfg.acquire_slack = -100.0;
     cfg.leash = -100.0;
-    let mut w = World::new(cfg);
-    // Zealot 0 at 5.9 from the middle stalker (within shoot range 6); the rest far apart.
-    let sc = Scenario {
+    cfg.attack_jitter = attack_jitter;
+    cfg
+}
+
+/// Stalker agent 1 at (5, 16) and zealot 0 at 5.9 from it (within shoot range 6); the other
+/// units far apart.
+fn duel() -> Scenario {
+    Scenario {
         spawns: vec![
             sp(UnitKind::Stalker, Side::Ally, 5.0, 16.0),
             sp(UnitKind::Stalker, Side::Ally, 5.0, 3.0),
@@ -84,8 +89,14 @@ fn stalker_kills_zealot_in_13_shots() {
             sp(UnitKind::Zealot, Side::Enemy, 28.0, 29.0),
         ],
         enemy_policy: EnemyPolicy::Guard,
-    };
-    w.reset(&sc, 0).unwrap();
+    }
+}
+
+#[test]
+fn stalker_kills_zealot_in_13_shots() {
+    // Exact weapon periods (attack jitter off): this checks the period itself.
+    let mut w = World::new(passive_zealots(false));
+    w.reset(&duel(), 0).unwrap();
     // Agents sort by (x, y): the stalker at (5, 16) is agent 1.
     assert_eq!(w.unit(1).y, 16.0);
     let acts = [1, 6, 1];
@@ -147,7 +158,8 @@ fn roach_moves_1_125_and_baneling_1_25_cells_per_step() {
 
 #[test]
 fn roach_kills_a_baneling_in_two_shots_16_loops_apart() {
-    let mut w = World::new(WorldConfig::new(MapId::O1B10VsR1));
+    // Exact weapon periods (attack jitter off): this checks the period itself.
+    let mut w = World::new(WorldConfig::exact(MapId::O1B10VsR1));
     // Baneling 0 at 2.5 from the roach (inside its guard acquisition and weapon reach, and
     // inside the death-explosion radius 2.2 + 0.625).
     let mut sc = ring(0);
@@ -222,4 +234,56 @@ fn ground_units_route_around_pillars_to_their_target() {
     }
     assert!(!w.unit(0).alive, "baneling reached the roach");
     assert!((130.0..130.5).contains(&w.unit(11).hp));
+}
+
+/// Game loops at which stalker agent 1 fires at zealot 0 in the duel until the zealot dies,
+/// read off the weapon cooldown at the end of every env step: a cooldown `c > 0` at the end
+/// of the step ending at loop `8m` means the next shot comes at loop `8m + ceil(c)`.
+fn duel_shot_loops(attack_jitter: bool, world_seed: u64) -> Vec<u64> {
+    let mut w = World::new(passive_zealots(attack_jitter));
+    w.reset(&duel(), world_seed).unwrap();
+    let mut shots = vec![0u64]; // the cooldown starts at 0: the first shot is at loop 0
+    while w.unit(3).alive {
+        w.step(&[1, 6, 1]);
+        let c = w.unit(1).cooldown;
+        if c > 0.0 && w.unit(3).alive {
+            let next = w.game_loop() + c.ceil() as u64;
+            if *shots.last().unwrap() != next {
+                shots.push(next);
+            }
+        }
+        assert!(w.episode_step() < 100);
+    }
+    shots
+}
+
+#[test]
+fn attack_jitter_delays_every_shot_by_0_1_or_2_loops() {
+    // Without jitter: 13 shots, one every 30 loops (period 29.92 loops).
+    let exact = duel_shot_loops(false, 0);
+    assert_eq!(exact.len(), 13, "{exact:?}");
+    assert!(exact.windows(2).all(|p| p[1] - p[0] == 30), "{exact:?}");
+    // With jitter (the default): each gap is 30 + U{0, 1, 2}, from the world's seed.
+    assert!(WorldConfig::new(MapId::S3VsZ5).attack_jitter);
+    let mut counts = [0usize; 3];
+    let mut kill_loops = std::collections::HashSet::new();
+    for seed in 0..40 {
+        let shots = duel_shot_loops(true, seed);
+        assert_eq!(shots.len(), 13, "seed {seed}: {shots:?}");
+        for p in shots.windows(2) {
+            let extra = p[1] - p[0] - 30;
+            assert!(extra <= 2, "seed {seed}: gap {} in {shots:?}", p[1] - p[0]);
+            counts[extra as usize] += 1;
+        }
+        kill_loops.insert(*shots.last().unwrap());
+        // Same world seed, same delays.
+        assert_eq!(shots, duel_shot_loops(true, seed));
+    }
+    // 480 gaps, 160 expected per value: chi-square with df = 2, P(> 13.8) = 0.001.
+    let chi: f64 = counts
+        .iter()
+        .map(|&c| (c as f64 - 160.0).powi(2) / 160.0)
+        .sum();
+    assert!(chi < 13.8, "extra-loop counts {counts:?}, chi2 {chi}");
+    assert!(kill_loops.len() >= 5, "kill loops {kill_loops:?}");
 }

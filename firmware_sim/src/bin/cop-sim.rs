@@ -71,6 +71,14 @@ struct WorldArgs {
     /// instead of SMAC's default (sight 9, shoot range 6).
     #[arg(long)]
     hard: bool,
+    /// Exact weapon periods: turn off the attack jitter (`U{0,1,2}` extra loops after each
+    /// shot, on by default; docs/LAYDOWNS.md "Seeded variation").
+    #[arg(long)]
+    no_attack_jitter: bool,
+    /// Start-jitter radius in cells for every laydown group (0: off); default: the laydown's
+    /// own `start_jitter` (0.5 unless the file says otherwise).
+    #[arg(long, value_name = "R")]
+    start_jitter: Option<f32>,
 }
 
 impl WorldArgs {
@@ -81,6 +89,8 @@ impl WorldArgs {
             WorldConfig::new(self.map)
         };
         cfg.bane_damage = self.bane_damage;
+        cfg.attack_jitter = !self.no_attack_jitter;
+        cfg.start_jitter = self.start_jitter;
         cfg
     }
 }
@@ -311,6 +321,10 @@ struct ScriptedReport<'a> {
     stats_version: &'a str,
     bane_damage: u32,
     sight: f64,
+    /// The world's attack jitter (on by default).
+    attack_jitter: bool,
+    /// `--start-jitter`: `null` when each laydown group uses its own radius.
+    start_jitter: Option<f32>,
     threads: usize,
     seconds: f64,
 }
@@ -340,13 +354,15 @@ fn run_scripted(a: ScriptedArgs) -> Result<()> {
             stats_version: &cfg.stats_version,
             bane_damage: bane_number(cfg.bane_damage),
             sight: cfg.sight as f64,
+            attack_jitter: cfg.attack_jitter,
+            start_jitter: cfg.start_jitter,
             threads,
             seconds,
         };
         println!("{}", serde_json_line(&r)?);
     } else {
         println!(
-            "{} / {} / {}: win rate {:.4} [{:.4}, {:.4}] over {} episodes, return {:.3} +- {:.3}, timeouts {:.4}, mean length {:.1} steps (stats {}, bane {})",
+            "{} / {} / {}: win rate {:.4} [{:.4}, {:.4}] over {} episodes, return {:.3} +- {:.3}, timeouts {:.4}, mean length {:.1} steps (stats {}, bane {}, attack jitter {}, start jitter {})",
             cfg.map.name(),
             lay.name(),
             a.policy.name(),
@@ -359,7 +375,12 @@ fn run_scripted(a: ScriptedArgs) -> Result<()> {
             s.timeout_rate,
             s.mean_steps,
             cfg.stats_version,
-            bane_number(cfg.bane_damage)
+            bane_number(cfg.bane_damage),
+            if cfg.attack_jitter { "on" } else { "off" },
+            match cfg.start_jitter {
+                Some(r) => format!("{r}"),
+                None => "per laydown".to_string(),
+            }
         );
     }
     Ok(())

@@ -15,8 +15,9 @@
 //!    pushed by half the overlap (a push that would land in a blocked cell slides per axis or
 //!    is dropped for that unit);
 //! 5. weapons: a firing unit with `cooldown <= 0` emits `hits` hit events and sets `cooldown =
-//!    period` (+ `U{0,1,2}` loops with `attack_jitter`); a baneling in contact emits one splash
-//!    event per enemy ground unit within `2.2 + r_t` and sets its own HP to 0 (exploded);
+//!    period` (+ `U{0,1,2}` loops from the world's RNG with `attack_jitter`, on by default);
+//!    a baneling in contact emits one splash event per enemy ground unit within `2.2 + r_t`
+//!    and sets its own HP to 0 (exploded);
 //! 6. hit events are applied in emission order (fixed unit order, every unit having fired from
 //!    the same pre-damage state), recording the attacker and the loop for shield regen;
 //! 7. every baneling whose HP fell to 0 this loop without exploding explodes where it stands
@@ -41,6 +42,10 @@
 //!   (default) enemy regeneration between hits counts as positive reward and can push the
 //!   return slightly above 20.
 //! - Ego states of a dead agent are taken relative to where it died.
+//! - `attack_jitter` is on by default (issue 18; the spec names it as an optional knob, off),
+//!   so that episodes from a fixed start still differ from seed to seed, as SC2's do. The
+//!   first shot of an episode is not delayed: the jitter is added after each shot.
+//!   [`WorldConfig::exact`] turns it (and the laydowns' start jitter) off.
 
 use super::enemy;
 use super::maps::MapId;
@@ -93,7 +98,10 @@ pub struct WorldConfig {
     pub obs_own_health: bool,
     /// Reapers ignore blocked cells (they jump cliffs in SC2).
     pub reaper_cliff_jump: bool,
-    /// Add `U{0,1,2}` loops to each weapon cooldown (seeded RNG).
+    /// Add `U{0,1,2}` loops to each weapon cooldown after every shot, drawn from the world's
+    /// seeded RNG: a stand-in for SC2's random attack delay ("virtually all units in
+    /// StarCraft II have a random delay", Blizzard). On by default since issue 18 (the spec
+    /// names it as an optional knob, off); `false` gives exact weapon periods.
     pub attack_jitter: bool,
     /// How the Overlord handles attack actions.
     pub overlord_attack: OverlordAttack,
@@ -107,6 +115,13 @@ pub struct WorldConfig {
     pub smac_abs_reward: bool,
     /// Stats version tag, logged with results.
     pub stats_version: String,
+    /// Start-jitter radius override for episodes reset through [`crate::env::Env`]: `None`
+    /// (default) uses each laydown group's own `start_jitter` (default 0.5 cells, see
+    /// `docs/LAYDOWNS.md`); `Some(r)` uses `r` for every group (`Some(0.0)`: none).
+    /// [`World::reset`] to a hand-made scenario never jitters. Configs serialized before this
+    /// field existed load with `None`.
+    #[serde(default)]
+    pub start_jitter: Option<f32>,
 }
 
 impl WorldConfig {
@@ -120,13 +135,26 @@ impl WorldConfig {
             obs_all_health: true,
             obs_own_health: true,
             reaper_cliff_jump: true,
-            attack_jitter: false,
+            attack_jitter: true,
             overlord_attack: OverlordAttack::KeepOrder,
             acquire_slack: 1.0,
             leash: 6.0,
             attack_move_scan: 5.0,
             smac_abs_reward: true,
             stats_version: STATS_VERSION.to_string(),
+            start_jitter: None,
+        }
+    }
+
+    /// [`WorldConfig::new`] without any seeded variation: no attack jitter and no start
+    /// jitter, so every episode of a laydown without random placements starts and (for fixed
+    /// actions) plays identically. For exact physics checks and for reproducing results
+    /// measured before issue 18.
+    pub fn exact(map: MapId) -> Self {
+        WorldConfig {
+            attack_jitter: false,
+            start_jitter: Some(0.0),
+            ..WorldConfig::new(map)
         }
     }
 

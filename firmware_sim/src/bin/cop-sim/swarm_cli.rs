@@ -31,6 +31,14 @@ pub struct SwarmWorldArgs {
     /// the model must have been trained for it (its observation size differs).
     #[arg(long)]
     hard: bool,
+    /// Exact weapon periods: turn off the attack jitter (`U{0,1,2}` extra loops after each
+    /// shot, on by default; docs/LAYDOWNS.md "Seeded variation").
+    #[arg(long)]
+    no_attack_jitter: bool,
+    /// Start-jitter radius in cells for every laydown group (0: off); default: the laydown's
+    /// own `start_jitter` (0.5 unless the file says otherwise).
+    #[arg(long, value_name = "R")]
+    start_jitter: Option<f32>,
 }
 
 /// Radio settings of the swarm commands.
@@ -275,6 +283,8 @@ fn world_config(w: &SwarmWorldArgs, map: MapId) -> WorldConfig {
         WorldConfig::new(map)
     };
     cfg.bane_damage = w.bane_damage;
+    cfg.attack_jitter = !w.no_attack_jitter;
+    cfg.start_jitter = w.start_jitter;
     cfg
 }
 
