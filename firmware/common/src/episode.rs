@@ -36,7 +36,10 @@ pub struct EpisodeRun {
     pub step_stack_bytes: usize,
     /// Messages in all inboxes.
     pub messages: u32,
-    /// Multiply-accumulates of all steps (`Spec::macs_per_step_with` each step's inbox size).
+    /// Messages the agent accepted (`InboxStats::accepted` summed over the steps).
+    pub accepted: u32,
+    /// Multiply-accumulates of all steps (`Spec::macs_per_step_with` each step's accepted
+    /// messages: rejected ones cost no K/V or attention MACs).
     pub macs: u64,
 }
 
@@ -146,7 +149,6 @@ pub fn run_model<C: Counter>(
                 return out;
             };
             out.messages += inbox.len() as u32;
-            out.macs += spec.macs_per_step_with(inbox.len()) as u64;
             let top = probe.paint();
             let (res, n) = meter.measure(|| agent.step(&obs[..o], &avail[..a], &inbox));
             out.step_stack_bytes = out.step_stack_bytes.max(probe.depth(top));
@@ -156,10 +158,19 @@ pub fn run_model<C: Counter>(
             out.step_instr_max = out.step_instr_max.max(n);
             match res {
                 Ok(st) => {
+                    // K/V and attention run only for the messages the agent accepted (rejected
+                    // senders, duplicates and wrong lengths are skipped before any MAC).
+                    out.accepted += u32::from(st.inbox.accepted);
+                    out.macs += spec.macs_per_step_with(st.inbox.accepted as usize) as u64;
                     out.action_mismatches += u32::from(st.action != action);
                     out.payload_mismatches += u32::from(st.payload.as_slice() != golden);
                 }
-                Err(_) => out.step_errors += 1,
+                Err(_) => {
+                    // No inbox stats: count the message-free MACs (a lower bound; a run with
+                    // step errors fails the verdict anyway).
+                    out.step_errors += 1;
+                    out.macs += spec.macs_per_step_with(0) as u64;
+                }
             }
         }
     }

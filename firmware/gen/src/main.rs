@@ -148,6 +148,11 @@ fn agent_files(seed: u64) -> Result<(Vec<u8>, Vec<u8>)> {
             let out = agent
                 .step(&obs, &avail, &inbox)
                 .map_err(|e| anyhow::anyhow!("step: {e}"))?;
+            // Every recorded message is one the agent accepts (teammate, once, msg_bytes), so
+            // the images' MACs over accepted messages equal those over the recorded inboxes.
+            if out.inbox.accepted as usize != inbox.len() {
+                bail!("agent {i} accepted {:?} of {}", out.inbox, inbox.len());
+            }
             if let Some(rec) = steps.get_mut(i) {
                 rec.extend(obs.iter().flat_map(|v| v.to_le_bytes()));
                 rec.extend(avail.iter().map(|&v| u8::from(v)));
