@@ -9,6 +9,7 @@ pub mod config;
 pub mod env;
 pub mod eval;
 pub mod export;
+pub mod fused;
 pub mod gptq;
 pub mod learner;
 pub mod methods;

@@ -1,0 +1,139 @@
+//! A replay batch laid out time-major for the fused learner: the `R = B * N` agent rows of
+//! step `t` are contiguous (row `(t * B + b) * N + i`), so one GEMM covers a whole step and
+//! one more covers every step at once.
+
+use crate::env::EnvDims;
+use crate::replay::Episode;
+
+/// `B` padded episodes, time-major. Per-step fields have `T + 1` steps, per-transition ones `T`.
+#[derive(Clone, Debug, Default)]
+pub struct Batch {
+    /// Episodes.
+    pub b: usize,
+    /// Agents.
+    pub n: usize,
+    /// Transitions per episode (the time limit `T`).
+    pub t: usize,
+    /// Sizes.
+    pub dims: Option<EnvDims>,
+    /// Observations `[(T+1) B N, O]`.
+    pub obs: Vec<f32>,
+    /// One-hot previous actions `[(T+1) B N, A]` (zero at t = 0).
+    pub last_action: Vec<f32>,
+    /// Available actions `[(T+1) B N, A]`.
+    pub avail: Vec<bool>,
+    /// Actions `[T B N]`.
+    pub actions: Vec<u16>,
+    /// Global states `[(T+1) B, S]`.
+    pub state: Vec<f32>,
+    /// True egocentric states `[(T+1) B N, E]`.
+    pub ego: Vec<f32>,
+    /// Egocentric initial states `[B N, E]`.
+    pub ego_s0: Vec<f32>,
+    /// Positions `[(T+1) B N, 2]`.
+    pub pos: Vec<f32>,
+    /// Alive `[(T+1) B N]` (0/1).
+    pub alive: Vec<f32>,
+    /// Rewards `[T B]`.
+    pub reward: Vec<f32>,
+    /// Terminated `[T B]` (0/1).
+    pub terminated: Vec<f32>,
+    /// Real transitions `[T B]` (0/1).
+    pub filled: Vec<f32>,
+}
+
+impl Batch {
+    /// Rows per step (`B N`).
+    pub fn rows(&self) -> usize {
+        self.b * self.n
+    }
+
+    /// Steps (`T + 1`).
+    pub fn steps(&self) -> usize {
+        self.t + 1
+    }
+
+    /// The sizes (panics on a default batch).
+    pub fn dims(&self) -> EnvDims {
+        self.dims.expect("a batch built from episodes")
+    }
+
+    /// Fills this batch from episodes (buffers are reused across calls of the same shape).
+    pub fn fill(&mut self, dims: EnvDims, eps: &[&Episode]) {
+        let (b, n, t) = (eps.len(), dims.n_agents, dims.episode_limit);
+        let (o, a, s, e) = (dims.obs_dim, dims.n_actions, dims.state_dim, dims.ego_dim);
+        let t1 = t + 1;
+        self.b = b;
+        self.n = n;
+        self.t = t;
+        self.dims = Some(dims);
+        let resize = |v: &mut Vec<f32>, len: usize| {
+            v.clear();
+            v.resize(len, 0.0);
+        };
+        resize(&mut self.obs, t1 * b * n * o);
+        resize(&mut self.last_action, t1 * b * n * a);
+        resize(&mut self.state, t1 * b * s);
+        resize(&mut self.ego, t1 * b * n * e);
+        resize(&mut self.ego_s0, b * n * e);
+        resize(&mut self.pos, t1 * b * n * 2);
+        resize(&mut self.alive, t1 * b * n);
+        resize(&mut self.reward, t * b);
+        resize(&mut self.terminated, t * b);
+        resize(&mut self.filled, t * b);
+        self.avail.clear();
+        self.avail.resize(t1 * b * n * a, false);
+        self.actions.clear();
+        self.actions.resize(t * b * n, 0);
+        for (bi, ep) in eps.iter().enumerate() {
+            self.ego_s0[bi * n * e..(bi + 1) * n * e].copy_from_slice(&ep.ego_s0);
+            for step in 0..t1 {
+                let row = (step * b + bi) * n; // first agent row of (step, bi)
+                let src = step * n;
+                self.obs[row * o..(row + n) * o].copy_from_slice(&ep.obs[src * o..(src + n) * o]);
+                self.ego[row * e..(row + n) * e].copy_from_slice(&ep.ego[src * e..(src + n) * e]);
+                self.pos[row * 2..(row + n) * 2].copy_from_slice(&ep.pos[src * 2..(src + n) * 2]);
+                for k in 0..n * a {
+                    self.avail[row * a + k] = ep.avail[src * a + k] != 0;
+                }
+                for i in 0..n {
+                    self.alive[row + i] = f32::from(ep.alive[src + i]);
+                }
+                let sr = step * b + bi;
+                self.state[sr * s..(sr + 1) * s]
+                    .copy_from_slice(&ep.state[step * s..(step + 1) * s]);
+                if step > 0 {
+                    for i in 0..n {
+                        let act = ep.actions[(step - 1) * n + i] as usize;
+                        self.last_action[(row + i) * a + act] = 1.0;
+                    }
+                }
+                if step < t {
+                    for i in 0..n {
+                        self.actions[row + i] = ep.actions[step * n + i];
+                    }
+                    self.reward[sr] = ep.reward[step];
+                    self.terminated[sr] = f32::from(ep.terminated[step]);
+                    self.filled[sr] = f32::from(ep.filled[step]);
+                }
+            }
+        }
+    }
+
+    /// `[(T+1) B N]`: agent alive at a real step (step t is real iff `t <= len`: step 0 iff
+    /// transition 0 is real, step t > 0 iff transition t - 1 is).
+    pub fn step_mask(&self) -> Vec<f32> {
+        let (b, n) = (self.b, self.n);
+        let mut m = vec![0f32; self.steps() * b * n];
+        for step in 0..self.steps() {
+            for bi in 0..b {
+                let valid = self.filled[step.saturating_sub(1) * b + bi];
+                for i in 0..n {
+                    let r = (step * b + bi) * n + i;
+                    m[r] = self.alive[r] * valid;
+                }
+            }
+        }
+        m
+    }
+}
