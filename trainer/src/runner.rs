@@ -27,6 +27,102 @@ pub struct RolloutExtra {
     pub metric_count: f64,
 }
 
+/// One step's inputs for `k` worlds, flat and row-major (world-major, then agent), as the
+/// tensors of [`StepInputs`].
+#[derive(Clone, Copy, Debug)]
+pub struct StepData<'a> {
+    /// Worlds.
+    pub k: usize,
+    /// Time step index.
+    pub t: usize,
+    /// Observations `[k, N, O]`.
+    pub obs: &'a [f32],
+    /// One-hot previous actions `[k, N, A]` (zero at t = 0).
+    pub last_action: &'a [f32],
+    /// Available actions `[k, N, A]` (0/1).
+    pub avail: &'a [u8],
+    /// Global states `[k, S]`.
+    pub state: &'a [f32],
+    /// True egocentric states `[k, N, E]`.
+    pub ego: &'a [f32],
+    /// Unit visibility `[k, N, U]` (0/1).
+    pub vis: &'a [u8],
+    /// Positions `[k, N, 2]`.
+    pub pos: &'a [f32],
+    /// Alive agents `[k, N]` (0/1).
+    pub alive: &'a [u8],
+}
+
+/// What chooses actions in a rollout: the agent network of a learner backend, one step at a
+/// time for all agents of `k` worlds.
+pub trait Actor {
+    /// Starts `k` episodes from their egocentric initial states `[k, N, E]`.
+    fn begin(&mut self, k: usize, ego_s0: &[f32]);
+    /// One step: writes Q values `[k, N, A]` into `q`; returns the method's step metric
+    /// `(sum, count)` if it has one (e.g. the COP's squared error over alive agents).
+    fn step(&mut self, inp: &StepData<'_>, q: &mut Vec<f32>) -> Option<(f64, f64)>;
+}
+
+/// A tch [`Method`] as an [`Actor`] (no gradients recorded).
+pub struct MethodActor<'a> {
+    method: &'a dyn Method,
+    device: Device,
+    dims: EnvDims,
+    carry: Vec<Tensor>,
+}
+
+impl<'a> MethodActor<'a> {
+    /// Wraps `method` for worlds of `dims` on `device`.
+    pub fn new(method: &'a dyn Method, dims: EnvDims, device: Device) -> Self {
+        MethodActor {
+            method,
+            device,
+            dims,
+            carry: Vec::new(),
+        }
+    }
+}
+
+impl Actor for MethodActor<'_> {
+    fn begin(&mut self, k: usize, ego_s0: &[f32]) {
+        let d = self.dims;
+        let s0 = Tensor::from_slice(ego_s0)
+            .reshape([k as i64, d.n_agents as i64, d.ego_dim as i64])
+            .to_device(self.device);
+        self.carry = tch::no_grad(|| self.method.initial_carry(&s0));
+    }
+
+    fn step(&mut self, x: &StepData<'_>, q: &mut Vec<f32>) -> Option<(f64, f64)> {
+        let d = self.dims;
+        let (k, n, a) = (x.k as i64, d.n_agents as i64, d.n_actions as i64);
+        let dev = self.device;
+        let f = |v: &[f32], shape: &[i64]| Tensor::from_slice(v).reshape(shape).to_device(dev);
+        let u = |v: &[u8], shape: &[i64], kind: Kind| {
+            Tensor::from_slice(v)
+                .reshape(shape)
+                .to_kind(kind)
+                .to_device(dev)
+        };
+        let inp = StepInputs {
+            obs: f(x.obs, &[k, n, -1]),
+            last_action: f(x.last_action, &[k, n, a]),
+            avail: u(x.avail, &[k, n, a], Kind::Bool),
+            state: f(x.state, &[k, -1]),
+            ego: f(x.ego, &[k, n, -1]),
+            vis: u(x.vis, &[k, n, -1], Kind::Float),
+            pos: f(x.pos, &[k, n, 2]),
+            alive: u(x.alive, &[k, n], Kind::Float),
+            t: x.t as i64,
+        };
+        let out = tch::no_grad(|| self.method.step(&inp, &self.carry));
+        let metric = self.method.step_metric(&out, &inp);
+        *q = Vec::<f32>::try_from(out.q.to_kind(Kind::Float).flatten(0, -1))
+            .expect("q values to host");
+        self.carry = out.carry;
+        metric
+    }
+}
+
 /// `K` environments rolled out in lockstep.
 pub struct Runner {
     envs: Vec<Box<dyn MarlEnv>>,
@@ -77,12 +173,23 @@ impl Runner {
         policy: Policy,
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<(Episode, RolloutExtra)>, EnvError> {
+        let mut actor = MethodActor::new(method, self.dims, self.device);
+        self.run_actor(&mut actor, seeds, policy, rng)
+    }
+
+    /// [`Runner::run`] with any [`Actor`] choosing the actions.
+    pub fn run_actor(
+        &mut self,
+        actor: &mut dyn Actor,
+        seeds: &[u64],
+        policy: Policy,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<(Episode, RolloutExtra)>, EnvError> {
         assert!(
             seeds.len() <= self.envs.len(),
             "more seeds than environments"
         );
         let d = self.dims;
-        let device = self.device;
         let k = seeds.len();
         let envs = &mut self.envs[..k];
         envs.par_iter_mut()
@@ -97,15 +204,11 @@ impl Runner {
             }
         }
         let (n, a) = (d.n_agents, d.n_actions);
-        let ego_s0 = Tensor::from_slice(
-            &eps.iter()
-                .flat_map(|e| e.ego_s0.clone())
-                .collect::<Vec<f32>>(),
-        )
-        .reshape([k as i64, n as i64, d.ego_dim as i64])
-        .to_device(device);
-        let mut carry = tch::no_grad(|| method.initial_carry(&ego_s0));
+        let ego_s0: Vec<f32> = eps.iter().flat_map(|e| e.ego_s0.iter().copied()).collect();
+        actor.begin(k, &ego_s0);
         let mut last_actions = vec![usize::MAX; k * n];
+        let mut q: Vec<f32> = Vec::new();
+        let mut buf = StepBuf::default();
         for t in 0..d.episode_limit {
             // Record step t of every active episode.
             envs.par_iter_mut()
@@ -116,9 +219,9 @@ impl Runner {
                         record_step(e.as_ref(), ep, t, &d);
                     }
                 });
-            let inp = step_inputs(&d, device, &eps, t, &last_actions);
-            let out = tch::no_grad(|| method.step(&inp, &carry));
-            if let Some((s, c)) = method.step_metric(&out, &inp) {
+            buf.gather(&d, &eps, t, &last_actions);
+            let metric = actor.step(&buf.view(k, t), &mut q);
+            if let Some((s, c)) = metric {
                 // Batched metric: attribute to the active episodes evenly by count.
                 let n_on = active.iter().filter(|&&x| x).count().max(1) as f64;
                 for (x, &on) in extra.iter_mut().zip(&active) {
@@ -128,9 +231,6 @@ impl Runner {
                     }
                 }
             }
-            let q: Vec<f32> = Vec::<f32>::try_from(out.q.to_kind(Kind::Float).flatten(0, -1))
-                .expect("q values to host");
-            carry = out.carry;
             let mut joint = vec![0usize; k * n];
             for w in 0..k {
                 if !active[w] {
@@ -194,57 +294,63 @@ impl Runner {
     }
 }
 
-/// Step `t`'s inputs of the episodes being recorded, with their last actions.
-fn step_inputs(
-    d: &EnvDims,
-    dev: Device,
-    eps: &[Episode],
-    t: usize,
-    last_actions: &[usize],
-) -> StepInputs {
-    {
-        let (k, n, a) = (eps.len() as i64, d.n_agents as i64, d.n_actions as i64);
-        let gather_f = |f: &dyn Fn(&Episode) -> &[f32], per: usize| -> Vec<f32> {
-            eps.iter()
-                .flat_map(|e| f(e)[t * per..(t + 1) * per].iter().copied())
-                .collect()
-        };
-        let gather_u = |f: &dyn Fn(&Episode) -> &[u8], per: usize| -> Vec<u8> {
-            eps.iter()
-                .flat_map(|e| f(e)[t * per..(t + 1) * per].iter().copied())
-                .collect()
-        };
-        let nn_ = d.n_agents;
-        let obs = Tensor::from_slice(&gather_f(&|e| &e.obs, nn_ * d.obs_dim)).reshape([k, n, -1]);
-        let state = Tensor::from_slice(&gather_f(&|e| &e.state, d.state_dim)).reshape([k, -1]);
-        let ego = Tensor::from_slice(&gather_f(&|e| &e.ego, nn_ * d.ego_dim)).reshape([k, n, -1]);
-        let pos = Tensor::from_slice(&gather_f(&|e| &e.pos, nn_ * 2)).reshape([k, n, 2]);
-        let avail = Tensor::from_slice(&gather_u(&|e| &e.avail, nn_ * d.n_actions))
-            .reshape([k, n, a])
-            .to_kind(Kind::Bool);
-        let vis = Tensor::from_slice(&gather_u(&|e| &e.vis, nn_ * d.n_units))
-            .reshape([k, n, -1])
-            .to_kind(Kind::Float);
-        let alive = Tensor::from_slice(&gather_u(&|e| &e.alive, nn_))
-            .reshape([k, n])
-            .to_kind(Kind::Float);
-        let mut la = vec![0f32; (k * n * a) as usize];
-        for (j, &act) in last_actions.iter().enumerate() {
-            if act != usize::MAX {
-                la[j * d.n_actions + act] = 1.0;
+/// Step `t`'s inputs of the episodes being recorded, gathered into flat buffers (reused
+/// across steps).
+#[derive(Debug, Default)]
+struct StepBuf {
+    obs: Vec<f32>,
+    last_action: Vec<f32>,
+    avail: Vec<u8>,
+    state: Vec<f32>,
+    ego: Vec<f32>,
+    vis: Vec<u8>,
+    pos: Vec<f32>,
+    alive: Vec<u8>,
+}
+
+impl StepBuf {
+    fn gather(&mut self, d: &EnvDims, eps: &[Episode], t: usize, last_actions: &[usize]) {
+        let n = d.n_agents;
+        fn take<T: Copy>(
+            dst: &mut Vec<T>,
+            eps: &[Episode],
+            f: impl Fn(&Episode) -> &[T],
+            t: usize,
+            per: usize,
+        ) {
+            dst.clear();
+            for e in eps {
+                dst.extend_from_slice(&f(e)[t * per..(t + 1) * per]);
             }
         }
-        let last_action = Tensor::from_slice(&la).reshape([k, n, a]);
-        StepInputs {
-            obs: obs.to_device(dev),
-            last_action: last_action.to_device(dev),
-            avail: avail.to_device(dev),
-            state: state.to_device(dev),
-            ego: ego.to_device(dev),
-            vis: vis.to_device(dev),
-            pos: pos.to_device(dev),
-            alive: alive.to_device(dev),
-            t: t as i64,
+        take(&mut self.obs, eps, |e| &e.obs, t, n * d.obs_dim);
+        take(&mut self.state, eps, |e| &e.state, t, d.state_dim);
+        take(&mut self.ego, eps, |e| &e.ego, t, n * d.ego_dim);
+        take(&mut self.pos, eps, |e| &e.pos, t, n * 2);
+        take(&mut self.avail, eps, |e| &e.avail, t, n * d.n_actions);
+        take(&mut self.vis, eps, |e| &e.vis, t, n * d.n_units);
+        take(&mut self.alive, eps, |e| &e.alive, t, n);
+        self.last_action.clear();
+        self.last_action.resize(eps.len() * n * d.n_actions, 0.0);
+        for (j, &act) in last_actions.iter().enumerate() {
+            if act != usize::MAX {
+                self.last_action[j * d.n_actions + act] = 1.0;
+            }
+        }
+    }
+
+    fn view(&self, k: usize, t: usize) -> StepData<'_> {
+        StepData {
+            k,
+            t,
+            obs: &self.obs,
+            last_action: &self.last_action,
+            avail: &self.avail,
+            state: &self.state,
+            ego: &self.ego,
+            vis: &self.vis,
+            pos: &self.pos,
+            alive: &self.alive,
         }
     }
 }

@@ -270,3 +270,138 @@ fn qmix_wstate_s0_gradients_match_tch() {
 fn qmix_wstate_st_gradients_match_tch() {
     check(&base("qmix-wstate-st"), 6, 6);
 }
+
+/// The fused actor, stepping one step at a time with its carried state, gives the Q values of
+/// the batched training unroll, and greedy rollouts with it play the same episodes as the tch
+/// method with the same parameters.
+fn check_actor(cfg: &TrainConfig, seed: u64) {
+    let _g = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    tch::set_num_threads(1);
+    let (learner, eps) = setup(cfg, 4, seed);
+    let dims = eps_dims(cfg);
+    let mut fused = fused_from(&learner, cfg, dims);
+    let make = trainer::sim::factory(&cfg.map, &cfg.laydown).unwrap();
+    let envs = (0..4).map(|w| make(w).unwrap()).collect();
+    let mut runner = Runner::new(envs, Device::Cpu).unwrap();
+    let seeds = [7u64, 8, 9, 10];
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let by_tch = runner
+        .run(
+            learner.online.method.as_ref(),
+            &seeds,
+            Policy::Greedy,
+            &mut rng,
+        )
+        .unwrap();
+    let mut actor = trainer::fused::FusedActor::new(&fused.nets, &fused.params);
+    let by_fused = runner
+        .run_actor(&mut actor, &seeds, Policy::Greedy, &mut rng)
+        .unwrap();
+    let (mut same, mut total) = (0usize, 0usize);
+    for ((a, xa), (b, xb)) in by_tch.iter().zip(&by_fused) {
+        let steps = a.len.min(b.len) * dims.n_agents;
+        same += a.actions[..steps]
+            .iter()
+            .zip(&b.actions[..steps])
+            .filter(|(x, y)| x == y)
+            .count();
+        total += steps;
+        if cfg.method == "cop" {
+            assert!(rel(xb.metric_sum, xa.metric_sum) < 1e-3, "{xa:?} vs {xb:?}");
+        }
+    }
+    assert!(
+        same as f64 >= 0.99 * total as f64,
+        "{}: greedy actions agree on {same} of {total} agent steps",
+        cfg.method
+    );
+    // Step-by-step Q equals the batched unroll's Q on recorded episodes.
+    let refs: Vec<&Episode> = eps.iter().collect();
+    fused.compute_gradients(&refs);
+    let q_batched = fused_q(&mut fused, &refs);
+    let q_steps = stepwise_q(&fused, &eps, dims);
+    let diff: Vec<f32> = q_batched.iter().zip(&q_steps).map(|(a, b)| a - b).collect();
+    let err = norm(&diff) / norm(&q_batched);
+    assert!(
+        err < 1e-5,
+        "{}: stepwise vs batched Q: {err:.2e}",
+        cfg.method
+    );
+}
+
+/// The batched unroll's Q `[(T+1) B N, A]` of the online network.
+fn fused_q(f: &mut FusedLearner, refs: &[&Episode]) -> Vec<f32> {
+    let mut bt = trainer::fused::batch::Batch::default();
+    bt.fill(f.nets.dims, refs);
+    let mut tape = f.nets.new_tape();
+    f.nets.forward(&f.params, &bt, &mut tape, None);
+    tape.q().to_vec()
+}
+
+/// The same Q from the actor stepping through the recorded episodes (time-major rows).
+fn stepwise_q(f: &FusedLearner, eps: &[Episode], d: trainer::env::EnvDims) -> Vec<f32> {
+    use trainer::runner::{Actor, StepData};
+    let k = eps.len();
+    let n = d.n_agents;
+    let mut actor = trainer::fused::FusedActor::new(&f.nets, &f.params);
+    let s0: Vec<f32> = eps.iter().flat_map(|e| e.ego_s0.iter().copied()).collect();
+    actor.begin(k, &s0);
+    let mut out = Vec::new();
+    let mut q = Vec::new();
+    for t in 0..=d.episode_limit {
+        let cat_f = |f: &dyn Fn(&Episode) -> &[f32], per: usize| -> Vec<f32> {
+            eps.iter()
+                .flat_map(|e| f(e)[t * per..(t + 1) * per].to_vec())
+                .collect()
+        };
+        let cat_u = |f: &dyn Fn(&Episode) -> &[u8], per: usize| -> Vec<u8> {
+            eps.iter()
+                .flat_map(|e| f(e)[t * per..(t + 1) * per].to_vec())
+                .collect()
+        };
+        let mut la = vec![0f32; k * n * d.n_actions];
+        if t > 0 {
+            for (w, e) in eps.iter().enumerate() {
+                for i in 0..n {
+                    la[(w * n + i) * d.n_actions + e.actions[(t - 1) * n + i] as usize] = 1.0;
+                }
+            }
+        }
+        let (obs, state, ego, pos) = (
+            cat_f(&|e| &e.obs, n * d.obs_dim),
+            cat_f(&|e| &e.state, d.state_dim),
+            cat_f(&|e| &e.ego, n * d.ego_dim),
+            cat_f(&|e| &e.pos, n * 2),
+        );
+        let (avail, vis, alive) = (
+            cat_u(&|e| &e.avail, n * d.n_actions),
+            cat_u(&|e| &e.vis, n * d.n_units),
+            cat_u(&|e| &e.alive, n),
+        );
+        let x = StepData {
+            k,
+            t,
+            obs: &obs,
+            last_action: &la,
+            avail: &avail,
+            state: &state,
+            ego: &ego,
+            vis: &vis,
+            pos: &pos,
+            alive: &alive,
+        };
+        actor.step(&x, &mut q);
+        out.extend_from_slice(&q);
+    }
+    out
+}
+
+#[test]
+fn fused_cop_actor_matches_the_unroll_and_tch_rollouts() {
+    check_actor(&base("cop"), 7);
+}
+
+#[test]
+fn fused_qmix_actor_matches_the_unroll_and_tch_rollouts() {
+    check_actor(&base("qmix-wstate-s0"), 8);
+}

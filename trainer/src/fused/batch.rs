@@ -4,6 +4,7 @@
 
 use crate::env::EnvDims;
 use crate::replay::Episode;
+use crate::runner::StepData;
 
 /// `B` padded episodes, time-major. Per-step fields have `T + 1` steps, per-transition ones `T`.
 #[derive(Clone, Debug, Default)]
@@ -118,6 +119,32 @@ impl Batch {
                 }
             }
         }
+    }
+
+    /// A one-step batch (`T = 0`) of `k` worlds from a rollout step (rows `w N + i`).
+    pub fn fill_step(&mut self, dims: EnvDims, x: &StepData<'_>, ego_s0: &[f32]) {
+        self.b = x.k;
+        self.n = dims.n_agents;
+        self.t = 0;
+        self.dims = Some(dims);
+        let copy = |dst: &mut Vec<f32>, src: &[f32]| {
+            dst.clear();
+            dst.extend_from_slice(src);
+        };
+        copy(&mut self.obs, x.obs);
+        copy(&mut self.last_action, x.last_action);
+        copy(&mut self.state, x.state);
+        copy(&mut self.ego, x.ego);
+        copy(&mut self.ego_s0, ego_s0);
+        copy(&mut self.pos, x.pos);
+        self.alive.clear();
+        self.alive.extend(x.alive.iter().map(|&v| f32::from(v)));
+        self.avail.clear();
+        self.avail.extend(x.avail.iter().map(|&v| v != 0));
+        self.actions.clear();
+        self.reward.clear();
+        self.terminated.clear();
+        self.filled.clear();
     }
 
     /// `[(T+1) B N]`: agent alive at a real step (step t is real iff `t <= len`: step 0 iff

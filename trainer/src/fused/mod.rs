@@ -8,7 +8,9 @@
 //! - [`batch`]: a replay batch laid out time-major.
 //! - [`rnn`], [`cop`], [`mixer`]: the networks.
 //! - [`learner`]: loss, targets, gradient, clipping, Adam, target updates.
+//! - [`actor`]: the networks acting in rollouts, one step at a time.
 
+pub mod actor;
 pub mod batch;
 pub mod cop;
 pub mod layers;
@@ -18,4 +20,5 @@ pub mod mixer;
 pub mod params;
 pub mod rnn;
 
+pub use actor::FusedActor;
 pub use learner::{FusedError, FusedLearner, Nets, FUSED_METHODS};
