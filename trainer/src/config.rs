@@ -122,6 +122,45 @@ pub struct LearnerConfig {
     /// 0 gives the one-step targets of PyMARL's QMIX, 1 Monte Carlo returns bootstrapped at the
     /// episode end. Default 0.
     pub td_lambda: f64,
+    /// Which learner trains: `fused` (plain Rust, hand-written backward; COP, QMIX and
+    /// QMIX_wState), `tch` (libtorch; every method), or `auto` (default: fused where it
+    /// implements the method, tch otherwise). The resolved choice is logged in `run.json`.
+    pub backend: BackendChoice,
+}
+
+/// [`LearnerConfig::backend`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackendChoice {
+    /// The fused learner where it implements the method, else tch.
+    #[default]
+    Auto,
+    /// The fused learner (an error for methods it does not implement).
+    Fused,
+    /// The tch (libtorch) learner.
+    Tch,
+}
+
+impl BackendChoice {
+    /// `fused` or `tch` for `method`.
+    pub fn resolve(self, method: &str) -> BackendChoice {
+        match self {
+            BackendChoice::Auto if crate::fused::FUSED_METHODS.contains(&method) => {
+                BackendChoice::Fused
+            }
+            BackendChoice::Auto => BackendChoice::Tch,
+            other => other,
+        }
+    }
+
+    /// The config spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            BackendChoice::Auto => "auto",
+            BackendChoice::Fused => "fused",
+            BackendChoice::Tch => "tch",
+        }
+    }
 }
 
 /// Agent network settings.
@@ -236,6 +275,7 @@ impl Default for LearnerConfig {
             double_q: true,
             td_lambda: 0.0,
             bootstrap_timeouts: true,
+            backend: BackendChoice::Auto,
         }
     }
 }
@@ -429,6 +469,15 @@ impl TrainConfig {
         }
         if !(self.learner.lr_final >= 0.0 && self.learner.lr_final <= self.learner.lr) {
             return bad("need 0 <= learner.lr_final <= learner.lr");
+        }
+        if self.learner.backend == BackendChoice::Fused
+            && !crate::fused::FUSED_METHODS.contains(&self.method.as_str())
+        {
+            return Err(ConfigError::Invalid(format!(
+                "learner.backend = \"fused\" does not implement method '{}' (fused: {}); use \"tch\" or \"auto\"",
+                self.method,
+                crate::fused::FUSED_METHODS.join(", ")
+            )));
         }
         if !(0.0..=1.0).contains(&self.learner.td_lambda) {
             return bad("learner.td_lambda must be in [0, 1]");

@@ -75,7 +75,9 @@ pub fn evaluate(
         let seeds: Vec<u64> = (0..episodes as u64)
             .map(|i| episode_seed(seed, name, 0, i))
             .collect();
-        let r = greedy_test(&mut runner, nets.method.as_ref(), &seeds)?;
+        let mut actor =
+            crate::runner::MethodActor::new(nets.method.as_ref(), runner.dims(), Device::Cpu);
+        let r = greedy_test(&mut runner, &mut actor, &seeds)?;
         let wins = (r.win_rate * r.episodes as f64).round() as usize;
         let (lo, hi) = wilson(wins, r.episodes);
         results.push(LaydownEval {

@@ -236,6 +236,7 @@ pub struct Learner {
     pub opt: Adam,
     params: Vec<(String, Tensor)>,
     cfg: TrainConfig,
+    dims: EnvDims,
     /// Training steps taken.
     pub train_steps: u64,
 }
@@ -257,8 +258,14 @@ impl Learner {
             opt,
             params,
             cfg: cfg.clone(),
+            dims: *dims,
             train_steps: 0,
         })
+    }
+
+    /// The environment sizes the networks were built for.
+    pub fn dims(&self) -> EnvDims {
+        self.dims
     }
 
     /// Copies the online parameters into the target networks.
@@ -353,13 +360,28 @@ impl Learner {
 
     /// One gradient step on `batch`.
     pub fn train_step(&mut self, batch: &EpisodeBatch) -> TrainStats {
+        self.train_step_timed(batch).0
+    }
+
+    /// [`Learner::train_step`] with its wall time split: seconds of forward (both unrolls,
+    /// mixers, loss), backward, and clipping + Adam.
+    pub fn train_step_timed(&mut self, batch: &EpisodeBatch) -> (TrainStats, [f64; 3]) {
+        let t0 = std::time::Instant::now();
         zero_grads(&self.params);
         let (total, td, aux, q_taken_mean, target_mean) = self.loss(batch);
+        let t1 = std::time::Instant::now();
         total.backward();
+        let t2 = std::time::Instant::now();
         let grad_norm = clip_global_grad_norm(&self.params, self.cfg.learner.grad_norm_clip);
         self.opt.step(&self.params);
+        let t3 = std::time::Instant::now();
         self.train_steps += 1;
-        TrainStats {
+        let secs = [
+            (t1 - t0).as_secs_f64(),
+            (t2 - t1).as_secs_f64(),
+            (t3 - t2).as_secs_f64(),
+        ];
+        let stats = TrainStats {
             loss: total.double_value(&[]),
             td_loss: td.double_value(&[]),
             aux: aux
@@ -369,7 +391,8 @@ impl Learner {
             grad_norm,
             q_taken_mean,
             target_mean,
-        }
+        };
+        (stats, secs)
     }
 
     /// Writes online, target and optimiser tensors to one safetensors file.

@@ -5,6 +5,8 @@
 //! Needs libtorch 2.13.0: run `scripts/setup-torch.sh` (see `docs/TRAINER.md`).
 #![deny(missing_docs)]
 
+pub mod backend;
+pub mod bench;
 pub mod config;
 pub mod env;
 pub mod eval;

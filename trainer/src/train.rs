@@ -5,11 +5,12 @@
 //! `metrics.csv` (one row per test), `train_curve.png`, `checkpoint/` (`state.json`,
 //! `params.safetensors`, `replay.bin`), written atomically through `checkpoint.tmp/`.
 
+use crate::backend::Backend;
 use crate::config::TrainConfig;
 use crate::env::{EnvDims, EnvError, MarlEnv};
-use crate::learner::{Learner, LearnerError, TrainStats};
-use crate::replay::{EpisodeBatch, ReplayBuffer, ReplayError};
-use crate::runner::{Policy, Runner};
+use crate::learner::{LearnerError, TrainStats};
+use crate::replay::{ReplayBuffer, ReplayError};
+use crate::runner::{Actor, Policy, Runner};
 use crate::seeds::{episode_seed, stream_seed};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -172,7 +173,7 @@ pub struct TestResult {
 /// Runs `seeds` greedily in chunks of the runner's width.
 pub fn greedy_test(
     runner: &mut Runner,
-    learner_method: &dyn crate::methods::Method,
+    actor: &mut dyn Actor,
     seeds: &[u64],
 ) -> Result<TestResult, EnvError> {
     let mut rets = Vec::new();
@@ -180,7 +181,7 @@ pub fn greedy_test(
     let (mut ms, mut mc) = (0.0, 0.0);
     let mut dummy = ChaCha8Rng::seed_from_u64(0);
     for chunk in seeds.chunks(runner.n_envs()) {
-        for (ep, x) in runner.run(learner_method, chunk, Policy::Greedy, &mut dummy)? {
+        for (ep, x) in runner.run_actor(actor, chunk, Policy::Greedy, &mut dummy)? {
             rets.push(ep.ret() as f64);
             wins += usize::from(ep.won);
             timeouts += usize::from(ep.timeout);
@@ -248,7 +249,7 @@ pub fn find_checkpoint(out: &Path) -> Option<PathBuf> {
 fn write_checkpoint(
     out: &Path,
     progress: &Progress,
-    learner: &Learner,
+    learner: &Backend,
     buffer: &ReplayBuffer,
 ) -> Result<(), TrainError> {
     let tmp = out.join("checkpoint.tmp");
@@ -332,7 +333,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         method: cfg.method.clone(),
         laydown: cfg.laydown.clone(),
         runner: format!(
-            "parallel, {} worlds, {} training step{} per batch of {} episodes",
+            "parallel, {} worlds, {} training step{} per batch of {} episodes, {} learner",
             cfg.n_envs,
             cfg.learner.updates_per_batch,
             if cfg.learner.updates_per_batch == 1 {
@@ -340,14 +341,18 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             } else {
                 "s"
             },
-            cfg.n_envs
+            cfg.n_envs,
+            cfg.learner.backend.resolve(&cfg.method).name()
         ),
         world: firmware_sim::world::MapId::from_name(&opts.map)
             .map(firmware_sim::world::WorldConfig::new),
     };
     let metrics_path = out.join("metrics.csv");
     tch::manual_seed(stream_seed(cfg.seed, "torch") as i64 & i64::MAX);
-    let mut learner = Learner::new(&dims, cfg, device)?;
+    let mut learner = Backend::new(dims, cfg)?;
+    if let Backend::Fused(l) = &mut learner {
+        l.set_threads(cfg.torch_threads);
+    }
     let (mut progress, mut buffer) = if opts.resume {
         let ck = find_checkpoint(out).ok_or_else(|| {
             TrainError::Run(format!("--resume: no checkpoint in {}", out.display()))
@@ -433,7 +438,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         // Greedy test (and a metrics row) when due, also at t = 0 and at the end.
         let finished = progress.t_env >= cfg.t_max;
         if progress.t_env >= progress.next_test || finished {
-            last_test = greedy_test(&mut runner, learner.online.method.as_ref(), &test_seeds)?;
+            last_test = greedy_test(&mut runner, learner.actor().as_mut(), &test_seeds)?;
             let w = &progress.window;
             let ne = w.episodes.max(1) as f64;
             let ns = w.train_steps.max(1) as f64;
@@ -442,7 +447,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             let row = [
                 progress.t_env as f64,
                 progress.episodes as f64,
-                learner.train_steps as f64,
+                learner.train_steps() as f64,
                 cfg.epsilon.at(progress.t_env),
                 w.wins as f64 / ne,
                 w.return_sum / ne,
@@ -489,8 +494,8 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         let seeds: Vec<u64> = (0..cfg.n_envs as u64)
             .map(|w| episode_seed(cfg.seed, "train", w, progress.batches))
             .collect();
-        let episodes = runner.run(
-            learner.online.method.as_ref(),
+        let episodes = runner.run_actor(
+            learner.actor().as_mut(),
             &seeds,
             Policy::EpsGreedy(eps),
             &mut progress.explore_rng,
@@ -506,14 +511,13 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         }
         // `updates_per_batch` training steps (default one) per batch of episodes, at the
         // learning rate of the env steps so far (a function of `t_env`, so resumes agree).
-        learner.opt.set_lr(cfg.learner.lr_at(progress.t_env));
+        learner.set_lr(cfg.learner.lr_at(progress.t_env));
         for _ in 0..cfg.learner.updates_per_batch {
             if buffer.len() < cfg.learner.batch_size {
                 break;
             }
             let sample = buffer.sample(cfg.learner.batch_size, &mut progress.sample_rng);
-            let batch = EpisodeBatch::from_episodes(dims, &sample, device);
-            let stats = learner.train_step(&batch);
+            let stats = learner.train_step(dims, &sample);
             if !stats.loss.is_finite() {
                 return Err(TrainError::Run(format!(
                     "non-finite loss at t_env {}",
@@ -546,7 +550,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
     Ok(TrainSummary {
         t_env: progress.t_env,
         episodes: progress.episodes,
-        train_steps: learner.train_steps,
+        train_steps: learner.train_steps(),
         last_test,
         env_steps_per_s: (progress.t_env - t_env_start) as f64
             / start.elapsed().as_secs_f64().max(1e-9),

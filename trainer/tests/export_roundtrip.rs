@@ -69,6 +69,7 @@ fn tch_forward_equals_the_float_reference() {
         )
         .unwrap();
         let (mut steps, mut max_err) = (0usize, 0.0f32);
+        let (mut flips, mut elems) = (0usize, 0usize);
         for seed in seeds(3, "roundtrip", 3) {
             h.reset(seed).unwrap();
             let mut ft = FloatTeam::new(&spec, &w, false);
@@ -91,18 +92,31 @@ fn tch_forward_equals_the_float_reference() {
                 carry = out.carry;
                 let (fa, fp) = ft.act(h.world(), t, &inbox).unwrap();
                 let m = spec.msg_elems();
+                let mut all_dec = Vec::with_capacity(n * m);
                 for i in 0..n {
                     for a in 0..7 {
                         max_err = max_err.max((q[i * 7 + a] - ft.last_q[i][a]).abs());
                     }
                     let mut dec = vec![0f32; m];
                     codec::decode(&fp[i], &spec.msg_clip, spec.msg_bits, &mut dec).unwrap();
-                    assert_eq!(
-                        &sent[i * m..(i + 1) * m],
-                        &dec[..],
-                        "message of agent {i} at step {t}"
-                    );
+                    for (k, (&a, &b)) in sent[i * m..(i + 1) * m].iter().zip(&dec).enumerate() {
+                        if a != b {
+                            // A raw value within float rounding of a code boundary may round
+                            // either way in the two implementations: at most one code apart,
+                            // and rare.
+                            let step = 2.0 * spec.msg_clip[k] / spec.msg_bits.max_code() as f32;
+                            assert!(
+                                ((a - b).abs() - step).abs() < 1e-5,
+                                "message of agent {i} at step {t}, element {k}: {a} vs {b}"
+                            );
+                            flips += 1;
+                        }
+                    }
+                    all_dec.extend_from_slice(&dec);
+                    elems += m;
                 }
+                // Both teams go on with the float team's payloads (what the radio carries).
+                carry[1] = Tensor::from_slice(&all_dec).reshape([1, n as i64, m as i64]);
                 let actions: Vec<usize> = (0..n)
                     .map(|i| {
                         let mut avail = vec![false; 7];
@@ -136,10 +150,17 @@ fn tch_forward_equals_the_float_reference() {
         }
         assert!(steps > 20);
         assert!(
+            flips * 1000 <= elems,
+            "B={bytes} bits={bits}: {flips} of {elems} message elements one code apart"
+        );
+        assert!(
             max_err < 1e-4,
             "B={bytes} bits={bits}: max |q_tch - q_float| = {max_err}"
         );
-        eprintln!("B={bytes} bits={bits}: {steps} steps, max |q_tch - q_float| = {max_err:e}");
+        eprintln!(
+            "B={bytes} bits={bits}: {steps} steps, max |q_tch - q_float| = {max_err:e}, \
+             {flips} of {elems} message elements one code apart"
+        );
     }
 }
 

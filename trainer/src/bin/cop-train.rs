@@ -39,6 +39,49 @@ enum Cmd {
     /// Plot a metrics column against env steps for several methods (mean over seeds, min..max
     /// band) into a PNG, e.g. to compare training curves.
     Plot(PlotArgs),
+    /// Benchmarks (one JSON line per result with --json).
+    #[command(subcommand)]
+    Bench(BenchCmd),
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// The cost of one learner update per backend, side by side on the same batch of random
+    /// play (ms per update split into forward / backward / optimizer, and GFLOP/s).
+    ///
+    /// Example: `cop-train bench learner --map 1o_10b_vs_1r --method cop --batch 32 --json`
+    Learner(BenchLearnerArgs),
+}
+
+#[derive(Args)]
+struct BenchLearnerArgs {
+    /// Map (1o_10b_vs_1r, 1o_2r_vs_4r, 3s_vs_5z).
+    #[arg(long, default_value = "1o_10b_vs_1r")]
+    map: String,
+    /// Method (fused: qmix, cop, qmix-wstate-s0, qmix-wstate-st; tch: all).
+    #[arg(long, default_value = "cop")]
+    method: String,
+    /// A config file whose learner and network settings to use (map and method flags win).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Episodes per update.
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    /// Timed updates per backend.
+    #[arg(long, default_value_t = 10)]
+    updates: usize,
+    /// Untimed updates first.
+    #[arg(long, default_value_t = 2)]
+    warmup: usize,
+    /// Threads (fused: 2 runs the target unroll beside the online one; tch: torch threads).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Backends to run, comma-separated.
+    #[arg(long, default_value = "fused,tch", value_delimiter = ',')]
+    backend: Vec<String>,
+    /// One JSON line per backend instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -436,12 +479,65 @@ fn cmd_plot(a: PlotArgs) -> Result<()> {
     Ok(())
 }
 
+fn cmd_bench_learner(a: BenchLearnerArgs) -> Result<()> {
+    let mut cfg = match &a.config {
+        Some(p) => TrainConfig::load(p)?,
+        None => TrainConfig::default(),
+    };
+    cfg.map = a.map.clone();
+    cfg.method = a.method.clone();
+    cfg.validate()?;
+    if a.batch == 0 || a.updates == 0 {
+        bail!("--batch and --updates must be >= 1");
+    }
+    let make = env_factory(&cfg.map, &cfg.laydown)?;
+    let opts = trainer::bench::BenchOptions {
+        cfg,
+        batch: a.batch,
+        warmup: a.warmup,
+        updates: a.updates,
+        threads: a.threads.max(1),
+        backends: a.backend.clone(),
+    };
+    let rows =
+        trainer::bench::bench_learner(&opts, make.as_ref()).map_err(|e| anyhow::anyhow!(e))?;
+    if a.json {
+        for r in &rows {
+            println!("{}", serde_json::to_string(r)?);
+        }
+    } else {
+        println!("| backend | ms/update | forward | backward | optimizer | GFLOP/s |");
+        println!("|---|---:|---:|---:|---:|---:|");
+        for r in &rows {
+            println!(
+                "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
+                r.backend,
+                r.ms_per_update,
+                r.forward_ms,
+                r.backward_ms,
+                r.optimizer_ms,
+                r.gflop_per_s
+            );
+        }
+        if let [f, t] = &rows[..] {
+            println!(
+                "{} / {}: {:.2}x",
+                t.backend,
+                f.backend,
+                t.ms_per_update / f.ms_per_update
+            );
+        }
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Train(a) => cmd_train(a),
         Cmd::Eval(a) => cmd_eval(a),
         Cmd::Export(a) => cmd_export(a),
         Cmd::Plot(a) => cmd_plot(a),
+        Cmd::Bench(BenchCmd::Learner(a)) => cmd_bench_learner(a),
         Cmd::DefaultConfig => {
             print!("{}", TrainConfig::default().to_toml());
             Ok(())

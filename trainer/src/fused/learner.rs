@@ -148,6 +148,36 @@ impl Nets {
         })
     }
 
+    /// Multiply-adds of one forward over a batch of `b` episodes: every weight matrix of the
+    /// agent once per agent row and step (attention scores and values: `2 N D` per row), the
+    /// mixer's once per transition row (`N E + E` for the mixing itself).
+    pub fn forward_macs(&self, b: usize) -> u64 {
+        let d = &self.dims;
+        let mats = |prefix: &str| -> u64 {
+            self.layout
+                .entries()
+                .iter()
+                .filter(|e| e.name.starts_with(prefix) && e.shape.len() == 2)
+                .map(|e| (e.shape[0] * e.shape[1]) as u64)
+                .sum()
+        };
+        let mut agent = mats("agent.");
+        if let AgentNet::Cop(_) = self.agent {
+            let dq = self
+                .layout
+                .find("agent.att_q.weight")
+                .map_or(0, |e| e.shape[0]);
+            agent += (2 * d.n_agents * dq) as u64;
+        }
+        let embed = self
+            .layout
+            .find("mixer.hyper_b1.weight")
+            .map_or(0, |e| e.shape[0]);
+        let mixer = mats("mixer.") + (d.n_agents * embed + embed) as u64;
+        let rows = (b * (d.episode_limit + 1) * d.n_agents) as u64;
+        rows * agent + (b * d.episode_limit) as u64 * mixer
+    }
+
     /// A tape for this agent network.
     pub fn new_tape(&self) -> AgentTape {
         match self.agent {
@@ -206,6 +236,9 @@ pub struct FusedLearner {
     pub lr: f64,
     /// Training steps taken.
     pub train_steps: u64,
+    /// Wall seconds of the last update: forward (both unrolls, mixers, loss), backward,
+    /// clipping + Adam.
+    pub last_timing: [f64; 3],
     cfg: TrainConfig,
     batch: Batch,
     online: Workspace,
@@ -262,6 +295,7 @@ impl FusedLearner {
             adam_steps: 0,
             lr: cfg.learner.lr,
             train_steps: 0,
+            last_timing: [0.0; 3],
             cfg: cfg.clone(),
             batch: Batch::default(),
             online: ws(),
@@ -306,6 +340,7 @@ impl FusedLearner {
     /// Computes the loss and the gradient of `eps` into [`FusedLearner::grad`] (no clipping,
     /// no update). Returns the statistics with `grad_norm` the unclipped norm.
     pub fn compute_gradients(&mut self, eps: &[&Episode]) -> TrainStats {
+        let t0 = std::time::Instant::now();
         let dims = self.nets.dims;
         self.batch.fill(dims, eps);
         let (b, n, t, a) = (eps.len(), dims.n_agents, dims.episode_limit, dims.n_actions);
@@ -413,6 +448,7 @@ impl FusedLearner {
         }
         let td_loss = td_loss / n_real;
         // Backward.
+        let t1 = std::time::Instant::now();
         self.grad.fill(0.0);
         let mut dchosen = vec![0f32; tb * n];
         nets.mixer.backward(
@@ -450,6 +486,8 @@ impl FusedLearner {
             .sum::<f64>()
             .sqrt();
         let loss = td_loss as f64 + aux.iter().map(|(_, v)| v).sum::<f64>();
+        self.last_timing[0] = (t1 - t0).as_secs_f64();
+        self.last_timing[1] = t1.elapsed().as_secs_f64();
         self.online.qs = chosen;
         self.target_ws.qs = tmax;
         TrainStats {
@@ -465,6 +503,7 @@ impl FusedLearner {
     /// Clips the gradient to the global norm `grad_norm_clip` (given its norm) and takes one
     /// Adam step (PyTorch's rule with bias correction).
     pub fn apply_gradients(&mut self, grad_norm: f64) {
+        let t0 = std::time::Instant::now();
         let coef = self.cfg.learner.grad_norm_clip / (grad_norm + 1e-6);
         if coef < 1.0 {
             let c = coef as f32;
@@ -490,6 +529,7 @@ impl FusedLearner {
             *v = *v * b2 + g * g * (1.0 - b2);
             *p -= step * *m / (v.sqrt() / sbc2 + eps);
         }
+        self.last_timing[2] = t0.elapsed().as_secs_f64();
     }
 
     /// One gradient step on `eps`.
@@ -499,4 +539,125 @@ impl FusedLearner {
         self.train_steps += 1;
         stats
     }
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+impl FusedLearner {
+    /// Writes online, target and Adam state to one safetensors file with the tch learner's
+    /// names (`online.NAME`, `target.NAME`, `adam.m.NAME`, `adam.v.NAME`, `adam.steps`,
+    /// `learner.train_steps`), so either backend resumes, evaluates and exports it.
+    pub fn save_params(&self, path: &std::path::Path) -> Result<(), FusedError> {
+        use safetensors::tensor::{Dtype, TensorView};
+        let mut blobs: Vec<(String, Vec<usize>, Dtype, Vec<u8>)> = Vec::new();
+        for e in self.nets.layout.entries() {
+            let r = e.offset..e.offset + e.len;
+            for (prefix, buf) in [
+                ("online", &self.params),
+                ("target", &self.target),
+                ("adam.m", &self.adam_m),
+                ("adam.v", &self.adam_v),
+            ] {
+                blobs.push((
+                    format!("{prefix}.{}", e.name),
+                    e.shape.clone(),
+                    Dtype::F32,
+                    f32_bytes(&buf[r.clone()]),
+                ));
+            }
+        }
+        for (name, v) in [
+            ("adam.steps", self.adam_steps),
+            ("learner.train_steps", self.train_steps),
+        ] {
+            blobs.push((
+                name.into(),
+                vec![1],
+                Dtype::I64,
+                (v as i64).to_le_bytes().to_vec(),
+            ));
+        }
+        let views = blobs
+            .iter()
+            .map(|(n, shape, dt, bytes)| {
+                TensorView::new(*dt, shape.clone(), bytes)
+                    .map(|v| (n.clone(), v))
+                    .map_err(|e| FusedError::Params(format!("{n}: {e:?}")))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        safetensors::tensor::serialize_to_file(views, &None, path)
+            .map_err(|e| FusedError::Params(format!("{}: {e:?}", path.display())))
+    }
+
+    /// Loads a file written by [`FusedLearner::save_params`] or by the tch learner.
+    pub fn load_params(&mut self, path: &std::path::Path) -> Result<(), FusedError> {
+        let bytes = std::fs::read(path)
+            .map_err(|e| FusedError::Params(format!("{}: {e}", path.display())))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| FusedError::Params(format!("{}: {e:?}", path.display())))?;
+        let layout = self.nets.layout.clone();
+        for e in layout.entries() {
+            for (prefix, buf) in [
+                ("online", &mut self.params),
+                ("target", &mut self.target),
+                ("adam.m", &mut self.adam_m),
+                ("adam.v", &mut self.adam_v),
+            ] {
+                let name = format!("{prefix}.{}", e.name);
+                read_f32_into(&st, &name, &e.shape, &mut buf[e.offset..e.offset + e.len])?;
+            }
+        }
+        self.adam_steps = read_i64(&st, "adam.steps")? as u64;
+        self.train_steps = read_i64(&st, "learner.train_steps")? as u64;
+        Ok(())
+    }
+
+    /// Loads only the online parameters (for evaluation) from a checkpoint file.
+    pub fn load_online(nets: &Nets, path: &std::path::Path) -> Result<Vec<f32>, FusedError> {
+        let bytes = std::fs::read(path)
+            .map_err(|e| FusedError::Params(format!("{}: {e}", path.display())))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| FusedError::Params(format!("{}: {e:?}", path.display())))?;
+        let mut p = vec![0f32; nets.layout.total()];
+        for e in nets.layout.entries() {
+            let name = format!("online.{}", e.name);
+            read_f32_into(&st, &name, &e.shape, &mut p[e.offset..e.offset + e.len])?;
+        }
+        Ok(p)
+    }
+}
+
+fn read_f32_into(
+    st: &safetensors::SafeTensors<'_>,
+    name: &str,
+    shape: &[usize],
+    dst: &mut [f32],
+) -> Result<(), FusedError> {
+    let t = st
+        .tensor(name)
+        .map_err(|_| FusedError::Params(format!("missing tensor {name}")))?;
+    if t.dtype() != safetensors::tensor::Dtype::F32 || t.shape() != shape {
+        return Err(FusedError::Params(format!(
+            "{name}: {:?} {:?} in file, F32 {shape:?} in network",
+            t.dtype(),
+            t.shape()
+        )));
+    }
+    for (d, c) in dst.iter_mut().zip(t.data().chunks_exact(4)) {
+        *d = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+    }
+    Ok(())
+}
+
+fn read_i64(st: &safetensors::SafeTensors<'_>, name: &str) -> Result<i64, FusedError> {
+    let t = st
+        .tensor(name)
+        .map_err(|_| FusedError::Params(format!("missing tensor {name}")))?;
+    let d = t.data();
+    if t.dtype() != safetensors::tensor::Dtype::I64 || d.len() != 8 {
+        return Err(FusedError::Params(format!("{name}: not one i64")));
+    }
+    Ok(i64::from_le_bytes(d.try_into().expect("8 bytes")))
 }
