@@ -42,75 +42,120 @@ pub struct SwarmWorldArgs {
 }
 
 /// Radio settings of the swarm commands.
+///
+/// The radio config starts from `--radio-config FILE` if given (else from the defaults shown
+/// below), and every radio flag given on the command line replaces that field of it.
 #[derive(Args, Debug, Clone)]
 pub struct RadioArgs {
+    /// Radio config file (TOML): the `RadioConfig` fields of docs/RADIO.md (`profile`, `range`,
+    /// `loss`, `[burst]` with `p_gb`, `p_bg`, `loss_good`, `loss_bad`, `latency_steps`,
+    /// `duplicate_prob`, `reorder_prob`, `ber`, `frame_check`); missing fields take their
+    /// defaults, unknown fields are an error. The radio flags below, where given, override the
+    /// file's fields (`--burst` replaces the whole `[burst]` table).
+    #[arg(long, value_name = "FILE")]
+    radio_config: Option<PathBuf>,
     /// Radio profile: nrf24 (32 B payload, range 16), ble-adv (24 B, 8), lora-us915-sf10 (11 B,
-    /// 64), ieee802154 (116 B, 12) or ideal (no limit, everyone hears everyone). A model whose
-    /// message is larger than the profile's payload is refused at start-up.
-    #[arg(long, default_value = "ideal")]
-    radio: Profile,
+    /// 64), ieee802154 (116 B, 12) or ideal (no limit, everyone hears everyone; the default). A
+    /// model whose message is larger than the profile's payload is refused at start-up.
+    #[arg(long)]
+    radio: Option<Profile>,
     /// Radio range rho in map cells (a teammate hears a message iff d < rho); default: the
     /// profile's.
     #[arg(long)]
     range: Option<f32>,
-    /// Independent frame loss probability per link and frame, in [0, 1].
-    #[arg(long, default_value_t = 0.0)]
-    loss: f64,
-    /// Gilbert-Elliott burst loss `p_gb,p_bg[,loss_bad]`: per-step probabilities of a link going
-    /// bad and of recovering, and the loss probability in the bad state (default 1); the good
-    /// state loses nothing.
+    /// Independent frame loss probability per link and frame, in [0, 1] (default 0).
+    #[arg(long)]
+    loss: Option<f64>,
+    /// Gilbert-Elliott burst loss `p_gb,p_bg[,loss_bad[,loss_good]]`: per-step probabilities of a
+    /// link going bad and of recovering, the loss probability in the bad state (default 1) and
+    /// in the good state (default 0).
     #[arg(long, value_parser = parse_burst)]
     burst: Option<GilbertElliott>,
-    /// Steps from sending to delivery (at least 1; 1 is the paper's setting).
-    #[arg(long, default_value_t = 1)]
-    latency: u32,
-    /// Bit error rate on payload bits, in [0, 1]. With the frame check on (default) a frame
-    /// with any flipped bit is dropped.
-    #[arg(long, default_value_t = 0.0)]
-    ber: f64,
+    /// Steps from sending to delivery (at least 1; default 1, the paper's setting).
+    #[arg(long)]
+    latency: Option<u32>,
+    /// Bit error rate on payload bits, in [0, 1] (default 0). With the frame check on (default)
+    /// a frame with any flipped bit is dropped.
+    #[arg(long)]
+    ber: Option<f64>,
     /// Turn the frame check off: frames with bit errors are delivered garbled to the decoder.
     #[arg(long)]
     no_frame_check: bool,
-    /// Probability that a delivered frame arrives twice.
-    #[arg(long, default_value_t = 0.0)]
-    duplicate: f64,
-    /// Probability that a delivered frame is held back one extra step.
-    #[arg(long, default_value_t = 0.0)]
-    reorder: f64,
+    /// Probability that a delivered frame arrives twice (default 0).
+    #[arg(long)]
+    duplicate: Option<f64>,
+    /// Probability that a delivered frame is held back one extra step (default 0).
+    #[arg(long)]
+    reorder: Option<f64>,
 }
 
 impl RadioArgs {
-    fn config(&self) -> RadioConfig {
-        RadioConfig {
-            profile: self.radio,
-            range: self.range,
-            loss: self.loss,
-            burst: self.burst,
-            latency_steps: self.latency,
-            duplicate_prob: self.duplicate,
-            reorder_prob: self.reorder,
-            ber: self.ber,
-            frame_check: !self.no_frame_check,
+    /// The file's config (or the defaults) with the given flags applied.
+    fn config(&self) -> Result<RadioConfig> {
+        let mut c = match &self.radio_config {
+            Some(path) => load_radio_config(path)?,
+            None => RadioConfig::default(),
+        };
+        if let Some(p) = self.radio {
+            c.profile = p;
         }
+        if self.range.is_some() {
+            c.range = self.range;
+        }
+        if let Some(v) = self.loss {
+            c.loss = v;
+        }
+        if self.burst.is_some() {
+            c.burst = self.burst;
+        }
+        if let Some(v) = self.latency {
+            c.latency_steps = v;
+        }
+        if let Some(v) = self.ber {
+            c.ber = v;
+        }
+        if self.no_frame_check {
+            c.frame_check = false;
+        }
+        if let Some(v) = self.duplicate {
+            c.duplicate_prob = v;
+        }
+        if let Some(v) = self.reorder {
+            c.reorder_prob = v;
+        }
+        Ok(c)
     }
 }
 
+/// Reads a TOML [`RadioConfig`]; the error names the file (and the TOML line for bad syntax,
+/// types or unknown fields).
+fn load_radio_config(path: &Path) -> Result<RadioConfig> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--radio-config {}: cannot read the file", path.display()))?;
+    toml::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "--radio-config {}: not a valid radio config (docs/RADIO.md, \"Config\"): {}",
+            path.display(),
+            e.to_string().trim_end()
+        )
+    })
+}
+
 fn parse_burst(s: &str) -> Result<GilbertElliott, String> {
+    const FORM: &str = "p_gb,p_bg[,loss_bad[,loss_good]]";
     let v: Vec<f64> = s
         .split(',')
         .map(|x| x.trim().parse::<f64>())
         .collect::<Result<_, _>>()
-        .map_err(|e| format!("--burst {s:?}: {e}; expected p_gb,p_bg[,loss_bad]"))?;
-    if !(2..=3).contains(&v.len()) {
-        return Err(format!(
-            "--burst {s:?}: expected 2 or 3 numbers p_gb,p_bg[,loss_bad]"
-        ));
+        .map_err(|e| format!("--burst {s:?}: {e}; expected {FORM}"))?;
+    if !(2..=4).contains(&v.len()) {
+        return Err(format!("--burst {s:?}: expected 2 to 4 numbers {FORM}"));
     }
     Ok(GilbertElliott {
         p_gb: v[0],
         p_bg: v[1],
-        loss_good: 0.0,
         loss_bad: v.get(2).copied().unwrap_or(1.0),
+        loss_good: v.get(3).copied().unwrap_or(0.0),
     })
 }
 
@@ -398,7 +443,19 @@ pub fn run(a: RunArgs) -> Result<()> {
     let model = Model::new_checked(&lm.bytes).expect("validated in load_model");
     let cfg_world = world_config(&a.world, lm.map);
     let laydown = Laydown::resolve(lm.map, &a.laydown)?;
-    let mut cfg = SwarmConfig::new(cfg_world, laydown, a.radio.config());
+    let radio = a.radio.config()?;
+    if let Some(path) = &a.radio.radio_config {
+        // The swarm would refuse it too; here the error names the file.
+        radio
+            .validate(model.spec().msg_bytes as usize)
+            .with_context(|| {
+                format!(
+                    "--radio-config {} (with any radio flags applied)",
+                    path.display()
+                )
+            })?;
+    }
+    let mut cfg = SwarmConfig::new(cfg_world, laydown, radio);
     cfg.no_messages = a.no_messages;
     cfg.seed = a.seed;
     cfg.health_threshold = a.health_threshold;
@@ -487,8 +544,8 @@ fn radio_line(r: &RadioConfig, no_messages: bool) -> String {
     );
     if let Some(b) = r.burst {
         s.push_str(&format!(
-            " burst p_gb {} p_bg {} loss_bad {}",
-            b.p_gb, b.p_bg, b.loss_bad
+            " burst p_gb {} p_bg {} loss_good {} loss_bad {}",
+            b.p_gb, b.p_bg, b.loss_good, b.loss_bad
         ));
     }
     if r.ber > 0.0 {
