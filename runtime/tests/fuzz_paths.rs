@@ -128,11 +128,12 @@ fn mutated_models_through_repair_never_panic() {
 fn codec_with_any_clip_never_panics() {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut decoded = 0;
-    for _ in 0..20_000 {
+    for i in 0..20_000 {
         let n = rng.random_range(0..48);
         let mut data = random_bytes(&mut rng, n);
-        // Bias the element count towards payloads that match, so decoding succeeds often.
-        if let Some(sel) = data.first_mut() {
+        // Every other input: bias the element count towards payloads that match, so decoding
+        // succeeds often; the others use any count (up to 64 elements, 64 payload bytes).
+        if let Some(sel) = data.first_mut().filter(|_| i % 2 == 0) {
             *sel %= 16;
         }
         decoded += check_codec(&data) as usize;
@@ -149,4 +150,11 @@ fn codec_with_any_clip_never_panics() {
         }
     }
     assert!(decoded > 100, "{decoded}");
+    // Found by the fuzzer: 60 elements at 8 bits (sel 0x78) is a 60-byte payload, more than a
+    // model's 32, which the checker's own buffers must hold.
+    check_codec(&[0x78]);
+    let mut big = vec![0x80u8]; // 64 elements, 8 bits
+    big.extend(std::iter::repeat_n(0u8, 64)); // 64 special clips (NaN)
+    big.extend(0..64u8);
+    assert!(check_codec(&big));
 }

@@ -286,7 +286,7 @@ pub fn check_codec(data: &[u8]) -> bool {
             }
         }
         // Re-encode what was decoded (any clip) and check the codes survive for good clips.
-        let mut again = [0u8; MAX_MSG_BYTES];
+        let mut again = [0u8; MAX_MSG_ELEMS];
         let n = codec::payload_len(elems, bits);
         codec::encode(&out[..elems], clip, bits, &mut again[..n]).expect("lengths match");
         let mut back = [0f32; MAX_MSG_ELEMS];
@@ -300,7 +300,7 @@ pub fn check_codec(data: &[u8]) -> bool {
     }
     // Encoding arbitrary values never panics and always fills the payload.
     let values: Vec<f32> = (0..elems).map(|_| d.f32()).collect();
-    let mut p = [0u8; MAX_MSG_BYTES];
+    let mut p = [0u8; MAX_MSG_ELEMS];
     let n = codec::payload_len(elems, bits);
     codec::encode(&values, clip, bits, &mut p[..n]).expect("lengths match");
     for (&x, &c) in values.iter().zip(clip) {
