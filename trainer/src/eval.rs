@@ -1,5 +1,10 @@
 //! Greedy evaluation of a trained run on a fixed seed set per laydown: win rate with a 95%
-//! Wilson interval, return mean and std, timeout rate and the method's metric (COP MSE).
+//! Wilson interval, return mean and std, timeout rate, the method's metric (COP MSE) and, for
+//! COP runs on a world map, hallucinations per time step ([`hallucination`]).
+//! [`diagnose`] is `cop-train diagnose-s0` (does the COP use `s0`?).
+
+pub mod diagnose;
+pub mod hallucination;
 
 use crate::config::TrainConfig;
 use crate::learner::{Learner, Nets};
@@ -31,6 +36,10 @@ pub struct LaydownEval {
     pub timeout_rate: f64,
     /// The method's metric (e.g. COP MSE), when it has one.
     pub metric: Option<f64>,
+    /// Hallucinations within / beyond sight per alive agent step, overall and per time step
+    /// (COP runs on world maps; the swarm's definition, [`hallucination`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hallucinations: Option<hallucination::HallucinationSteps>,
 }
 
 /// The 95% Wilson score interval of `k` successes in `n` trials.
@@ -75,7 +84,19 @@ pub fn evaluate(
         let seeds: Vec<u64> = (0..episodes as u64)
             .map(|i| episode_seed(seed, name, 0, i))
             .collect();
-        let r = greedy_test(&mut runner, nets.method.as_ref(), &seeds)?;
+        let world = firmware_sim::world::MapId::from_name(&cfg.map);
+        let probe = match world {
+            Some(map) if cfg.method == "cop" => Some(hallucination::HallucinationProbe::new(
+                nets.method.as_ref(),
+                hallucination::UnitDims::of_map(map),
+            )),
+            _ => None,
+        };
+        let method: &dyn crate::methods::Method = match &probe {
+            Some(p) => p,
+            None => nets.method.as_ref(),
+        };
+        let r = greedy_test(&mut runner, method, &seeds)?;
         let wins = (r.win_rate * r.episodes as f64).round() as usize;
         let (lo, hi) = wilson(wins, r.episodes);
         results.push(LaydownEval {
@@ -88,6 +109,7 @@ pub fn evaluate(
             return_std: r.std_return,
             timeout_rate: r.timeout_rate,
             metric: r.metric,
+            hallucinations: probe.map(|p| p.summary()),
         });
     }
     Ok(results)
@@ -97,12 +119,19 @@ pub fn evaluate(
 /// has one).
 pub fn markdown_table(rows: &[LaydownEval], metric_name: &str) -> String {
     let has_metric = rows.iter().any(|r| r.metric.is_some());
+    let has_h = rows.iter().any(|r| r.hallucinations.is_some());
     let mut s = String::from("| laydown | episodes | win rate (95% CI) | return | timeout rate |");
     if has_metric {
         s += &format!(" {metric_name} |");
     }
+    if has_h {
+        s += " halluc. within / beyond sight per agent step |";
+    }
     s += "\n|---|---:|---|---|---:|";
     if has_metric {
+        s += "---:|";
+    }
+    if has_h {
         s += "---:|";
     }
     s.push('\n');
@@ -121,6 +150,15 @@ pub fn markdown_table(rows: &[LaydownEval], metric_name: &str) -> String {
         if has_metric {
             s += &match r.metric {
                 Some(m) => format!(" {m:.4} |"),
+                None => " - |".into(),
+            };
+        }
+        if has_h {
+            s += &match &r.hallucinations {
+                Some(h) => format!(
+                    " {:.3} / {:.3} |",
+                    h.within_sight_per_agent_step, h.beyond_sight_per_agent_step
+                ),
                 None => " - |".into(),
             };
         }

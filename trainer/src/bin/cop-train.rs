@@ -31,6 +31,11 @@ enum Cmd {
     Train(TrainArgs),
     /// Evaluate a trained run greedily on laydowns (fixed seed set).
     Eval(EvalArgs),
+    /// Does a COP run use the initial state s0? Per laydown: the unit's s0 entry, the GRU's
+    /// initial state decoded alone vs s0, the unit's COP error at chosen steps, dead-slot
+    /// decoding and hallucinations per step, with or without messages (docs/RESULTS.md,
+    /// "Does the COP use s0?").
+    DiagnoseS0(DiagnoseArgs),
     /// Print the default config as TOML (a starting point for --config).
     DefaultConfig,
     /// Export a trained COP run to the runtime's int8 model file (calibrated in the world,
@@ -170,6 +175,40 @@ struct EvalArgs {
     #[arg(long, default_value_t = 8)]
     envs: usize,
     /// Print JSON instead of a markdown table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct DiagnoseArgs {
+    /// Run directory of a `--method cop` run on a world map.
+    #[arg(long)]
+    run: PathBuf,
+    /// Comma-separated laydown names or files.
+    #[arg(long, default_value = "train,test1,test2,test3", value_delimiter = ',')]
+    laydowns: Vec<String>,
+    /// Greedy episodes per laydown.
+    #[arg(long, default_value_t = 200)]
+    episodes: usize,
+    /// Seed of the evaluation seed set (the same episodes as `eval --seed`).
+    #[arg(long, default_value_t = 20_000)]
+    seed: u64,
+    /// Worlds in parallel.
+    #[arg(long, default_value_t = 8)]
+    envs: usize,
+    /// Time steps at which the unit's COP error is reported.
+    #[arg(long, default_value = "0,10,25", value_delimiter = ',')]
+    at_steps: Vec<usize>,
+    /// Empty every inbox (z_cop = 0): the same episodes without messages.
+    #[arg(long)]
+    no_messages: bool,
+    /// Unit slot to diagnose (allies in agent order, then enemies) [default: the first enemy].
+    #[arg(long)]
+    unit: Option<usize>,
+    /// Reference slot the decoded unit is compared with [default: the Overlord, if any].
+    #[arg(long)]
+    ref_unit: Option<usize>,
+    /// Print JSON (one object per laydown) instead of a summary table.
     #[arg(long)]
     json: bool,
 }
@@ -317,6 +356,79 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+fn cmd_diagnose(a: DiagnoseArgs) -> Result<()> {
+    use trainer::eval::diagnose::{diagnose, load_cop, DiagnoseOptions};
+    if a.episodes == 0 {
+        bail!("--episodes must be >= 1");
+    }
+    let run = load_cop(&a.run).with_context(|| format!("--run {}", a.run.display()))?;
+    tch::set_num_threads(run.cfg.torch_threads as i32);
+    let opts = DiagnoseOptions {
+        episodes: a.episodes,
+        n_envs: a.envs,
+        seed: a.seed,
+        at_steps: a.at_steps.clone(),
+        no_messages: a.no_messages,
+        unit: a.unit,
+        ref_unit: a.ref_unit,
+    };
+    let mut rows = Vec::new();
+    for l in &a.laydowns {
+        let make = env_factory(&run.cfg.map, l)?;
+        rows.push(diagnose(&run.cop, run.map, l, make.as_ref(), &opts)?);
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+        return Ok(());
+    }
+    println!(
+        "diagnose-s0 of {} ({} greedy episodes per laydown, eval seed {}, messages {})\n",
+        a.run.display(),
+        a.episodes,
+        a.seed,
+        if a.no_messages { "off" } else { "on" }
+    );
+    let ats = a
+        .at_steps
+        .iter()
+        .map(|t| t.to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    println!("| laydown | win % | unit in s0 / seen at t=0 | h0 decode: err cells, slope, shift unit/ref row | t=0 unseen: shift unit/ref row | unit COP MSE at t = {ats} | unseen err cells at t = {ats} | halluc. <v / >v |");
+    println!("|---|---:|---|---|---|---|---|---|");
+    let opt = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.2}"));
+    for r in &rows {
+        let mses: Vec<String> = r
+            .steps
+            .iter()
+            .map(|s| format!("{:.4}", s.cop_mse))
+            .collect();
+        let errs: Vec<String> = r
+            .steps
+            .iter()
+            .map(|s| format!("{:.1}", s.hidden_pos_err_cells))
+            .collect();
+        println!(
+            "| {} | {:.1} | {:.2} / {:.2} | {:.1}, {:.2}, {:.1}/{} | {:.1}/{} | {} | {} | {:.3} / {:.3} |",
+            r.laydown,
+            100.0 * r.win_rate,
+            r.s0.present_fraction,
+            r.s0.visible_at_t0_fraction,
+            r.init.pos_err_cells,
+            r.init.slope,
+            r.init.ablate_shift_cells,
+            opt(r.init.ablate_ref_shift_cells),
+            r.first_step.unit_row_shift_cells,
+            opt(r.first_step.ref_row_shift_cells),
+            mses.join(" / "),
+            errs.join(" / "),
+            r.hallucinations.within_sight_per_agent_step,
+            r.hallucinations.beyond_sight_per_agent_step
+        );
+    }
+    Ok(())
+}
+
 fn cmd_export(a: ExportArgs) -> Result<()> {
     use std::sync::Arc;
     use trainer::export::{
@@ -440,6 +552,7 @@ fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Train(a) => cmd_train(a),
         Cmd::Eval(a) => cmd_eval(a),
+        Cmd::DiagnoseS0(a) => cmd_diagnose(a),
         Cmd::Export(a) => cmd_export(a),
         Cmd::Plot(a) => cmd_plot(a),
         Cmd::DefaultConfig => {
