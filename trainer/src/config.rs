@@ -178,6 +178,17 @@ pub struct AuxConfig {
     pub w_lop: f64,
     /// Weight of the COP (ego state) loss. Default 1.
     pub w_cop: f64,
+    /// Weight of the COP method's local-consistency ("disentangle") loss: inside an agent's
+    /// sight its state decoding must agree with what it sees, and a unit it does not see must
+    /// not be decoded as present within sight (`methods::cop::local_consistency_loss`,
+    /// docs/TRAINER.md). Default 1 (on); 0 turns it off.
+    pub w_local: f64,
+    /// Weight of the COP method's counterfactual-s0 loss: the first step's state decoding,
+    /// started from an `s0` whose enemies are moved to random map points, must place every
+    /// enemy the agent does not see where that `s0` says
+    /// (`methods::cop::CopAgent::counterfactual_s0_loss`, docs/TRAINER.md; issue 18's
+    /// diagnosis, docs/RESULTS.md "Does the COP use s0?"). Default 0 (off).
+    pub w_s0_counterfactual: f64,
 }
 
 impl Default for TrainConfig {
@@ -284,6 +295,8 @@ impl Default for AuxConfig {
         AuxConfig {
             w_lop: 1.0,
             w_cop: 1.0,
+            w_local: 1.0,
+            w_s0_counterfactual: 0.0,
         }
     }
 }
@@ -448,6 +461,13 @@ impl TrainConfig {
         }
         if self.learner.target_update_episodes == 0 {
             return bad("learner.target_update_episodes must be >= 1");
+        }
+        let a = &self.aux;
+        if ![a.w_lop, a.w_cop, a.w_local, a.w_s0_counterfactual]
+            .iter()
+            .all(|w| w.is_finite() && *w >= 0.0)
+        {
+            return bad("aux weights must be finite and >= 0");
         }
         let c = &self.cop;
         if !(1..=32).contains(&c.message_bytes) {
@@ -717,6 +737,31 @@ mod tests {
                     Err(ConfigError::Invalid(_))
                 ),
                 "{bad} accepted"
+            );
+        }
+    }
+
+    #[test]
+    fn local_consistency_weight_defaults_on_and_is_checked() {
+        assert_eq!(AuxConfig::default().w_local, 1.0);
+        // Old run configs (no key) get the default; 0 turns it off.
+        let c = TrainConfig::from_toml_str("[aux]\nw_lop = 1.0\nw_cop = 1.0\n", "x").unwrap();
+        assert_eq!(c.aux.w_local, 1.0);
+        let c = TrainConfig::from_toml_str("[aux]\nw_local = 0.0\n", "x").unwrap();
+        assert_eq!(c.aux.w_local, 0.0);
+        assert_eq!(AuxConfig::default().w_s0_counterfactual, 0.0);
+        for bad in [
+            "w_local = -1.0",
+            "w_local = nan",
+            "w_cop = -0.5",
+            "w_s0_counterfactual = -1.0",
+        ] {
+            assert!(
+                matches!(
+                    TrainConfig::from_toml_str(&format!("[aux]\n{bad}\n"), "x"),
+                    Err(ConfigError::Invalid(_))
+                ),
+                "{bad}"
             );
         }
     }

@@ -27,8 +27,10 @@
 //!    values, so trained and deployed messages are the same bytes.
 //!
 //! Auxiliary losses (weights in `[aux]`): `w_lop * MSE(o', o) + w_cop * MSE(s', ego)`, per
-//! element, over alive agents of real steps. The step metric is the merged COP's squared error
-//! against the true ego state over alive agents (its mean is the COP MSE `eval` prints).
+//! element, over alive agents of real steps, plus `w_local * (L_seen + L_unseen)`, the
+//! local-consistency ("disentangle") loss of [`local_consistency_loss`] (world maps only). The
+//! step metric is the merged COP's squared error against the true ego state over alive agents
+//! (its mean is the COP MSE `eval` prints).
 //!
 //! Training the COP formation under a fixed policy: `cop.td_gradient` (`all`, `q_head`,
 //! `none`; see [`TdGradient`]).
@@ -255,6 +257,9 @@ pub struct CopAgent {
     td: TdGradient,
     w_lop: f64,
     w_cop: f64,
+    w_local: f64,
+    w_s0_cf: f64,
+    local: Option<LocalTables>,
 }
 
 fn att_init(fan_in: i64) -> nn::Init {
@@ -314,6 +319,10 @@ impl CopAgent {
             msg: lin("msg", l + h, m),
             clip_raw: p.var("msg_clip_raw", &[m], nn::Init::Const(raw)),
             merge: spec.as_ref().map(|s| MergeTables::new(s, p.device())),
+            local: match (MapId::from_name(&cfg.map), &spec) {
+                (Some(map), Some(sp)) => Some(LocalTables::new(map, sp, p.device())),
+                _ => None,
+            },
             spec,
             n_agents: dims.n_agents as i64,
             hidden: h,
@@ -327,6 +336,8 @@ impl CopAgent {
             td: c.td_gradient,
             w_lop: cfg.aux.w_lop,
             w_cop: cfg.aux.w_cop,
+            w_local: cfg.aux.w_local,
+            w_s0_cf: cfg.aux.w_s0_counterfactual,
         })
     }
 
@@ -455,6 +466,65 @@ impl CopAgent {
     }
 }
 
+impl CopAgent {
+    /// The counterfactual-s0 loss (`aux.w_s0_counterfactual`) of a replay batch, with enemy `e`
+    /// of world `b` moved to the map point `points[b, e]` (cells, `[B, E, 2]`; training draws
+    /// them uniformly in the map). `s0_cf` is `batch.ego_s0` with every present enemy row's
+    /// `dx, dy` replaced by `(p_e - pos_i) / 32` (`pos_i` agent `i`'s position at `t = 0`);
+    /// the first step runs from `h_0 = tanh(W_init s0_cf + b)` on the real step-0 inputs (empty
+    /// inbox, as every episode starts), and with `s'` its state decoding and
+    /// `m[b,i,e] = alive_0[b,i] (1 - vis_0[b,i,e]) [s0 health of e > 0] [|p_e - pos_i| >= sight]`
+    /// (agent alive, not seeing `e`, and the moved `e` out of its sight, so the observation does
+    /// not contradict `s0_cf`):
+    /// `L = sum m ((s'_dx_e - dx_cf)^2 + (s'_dy_e - dy_cf)^2) / max(1, 2 sum m)`.
+    /// In training the Roach starts where the Overlord does, so `s0` alone cannot tell the
+    /// tracker which of the two rows says where the Roach is (docs/RESULTS.md, "Does the COP
+    /// use s0?"); this loss shows it `s0`s where they differ. Zero off the world maps.
+    pub fn counterfactual_s0_loss(&self, batch: &EpisodeBatch, points: &Tensor) -> Tensor {
+        let Some(lt) = &self.local else {
+            return Tensor::zeros([], (Kind::Float, batch.obs.device()));
+        };
+        let na = lt.n_agents;
+        let ne = lt.health.size()[0] - na;
+        let s0 = &batch.ego_s0; // [B, N, S]
+        let pos0 = batch.pos.select(1, 0); // [B, N, 2] cells
+                                           // [B, N, E, 2]: the moved enemies relative to each agent, cells.
+        let rel = points.unsqueeze(1) - pos0.unsqueeze(2);
+        let dxi = lt.dx.narrow(0, na, ne);
+        let dyi = lt.dy.narrow(0, na, ne);
+        let rel_x = rel.select(3, 0) / lt.map_size;
+        let rel_y = rel.select(3, 1) / lt.map_size;
+        let present = s0
+            .index_select(2, &lt.health.narrow(0, na, ne))
+            .gt(0.0)
+            .to_kind(Kind::Float); // [B, N, E]
+        let s0_cf = s0
+            .index_copy(
+                2,
+                &dxi,
+                &(&rel_x * &present + s0.index_select(2, &dxi) * (1.0 - &present)),
+            )
+            .index_copy(
+                2,
+                &dyi,
+                &(&rel_y * &present + s0.index_select(2, &dyi) * (1.0 - &present)),
+            );
+        let carry = self.initial_carry(&s0_cf);
+        let out = self.step(&super::StepInputs::from_batch(batch, 0), &carry);
+        let s_hat = &out.aux[1];
+        let far = rel
+            .square()
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .ge(lt.sight * lt.sight)
+            .to_kind(Kind::Float);
+        let unseen = 1.0 - batch.vis.select(1, 0).narrow(2, na, ne);
+        let m = batch.alive.select(1, 0).unsqueeze(2) * unseen * present * far;
+        let se = (s_hat.index_select(2, &dxi) - rel_x).square()
+            + (s_hat.index_select(2, &dyi) - rel_y).square();
+        (se * &m).sum(Kind::Float) / (m.sum(Kind::Float) * 2.0).clamp_min(1.0)
+    }
+}
+
 impl Method for CopAgent {
     fn name(&self) -> &'static str {
         "cop"
@@ -506,7 +576,19 @@ impl Method for CopAgent {
         let mask = step_mask(batch); // [B, T+1, N]
         let lop = masked_mse(&ohat, &batch.obs, &mask);
         let cop = masked_mse(&s_hat, &batch.ego, &mask);
-        vec![("lop", lop * self.w_lop), ("cop", cop * self.w_cop)]
+        let mut out = vec![("lop", lop * self.w_lop), ("cop", cop * self.w_cop)];
+        if let (Some(lt), true) = (&self.local, self.w_local > 0.0) {
+            let (seen, unseen) = local_consistency_loss(&s_hat, &batch.ego, &batch.vis, &mask, lt);
+            out.push(("local", (seen + unseen) * self.w_local));
+        }
+        if let (Some(lt), true) = (&self.local, self.w_s0_cf > 0.0) {
+            let ne = lt.health.size()[0] - lt.n_agents;
+            let points =
+                Tensor::rand([batch.b, ne, 2], (Kind::Float, batch.obs.device())) * lt.map_size;
+            let l = self.counterfactual_s0_loss(batch, &points);
+            out.push(("s0_cf", l * self.w_s0_cf));
+        }
+        out
     }
 
     fn step_metric(&self, out: &MethodStep, inp: &StepInputs) -> Option<(f64, f64)> {
@@ -521,6 +603,99 @@ impl Method for CopAgent {
         let count = inp.alive.sum(Kind::Float).double_value(&[]) * s;
         Some((se, count))
     }
+}
+
+/// Index tables of the local-consistency loss ([`local_consistency_loss`]) for one world map.
+#[derive(Debug)]
+pub struct LocalTables {
+    /// `[N, S]`: 1 where agent `i`'s observation supplies ego dim `k` (the merge table's
+    /// sources: health, position and type of every unit; not cooldowns).
+    src: Tensor,
+    /// `[S]`: unit slot of ego dim `k`.
+    unit_of: Tensor,
+    /// `[U]`: ego dims of each slot's health, `dx`, `dy`.
+    health: Tensor,
+    dx: Tensor,
+    dy: Tensor,
+    /// `[N, U]`: 0 on slot `u == i` (the agent itself), else 1.
+    not_self: Tensor,
+    /// `(32 / sight)^2`: turns `dx^2 + dy^2` (ego units) into (distance / sight)^2.
+    inv_sight2: f64,
+    /// Agents (slots `0..n_agents` are allies, the rest enemies).
+    n_agents: i64,
+    /// Sight range (cells).
+    sight: f64,
+    /// Map size (cells; ego positions are divided by it).
+    map_size: f64,
+}
+
+impl LocalTables {
+    /// The tables of `map` (default world config: sight 9) with `spec`'s merge sources.
+    pub fn new(map: MapId, spec: &Spec, device: Device) -> Self {
+        let mt = MergeTables::new(spec, device);
+        let ud = crate::eval::hallucination::UnitDims::of_map(map);
+        let idx = |v: &[usize]| {
+            Tensor::from_slice(&v.iter().map(|&k| k as i64).collect::<Vec<_>>()).to_device(device)
+        };
+        let (n, u) = (ud.n_agents as i64, ud.n_units() as i64);
+        LocalTables {
+            src: mt.has_src,
+            unit_of: mt.unit_of,
+            health: idx(&ud.health),
+            dx: idx(&ud.dx),
+            dy: idx(&ud.dy),
+            not_self: 1.0 - Tensor::eye_m(n, u, (Kind::Float, device)),
+            inv_sight2: (ud.pos_scale / ud.sight).powi(2),
+            n_agents: n,
+            sight: ud.sight,
+            map_size: ud.pos_scale,
+        }
+    }
+}
+
+/// The local-consistency ("disentangle") loss `(L_seen, L_unseen)` of state estimates `s_hat`
+/// (`s'`, `[B, T, N, S]`) against the true ego states `ego` (`[B, T, N, S]`), world visibility
+/// `vis` (`[B, T, N, U]`, 0/1: unit alive and nearer than sight, the agent itself always) and
+/// the step mask `mask` (`[B, T, N]`, [`step_mask`]: agent alive at a real step). With
+/// `m = mask[b,t,i]`, `v_u = vis[b,t,i,u]`, `src[i,k]` (agent `i`'s observation supplies dim
+/// `k`), `u(k)` the slot of dim `k`, and per slot `h_u, x_u, y_u` the decoded health, `dx`, `dy`:
+///
+/// - `L_seen = sum m v_{u(k)} src[i,k] (s'_k - ego_k)^2 / max(1, sum m v_{u(k)} src[i,k])`:
+///   for a unit the agent sees, `s'` must equal what it observes (mean over those elements).
+/// - `q_u = (x_u^2 + y_u^2) * (32 / sight)^2` (decoded distance over sight, squared) and
+///   `L_unseen = sum_{u != i} m (1 - v_u) relu(h_u) relu(1 - q_u) / max(1, sum_{u != i} m (1 - v_u))`:
+///   a unit the agent does not see (dead, never spawned, or beyond sight) must not be decoded
+///   as present (`h_u > 0`) inside sight (`q_u < 1`); zero once either holds, so a dead slot may
+///   sit at its all-zero target (health 0) and an alive hidden unit anywhere beyond sight.
+///   Mean over the (agent, unseen slot) pairs.
+///
+/// Gradients: `d/dh_u = m (1 - v_u) relu(1 - q_u) / Z` where `h_u > 0` (pushes the decoded
+/// health down), `d/dx_u = -2 m (1 - v_u) relu(h_u) x_u (32/sight)^2 / Z` where `q_u < 1`
+/// (pushes the decoded position out of sight), `Z` the pair count; no `sqrt`, so nothing is
+/// singular at the agent's own position.
+pub fn local_consistency_loss(
+    s_hat: &Tensor,
+    ego: &Tensor,
+    vis: &Tensor,
+    mask: &Tensor,
+    lt: &LocalTables,
+) -> (Tensor, Tensor) {
+    let m = mask.unsqueeze(-1); // [B, T, N, 1]
+    let vis = vis.to_kind(s_hat.kind());
+    // Seen: per element k, weight m * v_{u(k)} * src[i, k].
+    let v_k = vis.index_select(3, &lt.unit_of); // [B, T, N, S]
+    let w_seen = &m * v_k * lt.src.to_kind(s_hat.kind());
+    let seen = ((s_hat - ego).square() * &w_seen).sum(Kind::Float)
+        / w_seen.sum(Kind::Float).clamp_min(1.0);
+    // Unseen: per slot u != i, weight m * (1 - v_u).
+    let w_un = &m * (1.0 - &vis) * lt.not_self.to_kind(s_hat.kind());
+    let h = s_hat.index_select(3, &lt.health).relu();
+    let q: Tensor = (s_hat.index_select(3, &lt.dx).square()
+        + s_hat.index_select(3, &lt.dy).square())
+        * lt.inv_sight2;
+    let inside = (q.neg() + 1.0).relu();
+    let unseen = (h * inside * &w_un).sum(Kind::Float) / w_un.sum(Kind::Float).clamp_min(1.0);
+    (seen, unseen)
 }
 
 /// `[B, T+1, N]`: agent alive at a real step (step t is real iff `t <= len`).
@@ -538,4 +713,178 @@ pub fn masked_mse(x: &Tensor, y: &Tensor, mask: &Tensor) -> Tensor {
     let f = x.size()[3] as f64;
     let se = (x - y).square().sum_dim_intlist(-1, false, Kind::Float) * mask;
     se.sum(Kind::Float) / (mask.sum(Kind::Float).clamp_min(1.0) * f)
+}
+
+#[cfg(test)]
+mod local_tests {
+    use super::*;
+    use crate::eval::hallucination::UnitDims;
+
+    /// One world, one step, 11 agents: agent 0 alive and seeing ally 1 (4 cells east), the
+    /// Roach alive 20 cells north (not seen), ally 2 dead (all-zero row, not seen); the other
+    /// agents dead. Returns (tables, ego, vis, mask, dims).
+    fn world() -> (LocalTables, Tensor, Tensor, Tensor, UnitDims) {
+        let map = MapId::O1B10VsR1;
+        let cfg = TrainConfig {
+            method: "cop".into(),
+            ..TrainConfig::default()
+        };
+        let spec = cop_spec(map, &cfg).unwrap();
+        let lt = LocalTables::new(map, &spec, Device::Cpu);
+        let ud = UnitDims::of_map(map);
+        let (n, nu, e) = (11usize, 12usize, spec.ego_dim as usize);
+        let mut ego = vec![0f32; n * e];
+        ego[ud.health[0]] = 1.0;
+        ego[ud.health[1]] = 0.7;
+        ego[ud.dx[1]] = 4.0 / 32.0;
+        ego[ud.health[11]] = 1.0;
+        ego[ud.dy[11]] = 20.0 / 32.0;
+        let mut vis = vec![0f32; n * nu];
+        vis[0] = 1.0; // itself
+        vis[1] = 1.0; // ally 1
+        let mut mask = vec![0f32; n];
+        mask[0] = 1.0;
+        let t4 = |v: Vec<f32>, last: usize| {
+            Tensor::from_slice(&v).reshape([1, 1, n as i64, last as i64])
+        };
+        (
+            lt,
+            t4(ego, e),
+            t4(vis, nu),
+            Tensor::from_slice(&mask).reshape([1, 1, n as i64]),
+            ud,
+        )
+    }
+
+    #[test]
+    fn local_loss_is_zero_when_consistent() {
+        let (lt, ego, vis, mask, _) = world();
+        let (seen, unseen) = local_consistency_loss(&ego, &ego, &vis, &mask, &lt);
+        assert_eq!(seen.double_value(&[]), 0.0);
+        assert_eq!(unseen.double_value(&[]), 0.0);
+        // Dead agents' rows never count: garbage there changes nothing.
+        let junk = ego.copy();
+        let _ = junk.narrow(2, 5, 6).fill_(0.3);
+        let (seen, unseen) = local_consistency_loss(&junk, &ego, &vis, &mask, &lt);
+        assert_eq!(
+            (seen.double_value(&[]), unseen.double_value(&[])),
+            (0.0, 0.0)
+        );
+    }
+
+    #[test]
+    fn in_sight_hallucination_is_penalised_with_the_right_gradients() {
+        let (lt, ego, vis, mask, ud) = world();
+        // Agent 0 decodes dead ally 2 as present (health 0.8) 3 cells east: inside sight.
+        let s = ego.copy();
+        let _ = s.narrow(3, ud.health[2] as i64, 1).fill_(0.8);
+        let _ = s.narrow(3, ud.dx[2] as i64, 1).fill_(3.0 / 32.0);
+        let s = s.set_requires_grad(true);
+        let (seen, unseen) = local_consistency_loss(&s, &ego, &vis, &mask, &lt);
+        assert_eq!(seen.double_value(&[]), 0.0);
+        // 10 unseen pairs of agent 0 (12 slots minus itself and ally 1).
+        let want = 0.8 * (1.0 - (3.0f64 / 9.0).powi(2)) / 10.0;
+        assert!(
+            (unseen.double_value(&[]) - want).abs() < 1e-6,
+            "{unseen:?} vs {want}"
+        );
+        unseen.backward();
+        let g = s.grad();
+        let at = |k: usize| g.double_value(&[0, 0, 0, k as i64]);
+        assert!(at(ud.health[2]) > 0.0, "health is pushed down");
+        assert!(
+            at(ud.dx[2]) < 0.0,
+            "the position is pushed out of sight (dx > 0 grows)"
+        );
+        // The Roach, present but decoded beyond sight, gets no gradient.
+        assert_eq!(at(ud.health[11]), 0.0);
+        assert_eq!(at(ud.dy[11]), 0.0);
+        // Beyond sight (10 cells) the same decoding costs nothing.
+        let far = ego.copy();
+        let _ = far.narrow(3, ud.health[2] as i64, 1).fill_(0.8);
+        let _ = far.narrow(3, ud.dx[2] as i64, 1).fill_(10.0 / 32.0);
+        let (_, unseen) = local_consistency_loss(&far, &ego, &vis, &mask, &lt);
+        assert_eq!(unseen.double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn seen_units_must_match_the_observation() {
+        let (lt, ego, vis, mask, ud) = world();
+        // Ally 1 (seen) decoded 2 cells too far east: one element off by 2/32.
+        let s = ego.copy();
+        let _ = s.narrow(3, ud.dx[1] as i64, 1).fill_(6.0 / 32.0);
+        // Cooldowns have no obs source: an error there is not L_seen's business.
+        let _ = s.narrow(3, ud.health[1] as i64 + 1, 1).fill_(0.9);
+        let s = s.set_requires_grad(true);
+        let (seen, unseen) = local_consistency_loss(&s, &ego, &vis, &mask, &lt);
+        // Seen elements: agent 0's sourced dims of its own row (health, type bits: its own
+        // position has no obs source) and of ally 1's row (health, dx, dy, type bits).
+        let sourced = (lt.src.get(0) * (lt.unit_of.le(1)).to_kind(Kind::Float))
+            .sum(Kind::Float)
+            .double_value(&[]);
+        assert_eq!(sourced, 8.0);
+        let want = (2.0f64 / 32.0).powi(2) / sourced;
+        assert!(
+            (seen.double_value(&[]) - want).abs() < 1e-9,
+            "{seen:?} vs {want}"
+        );
+        assert_eq!(unseen.double_value(&[]), 0.0);
+        seen.backward();
+        assert!(s.grad().double_value(&[0, 0, 0, ud.dx[1] as i64]) > 0.0);
+    }
+}
+
+#[cfg(test)]
+mod s0_cf_tests {
+    use super::*;
+    use crate::runner::{Policy, Runner};
+    use rand::SeedableRng;
+
+    #[test]
+    fn counterfactual_s0_loss_at_the_true_start_is_the_first_steps_unseen_error() {
+        tch::manual_seed(11);
+        let map = MapId::O1B10VsR1;
+        let cfg = TrainConfig {
+            method: "cop".into(),
+            ..TrainConfig::default()
+        };
+        let dims = crate::export::world_dims(map);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cop = CopAgent::new(&(vs.root() / "agent"), &dims, &cfg).unwrap();
+        let make = crate::sim::factory("1o_10b_vs_1r", "train").unwrap();
+        let envs = (0..2).map(|w| make(w).unwrap()).collect();
+        let mut runner = Runner::new(envs, Device::Cpu).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let eps = runner.run(&cop, &[5, 6], Policy::Greedy, &mut rng).unwrap();
+        let refs: Vec<&crate::replay::Episode> = eps.iter().map(|(e, _)| e).collect();
+        let batch = EpisodeBatch::from_episodes(dims, &refs, Device::Cpu);
+        let ud = crate::eval::hallucination::UnitDims::of_map(map);
+        let (dx, dy) = (ud.dx[11] as i64, ud.dy[11] as i64);
+        // The Roach's true start, from agent 0's s0 and position: s0_cf == s0.
+        let s0 = &batch.ego_s0;
+        let rel = Tensor::stack(&[s0.select(2, dx), s0.select(2, dy)], 2).select(1, 0) * 32.0;
+        let truth = (batch.pos.select(1, 0).select(1, 0) + rel).unsqueeze(1); // [B, 1, 2]
+        let l = cop.counterfactual_s0_loss(&batch, &truth);
+        // By hand: the real first step's Roach position error over alive agents not seeing it.
+        let out =
+            tch::no_grad(|| cop.step(&StepInputs::from_batch(&batch, 0), &cop.initial_carry(s0)));
+        let s = &out.aux[1];
+        let m = batch.alive.select(1, 0) * (1.0 - batch.vis.select(1, 0).select(2, 11));
+        let se = (s.select(2, dx) - s0.select(2, dx)).square()
+            + (s.select(2, dy) - s0.select(2, dy)).square();
+        let want = (se * &m).sum(Kind::Float).double_value(&[])
+            / (2.0 * m.sum(Kind::Float).double_value(&[]));
+        assert!(m.sum(Kind::Float).double_value(&[]) > 0.0);
+        assert!(
+            (l.double_value(&[]) - want).abs() < 1e-6 * want.max(1e-3),
+            "{l:?} vs {want}"
+        );
+        // Moved Roaches: a finite loss whose gradient reaches W_init (h_0's map from s0).
+        let pts = Tensor::rand([2, 1, 2], (Kind::Float, Device::Cpu)) * 32.0;
+        let l = cop.counterfactual_s0_loss(&batch, &pts);
+        assert!(l.double_value(&[]).is_finite());
+        l.backward();
+        let g = vs.variables()["agent.init.weight"].grad();
+        assert!(g.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+    }
 }
