@@ -24,7 +24,7 @@ impl Backend {
     /// The tch learner draws its initial parameters from torch's generator (seed it first);
     /// the fused one from the `fused-init` stream of `cfg.seed`.
     pub fn new(dims: EnvDims, cfg: &TrainConfig) -> Result<Self, LearnerError> {
-        match cfg.learner.backend.resolve(&cfg.method) {
+        match cfg.learner.backend.resolve(cfg) {
             BackendChoice::Fused => Ok(Backend::Fused(Box::new(
                 FusedLearner::new(dims, cfg).map_err(|e| LearnerError::Params(e.to_string()))?,
             ))),

@@ -142,12 +142,11 @@ pub enum BackendChoice {
 }
 
 impl BackendChoice {
-    /// `fused` or `tch` for `method`.
-    pub fn resolve(self, method: &str) -> BackendChoice {
+    /// `fused` or `tch` for `cfg` (auto: fused unless [`crate::fused::unsupported`] says why
+    /// not).
+    pub fn resolve(self, cfg: &TrainConfig) -> BackendChoice {
         match self {
-            BackendChoice::Auto if crate::fused::FUSED_METHODS.contains(&method) => {
-                BackendChoice::Fused
-            }
+            BackendChoice::Auto if crate::fused::unsupported(cfg).is_none() => BackendChoice::Fused,
             BackendChoice::Auto => BackendChoice::Tch,
             other => other,
         }
@@ -217,6 +216,17 @@ pub struct AuxConfig {
     pub w_lop: f64,
     /// Weight of the COP (ego state) loss. Default 1.
     pub w_cop: f64,
+    /// Weight of the COP method's local-consistency ("disentangle") loss: inside an agent's
+    /// sight its state decoding must agree with what it sees, and a unit it does not see must
+    /// not be decoded as present within sight (`methods::cop::local_consistency_loss`,
+    /// docs/TRAINER.md). Default 1 (on); 0 turns it off.
+    pub w_local: f64,
+    /// Weight of the COP method's counterfactual-s0 loss: the first step's state decoding,
+    /// started from an `s0` whose enemies are moved to random map points, must place every
+    /// enemy the agent does not see where that `s0` says
+    /// (`methods::cop::CopAgent::counterfactual_s0_loss`, docs/TRAINER.md; issue 18's
+    /// diagnosis, docs/RESULTS.md "Does the COP use s0?"). Default 0 (off).
+    pub w_s0_counterfactual: f64,
 }
 
 impl Default for TrainConfig {
@@ -324,6 +334,8 @@ impl Default for AuxConfig {
         AuxConfig {
             w_lop: 1.0,
             w_cop: 1.0,
+            w_local: 1.0,
+            w_s0_counterfactual: 0.0,
         }
     }
 }
@@ -470,14 +482,12 @@ impl TrainConfig {
         if !(self.learner.lr_final >= 0.0 && self.learner.lr_final <= self.learner.lr) {
             return bad("need 0 <= learner.lr_final <= learner.lr");
         }
-        if self.learner.backend == BackendChoice::Fused
-            && !crate::fused::FUSED_METHODS.contains(&self.method.as_str())
-        {
-            return Err(ConfigError::Invalid(format!(
-                "learner.backend = \"fused\" does not implement method '{}' (fused: {}); use \"tch\" or \"auto\"",
-                self.method,
-                crate::fused::FUSED_METHODS.join(", ")
-            )));
+        if self.learner.backend == BackendChoice::Fused {
+            if let Some(why) = crate::fused::unsupported(self) {
+                return Err(ConfigError::Invalid(format!(
+                    "learner.backend = \"fused\" does not implement {why}; use \"tch\" or \"auto\""
+                )));
+            }
         }
         if !(0.0..=1.0).contains(&self.learner.td_lambda) {
             return bad("learner.td_lambda must be in [0, 1]");
@@ -497,6 +507,13 @@ impl TrainConfig {
         }
         if self.learner.target_update_episodes == 0 {
             return bad("learner.target_update_episodes must be >= 1");
+        }
+        let a = &self.aux;
+        if ![a.w_lop, a.w_cop, a.w_local, a.w_s0_counterfactual]
+            .iter()
+            .all(|w| w.is_finite() && *w >= 0.0)
+        {
+            return bad("aux weights must be finite and >= 0");
         }
         let c = &self.cop;
         if !(1..=32).contains(&c.message_bytes) {
@@ -766,6 +783,31 @@ mod tests {
                     Err(ConfigError::Invalid(_))
                 ),
                 "{bad} accepted"
+            );
+        }
+    }
+
+    #[test]
+    fn local_consistency_weight_defaults_on_and_is_checked() {
+        assert_eq!(AuxConfig::default().w_local, 1.0);
+        // Old run configs (no key) get the default; 0 turns it off.
+        let c = TrainConfig::from_toml_str("[aux]\nw_lop = 1.0\nw_cop = 1.0\n", "x").unwrap();
+        assert_eq!(c.aux.w_local, 1.0);
+        let c = TrainConfig::from_toml_str("[aux]\nw_local = 0.0\n", "x").unwrap();
+        assert_eq!(c.aux.w_local, 0.0);
+        assert_eq!(AuxConfig::default().w_s0_counterfactual, 0.0);
+        for bad in [
+            "w_local = -1.0",
+            "w_local = nan",
+            "w_cop = -0.5",
+            "w_s0_counterfactual = -1.0",
+        ] {
+            assert!(
+                matches!(
+                    TrainConfig::from_toml_str(&format!("[aux]\n{bad}\n"), "x"),
+                    Err(ConfigError::Invalid(_))
+                ),
+                "{bad}"
             );
         }
     }

@@ -342,7 +342,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
                 "s"
             },
             cfg.n_envs,
-            cfg.learner.backend.resolve(&cfg.method).name()
+            cfg.learner.backend.resolve(cfg).name()
         ),
         world: firmware_sim::world::MapId::from_name(&opts.map)
             .map(firmware_sim::world::WorldConfig::new),

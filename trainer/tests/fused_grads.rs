@@ -183,6 +183,7 @@ fn check(cfg: &TrainConfig, n_eps: usize, seed: u64) {
         "{fs:?} vs {ts:?}"
     );
     assert!(rel(fs.grad_norm, ts.grad_norm) < 1e-4, "{fs:?} vs {ts:?}");
+    eprintln!("aux tch {:?} fused {:?}", ts.aux, fs.aux);
     assert_eq!(fs.aux.len(), ts.aux.len());
     for ((n1, v1), (n2, v2)) in fs.aux.iter().zip(&ts.aux) {
         assert_eq!(n1, n2);
@@ -249,6 +250,7 @@ fn cop_gradients_match_tch_one_step_targets_no_timeout_bootstrap() {
 fn cop_gradients_match_tch_when_td_trains_the_q_head_only() {
     let mut cfg = base("cop");
     cfg.cop.td_gradient = trainer::config::TdGradient::QHead;
+    cfg.aux.w_local = 0.0; // the local-consistency loss off
     check(&cfg, 3, 3);
 }
 

@@ -35,6 +35,8 @@ pub struct Batch {
     pub pos: Vec<f32>,
     /// Alive `[(T+1) B N]` (0/1).
     pub alive: Vec<f32>,
+    /// The world's unit visibility `[(T+1) B N, U]` (0/1; a loss input, never a network input).
+    pub vis: Vec<f32>,
     /// Rewards `[T B]`.
     pub reward: Vec<f32>,
     /// Terminated `[T B]` (0/1).
@@ -79,6 +81,8 @@ impl Batch {
         resize(&mut self.ego_s0, b * n * e);
         resize(&mut self.pos, t1 * b * n * 2);
         resize(&mut self.alive, t1 * b * n);
+        let u = dims.n_units;
+        resize(&mut self.vis, t1 * b * n * u);
         resize(&mut self.reward, t * b);
         resize(&mut self.terminated, t * b);
         resize(&mut self.filled, t * b);
@@ -99,6 +103,9 @@ impl Batch {
                 }
                 for i in 0..n {
                     self.alive[row + i] = f32::from(ep.alive[src + i]);
+                }
+                for k in 0..n * u {
+                    self.vis[row * u + k] = f32::from(ep.vis[src * u + k]);
                 }
                 let sr = step * b + bi;
                 self.state[sr * s..(sr + 1) * s]
@@ -139,6 +146,8 @@ impl Batch {
         copy(&mut self.pos, x.pos);
         self.alive.clear();
         self.alive.extend(x.alive.iter().map(|&v| f32::from(v)));
+        self.vis.clear();
+        self.vis.extend(x.vis.iter().map(|&v| f32::from(v)));
         self.avail.clear();
         self.avail.extend(x.avail.iter().map(|&v| v != 0));
         self.actions.clear();

@@ -116,6 +116,18 @@ impl MergePlan {
     }
 }
 
+/// Index tables of the local-consistency loss (the tch method's
+/// [`crate::methods::cop::local_consistency_loss`], same formula): per unit slot the ego dims of
+/// its decoded health, `dx`, `dy`, and `(32 / sight)^2`.
+#[derive(Clone, Debug, PartialEq)]
+struct LocalPlan {
+    health: Vec<usize>,
+    dx: Vec<usize>,
+    dy: Vec<usize>,
+    inv_sight2: f32,
+    n_units: usize,
+}
+
 /// The network's sizes.
 #[derive(Clone, Copy, Debug)]
 struct Sizes {
@@ -151,6 +163,8 @@ pub struct CopNet {
     msg: Lin,
     clip_raw: Pid,
     merge: Option<MergePlan>,
+    local: Option<LocalPlan>,
+    w_local: f32,
     sz: Sizes,
     bits: MsgBits,
     comm_range: f32,
@@ -287,6 +301,8 @@ pub struct CopAux {
     pub lop: f64,
     /// `w_cop * MSE(s', ego)`.
     pub cop: f64,
+    /// `w_local * (L_seen + L_unseen)`, if the loss is on (world maps, `w_local > 0`).
+    pub local: Option<f64>,
 }
 
 impl CopNet {
@@ -361,6 +377,19 @@ impl CopNet {
             msg,
             clip_raw,
             merge: spec.map(MergePlan::new),
+            local: spec
+                .and(firmware_sim::world::MapId::from_name(&cfg.map))
+                .map(|map| {
+                    let ud = crate::eval::hallucination::UnitDims::of_map(map);
+                    LocalPlan {
+                        n_units: ud.health.len(),
+                        health: ud.health,
+                        dx: ud.dx,
+                        dy: ud.dy,
+                        inv_sight2: (ud.pos_scale / ud.sight).powi(2) as f32,
+                    }
+                }),
+            w_local: cfg.aux.w_local as f32,
             sz,
             bits,
             comm_range: c.comm_range,
@@ -679,7 +708,91 @@ impl CopNet {
         CopAux {
             lop: self.w_lop as f64 * lop / (cnt * o as f64),
             cop: self.w_cop as f64 * cop / (cnt * e as f64),
+            local: self.local_loss(bt, tape, mask, None),
         }
+    }
+
+    /// The local-consistency loss `w_local (L_seen + L_unseen)` (definition in
+    /// [`crate::methods::cop::local_consistency_loss`]) of the last forward's `s'`; with
+    /// `grad`, adds its gradient w.r.t. `s'` (`[(T+1) B N, E]`). `None` when off.
+    fn local_loss(
+        &self,
+        bt: &Batch,
+        tape: &CopTape,
+        mask: &[f32],
+        mut grad: Option<&mut [f32]>,
+    ) -> Option<f64> {
+        let (lp, mp) = match (&self.local, &self.merge) {
+            (Some(lp), Some(mp)) if self.w_local > 0.0 => (lp, mp),
+            _ => return None,
+        };
+        let (n, e, nu) = (self.sz.n, self.sz.e, lp.n_units);
+        let rows = mask.len();
+        // Normalisers first.
+        let (mut den_seen, mut den_un) = (0f64, 0f64);
+        for row in 0..rows {
+            let m = mask[row];
+            if m == 0.0 {
+                continue;
+            }
+            let i = row % n;
+            let vis = &bt.vis[row * nu..(row + 1) * nu];
+            for k in 0..e {
+                if mp.has_src[i * e + k] {
+                    den_seen += (m * vis[mp.unit_of[k]]) as f64;
+                }
+            }
+            for (u, &v) in vis.iter().enumerate() {
+                if u != i {
+                    den_un += (m * (1.0 - v)) as f64;
+                }
+            }
+        }
+        let (zs, zu) = (den_seen.max(1.0), den_un.max(1.0));
+        let (mut seen, mut unseen) = (0f64, 0f64);
+        let w = self.w_local;
+        for row in 0..rows {
+            let m = mask[row];
+            if m == 0.0 {
+                continue;
+            }
+            let i = row % n;
+            let vis = &bt.vis[row * nu..(row + 1) * nu];
+            let sh = &tape.s_hat[row * e..(row + 1) * e];
+            let eg = &bt.ego[row * e..(row + 1) * e];
+            for k in 0..e {
+                let wk = m * vis[mp.unit_of[k]];
+                if mp.has_src[i * e + k] && wk != 0.0 {
+                    let dlt = sh[k] - eg[k];
+                    seen += (wk * dlt * dlt) as f64;
+                    if let Some(g) = grad.as_deref_mut() {
+                        g[row * e + k] += w * 2.0 * wk * dlt / zs as f32;
+                    }
+                }
+            }
+            for (u, &v) in vis.iter().enumerate() {
+                let wu = m * (1.0 - v);
+                if u == i || wu == 0.0 {
+                    continue;
+                }
+                let (kh, kx, ky) = (lp.health[u], lp.dx[u], lp.dy[u]);
+                let hv = sh[kh].max(0.0);
+                let q = (sh[kx] * sh[kx] + sh[ky] * sh[ky]) * lp.inv_sight2;
+                let inside = (1.0 - q).max(0.0);
+                unseen += (wu * hv * inside) as f64;
+                if let Some(g) = grad.as_deref_mut() {
+                    let c = w * wu / zu as f32;
+                    if sh[kh] > 0.0 {
+                        g[row * e + kh] += c * inside;
+                    }
+                    if 1.0 - q > 0.0 {
+                        g[row * e + kx] -= c * hv * 2.0 * sh[kx] * lp.inv_sight2;
+                        g[row * e + ky] -= c * hv * 2.0 * sh[ky] * lp.inv_sight2;
+                    }
+                }
+            }
+        }
+        Some(w as f64 * (seen / zs + unseen / zu))
     }
 
     /// Adds to `g` the gradients of `sum(dq * q) + aux losses` for the last forward.
@@ -753,6 +866,11 @@ impl CopNet {
                 tape.ds_hat[row * e + j] =
                     ke * mk * (tape.s_hat[row * e + j] - bt.ego[row * e + j]);
             }
+        }
+        {
+            let mut ds = std::mem::take(&mut tape.ds_hat);
+            self.local_loss(bt, tape, mask, Some(&mut ds));
+            tape.ds_hat = ds;
         }
         // Merge.
         match &self.merge {

@@ -26,14 +26,27 @@ pub const FUSED_METHODS: &[&str] = &[
     "qmix-wstate-st",
 ];
 
+/// Why the fused learner cannot train `cfg`, if it cannot: a method it does not implement, or
+/// an option only the tch learner has (the counterfactual-s0 loss).
+pub fn unsupported(cfg: &TrainConfig) -> Option<String> {
+    if !FUSED_METHODS.contains(&cfg.method.as_str()) {
+        return Some(format!(
+            "method '{}' (fused: {})",
+            cfg.method,
+            FUSED_METHODS.join(", ")
+        ));
+    }
+    if cfg.method == "cop" && cfg.aux.w_s0_counterfactual > 0.0 {
+        return Some("aux.w_s0_counterfactual > 0 (tch only)".into());
+    }
+    None
+}
+
 /// Errors of building the fused networks.
 #[derive(Debug, thiserror::Error)]
 pub enum FusedError {
-    /// The method has no fused implementation.
-    #[error(
-        "method '{0}' has no fused implementation (fused: {known}); use the tch backend",
-        known = FUSED_METHODS.join(", ")
-    )]
+    /// The config needs something the fused learner does not implement.
+    #[error("the fused learner does not implement {0}; use learner.backend = \"tch\"")]
     Unsupported(String),
     /// The COP spec could not be built for this map and config.
     #[error("method setup: {0}")]
@@ -277,6 +290,9 @@ impl FusedLearner {
     /// Fresh networks (target = online) for `dims` per `cfg`, initialised from the named seed
     /// stream `fused-init` of `cfg.seed`.
     pub fn new(dims: EnvDims, cfg: &TrainConfig) -> Result<Self, FusedError> {
+        if let Some(why) = unsupported(cfg) {
+            return Err(FusedError::Unsupported(why));
+        }
         let nets = Nets::new(dims, cfg)?;
         let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, "fused-init"));
         let params = nets.layout.init(&mut rng);
@@ -472,9 +488,12 @@ impl FusedLearner {
             }
             (AgentNet::Cop(net), AgentTape::Cop(tape)) => {
                 let mask = bt.step_mask();
-                let CopAux { lop, cop } = net.aux_losses(bt, tape, &mask);
+                let CopAux { lop, cop, local } = net.aux_losses(bt, tape, &mask);
                 aux.push(("lop".to_string(), lop));
                 aux.push(("cop".to_string(), cop));
+                if let Some(l) = local {
+                    aux.push(("local".to_string(), l));
+                }
                 net.backward(vp, &nets.layout, &mut self.grad, bt, tape, &dq, &mask);
             }
             _ => unreachable!("a tape of another network"),

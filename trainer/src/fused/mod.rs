@@ -21,4 +21,4 @@ pub mod params;
 pub mod rnn;
 
 pub use actor::FusedActor;
-pub use learner::{FusedError, FusedLearner, Nets, FUSED_METHODS};
+pub use learner::{unsupported, FusedError, FusedLearner, Nets, FUSED_METHODS};
