@@ -19,7 +19,7 @@
 //! latency 1): a message sent at step t is in the receivers' inbox at t + 1, exactly the
 //! inbox the trainer's COP method attends over.
 
-use crate::config::TrainConfig;
+use crate::config::{ConfigError, TrainConfig};
 use crate::env::EnvDims;
 use crate::gptq::Grams;
 use crate::learner::{Learner, LearnerError, Nets};
@@ -27,15 +27,15 @@ use crate::methods::cop::cop_spec;
 use crate::methods::{Method, MethodError, StepInputs};
 use crate::runner::greedy_action;
 use crate::seeds::episode_seed;
-use firmware_sim::env::Env;
-use firmware_sim::laydown::Laydown;
-use firmware_sim::radio::{Profile, Radio, RadioConfig};
+use firmware_sim::env::{Env, EnvError};
+use firmware_sim::laydown::{Laydown, LaydownError};
+use firmware_sim::radio::{Profile, Radio, RadioConfig, RadioError};
 use firmware_sim::world::{MapId, World, WorldConfig};
 use rayon::prelude::*;
-use runtime::agent::{Agent, Inbox, Received};
-use runtime::codec;
-use runtime::model::Model;
-use runtime::spec::{ActPoint, Layer, Spec};
+use runtime::agent::{Agent, AgentError, Inbox, Received};
+use runtime::codec::{self, CodecError};
+use runtime::model::{Model, ModelError, WriteError};
+use runtime::spec::{ActPoint, Layer, Spec, SpecError};
 use runtime::testing::{
     export_model, export_model_with, Calibration, FakeQuant, FloatAgent, FloatLayer, FloatWeights,
 };
@@ -50,6 +50,9 @@ pub enum ExportError {
     /// The run directory is not a usable COP run.
     #[error("{0}")]
     Run(String),
+    /// The run's `config.toml` could not be loaded (the error names the file).
+    #[error(transparent)]
+    Config(#[from] ConfigError),
     /// The networks could not be built or loaded.
     #[error(transparent)]
     Learner(#[from] LearnerError),
@@ -64,17 +67,40 @@ pub enum ExportError {
         /// What is wrong.
         why: String,
     },
-    /// The runtime refused the model (writer or validating parser).
-    #[error("runtime model: {0}")]
-    Model(String),
-    /// The runtime agent failed to step.
-    #[error("runtime agent: {0}")]
-    Agent(String),
-    /// World, laydown or radio setup failed.
-    #[error("world: {0}")]
-    World(String),
+    /// The learned clips do not fit the runtime's clip table.
+    #[error("runtime model: {got} message clips, the runtime holds at most {max}")]
+    TooManyClips {
+        /// Clips given.
+        got: usize,
+        /// The runtime's capacity (`MAX_MSG_ELEMS`).
+        max: usize,
+    },
+    /// The runtime rejected the spec (`Spec::validate`).
+    #[error("runtime spec")]
+    Spec(#[from] SpecError),
+    /// The runtime's model writer failed.
+    #[error("runtime model writer")]
+    Write(#[from] WriteError),
+    /// The runtime's validating parser rejected the model.
+    #[error("runtime model")]
+    Model(#[from] ModelError),
+    /// The runtime agent failed to be created or to step.
+    #[error("runtime agent")]
+    Agent(#[from] AgentError),
+    /// The runtime message codec refused a message (element or payload count).
+    #[error("runtime message codec")]
+    Codec(#[from] CodecError),
+    /// The laydown did not resolve.
+    #[error("world: laydown")]
+    Laydown(#[from] LaydownError),
+    /// The world environment could not be built or reset.
+    #[error("world: environment")]
+    Env(#[from] EnvError),
+    /// The radio could not be built or stepped.
+    #[error("world: radio")]
+    Radio(#[from] RadioError),
     /// File I/O.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The path.
         path: PathBuf,
@@ -166,12 +192,12 @@ pub fn with_clips(spec: &Spec, clips: &[f32]) -> Result<Spec, ExportError> {
     let mut s = spec.clone();
     s.msg_clip.clear();
     for &c in clips {
-        s.msg_clip
-            .push(c)
-            .map_err(|_| ExportError::Model("too many message clips".into()))?;
+        s.msg_clip.push(c).map_err(|_| ExportError::TooManyClips {
+            got: clips.len(),
+            max: runtime::spec::MAX_MSG_ELEMS,
+        })?;
     }
-    s.validate()
-        .map_err(|e| ExportError::Model(e.to_string()))?;
+    s.validate()?;
     Ok(s)
 }
 
@@ -206,8 +232,7 @@ pub fn world_dims(map: MapId) -> EnvDims {
 
 /// Loads the online COP networks of the run in `run_dir`.
 pub fn load_run(run_dir: &Path) -> Result<LoadedRun, ExportError> {
-    let cfg = TrainConfig::load(&run_dir.join("config.toml"))
-        .map_err(|e| ExportError::Run(e.to_string()))?;
+    let cfg = TrainConfig::load(&run_dir.join("config.toml"))?;
     if cfg.method != "cop" {
         return Err(ExportError::Run(format!(
             "{}: method is '{}', only cop runs export",
@@ -220,7 +245,7 @@ pub fn load_run(run_dir: &Path) -> Result<LoadedRun, ExportError> {
     let ck = crate::train::find_checkpoint(run_dir)
         .ok_or_else(|| ExportError::Run(format!("{}: no checkpoint", run_dir.display())))?;
     // The training laydown must resolve (calibration runs on it).
-    Laydown::resolve(map, &cfg.laydown).map_err(|e| ExportError::World(e.to_string()))?;
+    Laydown::resolve(map, &cfg.laydown)?;
     let dims = world_dims(map);
     let nets = Nets::new(&dims, &cfg, Device::Cpu)?;
     Learner::load_online(&nets, &ck.join("params.safetensors"))?;
@@ -271,8 +296,7 @@ impl Harness {
             range: Some(comm_range),
             ..RadioConfig::for_profile(Profile::Ideal)
         };
-        let env = Env::new(WorldConfig::new(map), (*laydown).clone())
-            .map_err(|e| ExportError::World(e.to_string()))?;
+        let env = Env::new(WorldConfig::new(map), (*laydown).clone())?;
         Ok(Harness {
             env,
             radio_cfg,
@@ -294,14 +318,12 @@ impl Harness {
             self.world().n_agents(),
             0,
         )
-        .map_err(|e| ExportError::World(e.to_string()))
+        .map_err(ExportError::from)
     }
 
     /// Resets the world to episode `seed` exactly as the trainer's environments do.
     pub fn reset(&mut self, seed: u64) -> Result<(), ExportError> {
-        self.env
-            .reset(seed)
-            .map_err(|e| ExportError::World(e.to_string()))
+        self.env.reset(seed).map_err(ExportError::from)
     }
 
     /// Steps the world.
@@ -337,9 +359,7 @@ fn deliver(
         .zip(&alive)
         .map(|(p, &a)| (a && !p.is_empty()).then_some(p.as_slice()))
         .collect();
-    radio
-        .step(t as u32, &pos, &alive, &out)
-        .map_err(|e| ExportError::World(e.to_string()))?;
+    radio.step(t as u32, &pos, &alive, &out)?;
     Ok((0..pos.len())
         .map(|i| {
             radio
@@ -466,8 +486,7 @@ impl Team for FloatTeam<'_> {
                 }
             }
             let mut p = vec![0u8; self.spec.msg_bytes as usize];
-            codec::encode(&st.msg, &self.spec.msg_clip, self.spec.msg_bits, &mut p)
-                .map_err(|e| ExportError::Agent(e.to_string()))?;
+            codec::encode(&st.msg, &self.spec.msg_clip, self.spec.msg_bits, &mut p)?;
             actions.push(st.action);
             payloads.push(p);
             self.last_q.push(st.q);
@@ -501,9 +520,7 @@ impl Team for QuantTeam<'_, '_> {
     fn reset(&mut self, world: &World) -> Result<(), ExportError> {
         let m = self.model;
         self.agents = (0..world.n_agents())
-            .map(|i| {
-                Agent::new(m, i, world.ego_s0(i)).map_err(|e| ExportError::Agent(e.to_string()))
-            })
+            .map(|i| Agent::new(m, i, world.ego_s0(i)).map_err(ExportError::from))
             .collect::<Result<_, _>>()?;
         Ok(())
     }
@@ -531,9 +548,7 @@ impl Team for QuantTeam<'_, '_> {
                     payload,
                 });
             }
-            let out = agent
-                .step(&obs, &avail, &inbox)
-                .map_err(|e| ExportError::Agent(e.to_string()))?;
+            let out = agent.step(&obs, &avail, &inbox)?;
             actions.push(out.action as usize);
             payloads.push(out.payload.to_vec());
         }
@@ -797,7 +812,7 @@ pub fn parity_in_world(
     comm_range: f32,
     episode_seeds: &[u64],
 ) -> Result<Parity, ExportError> {
-    let model = Model::new_checked(model_bytes).map_err(|e| ExportError::Model(e.to_string()))?;
+    let model = Model::new_checked(model_bytes)?;
     agreement_in_world(
         spec,
         w,
@@ -1053,8 +1068,8 @@ pub fn build_model(
     weights: &FloatWeights,
     cal: &Calibration,
 ) -> Result<Vec<u8>, ExportError> {
-    let bytes = export_model(spec, weights, cal).map_err(|e| ExportError::Model(e.to_string()))?;
-    Model::new_checked(&bytes).map_err(|e| ExportError::Model(e.to_string()))?;
+    let bytes = export_model(spec, weights, cal)?;
+    Model::new_checked(&bytes)?;
     Ok(bytes)
 }
 
@@ -1067,9 +1082,8 @@ pub fn build_model_gptq(
     grams: &Grams,
 ) -> Result<(Vec<u8>, FloatWeights), ExportError> {
     let rows = crate::gptq::round_all(weights, grams);
-    let bytes = export_model_with(spec, weights, cal, |l, _| rows[l as usize].clone())
-        .map_err(|e| ExportError::Model(e.to_string()))?;
-    Model::new_checked(&bytes).map_err(|e| ExportError::Model(e.to_string()))?;
+    let bytes = export_model_with(spec, weights, cal, |l, _| rows[l as usize].clone())?;
+    Model::new_checked(&bytes)?;
     Ok((bytes, crate::gptq::rounded_weights(weights, &rows)))
 }
 
@@ -1097,10 +1111,7 @@ pub fn export_run(
     opts: &ExportOptions,
 ) -> Result<ExportReport, ExportError> {
     let run = load_run(run_dir)?;
-    let lay = Arc::new(
-        Laydown::resolve(run.map, &run.cfg.laydown)
-            .map_err(|e| ExportError::World(e.to_string()))?,
-    );
+    let lay = Arc::new(Laydown::resolve(run.map, &run.cfg.laydown)?);
     let range = run.cfg.cop.comm_range;
     let (cal, grams) = record_in_world(
         &run.spec,
@@ -1150,4 +1161,112 @@ pub fn export_run(
         parity,
         attribution,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use runtime::spec::{spec_1o_10b, MsgBits};
+    use std::error::Error as _;
+
+    /// `{:#}` of anyhow: each cause once, `": "`-separated.
+    fn chain(e: ExportError) -> String {
+        format!("{:#}", anyhow::Error::from(e))
+    }
+
+    /// Issue 16: the runtime and world errors were flattened to strings; the typed cause is now
+    /// kept (matchable, and reachable through `source()`), and printed once.
+    #[test]
+    fn export_errors_keep_the_typed_source() {
+        let spec = spec_1o_10b(8, MsgBits::Eight, 1.0);
+        let mut clips = vec![1.0f32; 8];
+        clips[7] = 1.9e38;
+        let e = with_clips(&spec, &clips).unwrap_err();
+        assert!(matches!(
+            e,
+            ExportError::Spec(SpecError::ClipValue { index: 7 })
+        ));
+        assert_eq!(
+            e.source().and_then(|s| s.downcast_ref::<SpecError>()),
+            Some(&SpecError::ClipValue { index: 7 })
+        );
+        assert_eq!(
+            chain(e),
+            "runtime spec: message clip 7 is not a finite value in (0, 1e6]"
+        );
+        let e = with_clips(&spec, &[1.0; 65]).unwrap_err();
+        assert!(matches!(e, ExportError::TooManyClips { got: 65, max: 64 }));
+
+        // The validating parser, before any world work.
+        let lay = Arc::new(Laydown::resolve(MapId::O1B10VsR1, "train").unwrap());
+        let w = FloatWeights::random(&spec, 0);
+        let e = parity_in_world(
+            &spec,
+            &w,
+            b"junk",
+            MapId::O1B10VsR1,
+            lay.clone(),
+            16.0,
+            &[1],
+        )
+        .unwrap_err();
+        let m = match &e {
+            ExportError::Model(m) => *m,
+            _ => panic!("{e:?}"),
+        };
+        assert!(matches!(m, ModelError::HeaderTruncated { .. }), "{m:?}");
+        assert_eq!(chain(e), format!("runtime model: {m}"));
+
+        // The world side: laydown, environment, radio.
+        let le = Laydown::resolve(MapId::O1B10VsR1, "no-such-laydown").unwrap_err();
+        let text = le.to_string();
+        let e = ExportError::from(le);
+        assert!(e
+            .source()
+            .is_some_and(|s| s.downcast_ref::<LaydownError>().is_some()));
+        let c = chain(e);
+        assert!(c.starts_with(&format!("world: laydown: {text}")), "{c}");
+        assert_eq!(c.matches(&text).count(), 1, "{c}");
+        let other = Laydown::resolve(MapId::O1R2VsR4, "train").unwrap();
+        let Err(e) = Harness::new(MapId::O1B10VsR1, Arc::new(other), 16.0, 8) else {
+            panic!("a 1o_2r_vs_4r laydown in a 1o_10b_vs_1r world")
+        };
+        assert!(matches!(e, ExportError::Env(_)), "{e:?}");
+        let Ok(h) = Harness::new(MapId::O1B10VsR1, lay, -1.0, 8) else {
+            panic!("harness")
+        };
+        let Err(e) = h.radio() else {
+            panic!("range -1 accepted")
+        };
+        assert!(
+            matches!(
+                e,
+                ExportError::Radio(RadioError::InvalidConfig { field: "range", .. })
+            ),
+            "{e:?}"
+        );
+
+        // The runtime agent and codec.
+        let e = ExportError::from(AgentError::NoAvailableAction);
+        assert!(e
+            .source()
+            .is_some_and(|s| s.downcast_ref::<AgentError>().is_some()));
+        assert_eq!(chain(e), "runtime agent: no action is available");
+        let ce = CodecError::PayloadLen { got: 3, want: 8 };
+        assert_eq!(
+            chain(ExportError::from(ce)),
+            format!("runtime message codec: {ce}")
+        );
+
+        // A run directory without config.toml: the config error, naming the file, once.
+        let dir = tempfile::tempdir().unwrap();
+        let Err(e) = load_run(dir.path()) else {
+            panic!("loaded an empty run directory")
+        };
+        assert!(
+            matches!(e, ExportError::Config(ConfigError::Io { .. })),
+            "{e:?}"
+        );
+        assert!(chain(e).contains("config.toml"));
+    }
 }
