@@ -103,7 +103,7 @@ fn aux_losses_fall_and_a_frozen_policy_keeps_its_q_head() {
                 .iter()
                 .map(|(n, _)| n.as_str())
                 .collect::<Vec<_>>(),
-            vec!["lop", "cop"]
+            vec!["lop", "cop", "local"]
         );
         let mut last = first.clone();
         for _ in 0..40 {
