@@ -112,10 +112,7 @@ fn check(cfg: &TrainConfig, n_eps: usize, seed: u64) {
         eps.iter().any(|e| e.len < dims.episode_limit),
         "want padded episodes"
     );
-    assert!(
-        eps.iter().any(|e| e.alive.iter().any(|&a| a == 0)),
-        "want dead agents"
-    );
+    assert!(eps.iter().any(|e| e.alive.contains(&0)), "want dead agents");
     let batch = trainer::replay::EpisodeBatch::from_episodes(dims, &refs, Device::Cpu);
     let ts = learner.train_step(&batch);
     let fs = fused.compute_gradients(&refs);

@@ -21,6 +21,10 @@
 //! - Merge: `d o'[src] += scale g` where the dim is taken from the observation, else
 //!   `d s' += g`.
 
+// Index loops over several parallel arrays (attention weights, masks, rows) read clearer than
+// zipped iterators here.
+#![allow(clippy::needless_range_loop)]
+
 use super::batch::Batch;
 use super::layers::{relu, relu_backward, sigmoid, Gru, GruStepTape, Lin};
 use super::linalg::{add_bias, gemm_nn, gemm_nt, Mat, MatMut};

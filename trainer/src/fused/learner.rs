@@ -260,6 +260,7 @@ pub struct FusedLearner {
 }
 
 /// TD targets over `[T B]` arrays (time-major), as [`crate::learner::lambda_targets`].
+#[allow(clippy::too_many_arguments)]
 pub fn lambda_targets(
     b: usize,
     t: usize,

@@ -266,7 +266,7 @@ mod tests {
     }
 
     fn seq(n: usize, s: f32) -> Vec<f32> {
-        (0..n).map(|k| ((k as f32 * 0.37 + s).sin())).collect()
+        (0..n).map(|k| (k as f32 * 0.37 + s).sin()).collect()
     }
 
     #[test]

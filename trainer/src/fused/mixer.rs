@@ -116,6 +116,7 @@ impl MixerNet {
     }
 
     /// Adds the parameter gradients of `sum(dqtot * Q_tot)` to `g` and writes `dqs: [M, N]`.
+    #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
         p: View<'_>,
