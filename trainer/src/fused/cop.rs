@@ -26,7 +26,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::batch::Batch;
-use super::layers::{relu, relu_backward, sigmoid, Gru, GruStepTape, Lin};
+use super::layers::{relu, relu_backward, sigmoid, sized, Gru, GruStepTape, Lin};
 use super::linalg::{add_bias, gemm_nn, gemm_nt, Mat, MatMut};
 use super::params::{Init, Layout, Pid, View};
 use crate::config::{TdGradient, TrainConfig};
@@ -236,11 +236,6 @@ pub struct CopTape {
     dsent: Vec<f32>,
     dd1: Vec<f32>,
     dalpha: Vec<f32>,
-}
-
-fn sized<T: Clone + Default>(v: &mut Vec<T>, len: usize) {
-    v.clear();
-    v.resize(len, T::default());
 }
 
 /// `softplus` with PyTorch's threshold (identity above 20) and its derivative.

@@ -268,6 +268,13 @@ impl Gru {
     }
 }
 
+/// Resizes `v` to `len` elements, all `T::default()` (buffers are reused across updates, so
+/// this rarely allocates).
+pub fn sized<T: Clone + Default>(v: &mut Vec<T>, len: usize) {
+    v.clear();
+    v.resize(len, T::default());
+}
+
 /// `max(x, 0)` in place.
 pub fn relu(x: &mut [f32]) {
     for v in x {

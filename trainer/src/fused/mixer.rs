@@ -2,7 +2,7 @@
 //! `Q_tot = elu(q . |W1(s)| + b1(s)) . |W2(s)| + V(s)`, with `W1`, `W2`, `V` two-layer
 //! hypernetworks and `b1` one layer, over `M` rows of `(q [N], s [S])` at once.
 
-use super::layers::{relu, relu_backward, Lin};
+use super::layers::{relu, relu_backward, sized, Lin};
 use super::linalg::{Mat, MatMut};
 use super::params::{Layout, View};
 
@@ -41,11 +41,6 @@ pub struct MixerTape {
     dpre: Vec<f32>,
     dhidden: Vec<f32>,
     dv: Vec<f32>,
-}
-
-fn sized(v: &mut Vec<f32>, len: usize) {
-    v.clear();
-    v.resize(len, 0.0);
 }
 
 impl MixerNet {

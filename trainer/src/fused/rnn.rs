@@ -6,7 +6,7 @@
 //! run over every step at once, forward and backward.
 
 use super::batch::Batch;
-use super::layers::{relu, relu_backward, Gru, GruStepTape, Lin};
+use super::layers::{relu, relu_backward, sized, Gru, GruStepTape, Lin};
 use super::linalg::{Mat, MatMut};
 use super::params::{Layout, View};
 use crate::env::EnvDims;
@@ -58,11 +58,6 @@ pub struct RnnTape {
     dh_cur: Vec<f32>,
     dh_prev: Vec<f32>,
     de: Vec<f32>,
-}
-
-fn sized(v: &mut Vec<f32>, len: usize) {
-    v.clear();
-    v.resize(len, 0.0);
 }
 
 impl RnnTape {

@@ -40,7 +40,7 @@ use crate::config::{CopConfig, TdGradient, TrainConfig};
 use crate::env::EnvDims;
 use crate::replay::EpisodeBatch;
 use firmware_sim::world::{MapId, WorldConfig};
-use runtime::spec::{MsgBits, Spec, NO_OBS};
+use runtime::spec::{MsgBits, Spec};
 use tch::{nn, nn::Module, Device, Kind, Tensor};
 
 /// The message quantizer's code tensor (float-valued integer codes `0..=2^bits-1`) for `x`
@@ -143,58 +143,39 @@ pub struct MergeTables {
 }
 
 impl MergeTables {
-    /// Tables of `spec` (the runtime's semantics, see [`Spec`] and `runtime::agent`).
+    /// Tables of `spec` (the runtime's semantics, see [`Spec`] and `runtime::agent`), as
+    /// tensors of the plain plan the fused learner uses ([`crate::fused::cop::MergePlan`]).
     pub fn new(spec: &Spec, device: Device) -> Self {
+        let plan = crate::fused::cop::MergePlan::new(spec);
         let (na, nu, o, s) = (
-            spec.n_agents as usize,
-            spec.n_units(),
+            plan.n_agents,
+            plan.n_units,
             spec.obs_dim as usize,
-            spec.ego_dim as usize,
+            plan.ego_dim,
         );
-        let lay = &spec.obs_layout;
-        let block = |i: usize, u: usize| -> (usize, usize, bool) {
-            if u == i {
-                (lay.own_start as usize, lay.own_block as usize, true)
-            } else if u < na {
-                let slot = if u < i { u } else { u - 1 };
-                (
-                    lay.ally_start as usize + slot * lay.ally_block as usize,
-                    lay.ally_block as usize,
-                    false,
-                )
-            } else {
-                let w = lay.enemy_block as usize;
-                (lay.enemy_start as usize + (u - na) * w, w, false)
-            }
-        };
-        let mut gather = vec![0i64; na * s];
-        let mut has = vec![0f32; na * s];
         let mut blocks = vec![0f32; na * nu * o];
         let mut own = vec![0f32; na * nu];
         for i in 0..na {
             for u in 0..nu {
-                let (st, w, is_own) = block(i, u);
+                let (st, w) = plan.blocks[i * nu + u];
                 blocks[(i * nu + u) * o + st..(i * nu + u) * o + st + w].fill(1.0);
-                own[i * nu + u] = f32::from(u8::from(is_own));
-            }
-            for (k, e) in spec.merge.iter().enumerate() {
-                let (st, _, is_own) = block(i, e.unit as usize);
-                let off = if is_own { e.own_offset } else { e.other_offset };
-                if off != NO_OBS {
-                    gather[i * s + k] = (st + off as usize) as i64;
-                    has[i * s + k] = 1.0;
-                }
+                own[i * nu + u] = f32::from(u8::from(u == i));
             }
         }
-        let scale: Vec<f32> = spec.merge.iter().map(|e| e.scale).collect();
-        let unit_of: Vec<i64> = spec.merge.iter().map(|e| e.unit as i64).collect();
+        let gather: Vec<i64> = plan.gather.iter().map(|&g| g as i64).collect();
+        let has: Vec<f32> = plan
+            .has_src
+            .iter()
+            .map(|&h| f32::from(u8::from(h)))
+            .collect();
+        let unit_of: Vec<i64> = plan.unit_of.iter().map(|&u| u as i64).collect();
         let (na, nu, o, s) = (na as i64, nu as i64, o as i64, s as i64);
         MergeTables {
             gather: Tensor::from_slice(&gather)
                 .reshape([na, s])
                 .to_device(device),
             has_src: Tensor::from_slice(&has).reshape([na, s]).to_device(device),
-            scale: Tensor::from_slice(&scale).to_device(device),
+            scale: Tensor::from_slice(&plan.scale).to_device(device),
             unit_of: Tensor::from_slice(&unit_of).to_device(device),
             blocks: Tensor::from_slice(&blocks)
                 .reshape([na, nu, o])
