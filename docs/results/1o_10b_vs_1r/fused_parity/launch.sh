@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 13: the same COP config and seed trained by the fused and the tch learner side by
-# side (one thread each), with weights-only snapshots every 250k env steps. Run from the
+# side (one thread each), checkpoints every 50k env steps (so a session cut short leaves one
+# to resume), weights-only snapshots every 250k. Run from the
 # repository root with a release build: docs/results/1o_10b_vs_1r/fused_parity/launch.sh
 # Runs land in runs/fused_parity/{fused,tch}_s1 (fused to 3M env steps, tch to 500k).
 set -eu
