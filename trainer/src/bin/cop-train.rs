@@ -176,9 +176,15 @@ struct TrainArgs {
     /// Worlds rolled out in parallel [default: 8].
     #[arg(long)]
     envs: Option<usize>,
-    /// Torch threads [default: 1].
+    /// Threads: torch threads of the tch learner; the fused learner runs its target unroll
+    /// beside the online one at 2 or more [default: 1].
     #[arg(long)]
     threads: Option<usize>,
+    /// Learner backend: `auto` (fused where it implements the method, else tch), `fused`, or
+    /// `tch` [default: the config's `learner.backend`, auto]. Both write the same checkpoint
+    /// format, so it may also be given with --resume to continue a run on the other backend.
+    #[arg(long, value_parser = ["auto", "fused", "tch"])]
+    backend: Option<String>,
     /// No progress bar (log lines only).
     #[arg(long)]
     quiet: bool,
@@ -286,7 +292,7 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
                 || a.config.is_some()
                 || a.seed.is_some()
             {
-                bail!("--resume uses the run's saved config: only --steps, --threads and --quiet may be given");
+                bail!("--resume uses the run's saved config: only --steps, --threads, --backend and --quiet may be given");
             }
             (cfg, dir.clone(), true)
         }
@@ -335,6 +341,13 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
     }
     if let Some(t) = a.threads {
         cfg.torch_threads = t;
+    }
+    if let Some(b) = &a.backend {
+        cfg.learner.backend = match b.as_str() {
+            "fused" => trainer::config::BackendChoice::Fused,
+            "tch" => trainer::config::BackendChoice::Tch,
+            _ => trainer::config::BackendChoice::Auto,
+        };
     }
     cfg.validate()?;
     if !trainer::methods::METHODS.contains(&cfg.method.as_str()) {
