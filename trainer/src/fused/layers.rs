@@ -132,6 +132,13 @@ pub(crate) fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
+/// `tanh(x) = 1 - 2 / (exp(2x) + 1)`: one `expf` (glibc's `tanhf` goes through `expm1f`, which
+/// was the larger cost of the GRU gates); absolute error within a few f32 ulps of 1, exact
+/// limits `+-1`.
+pub(crate) fn tanh(x: f32) -> f32 {
+    1.0 - 2.0 / ((2.0 * x).exp() + 1.0)
+}
+
 impl Gru {
     /// `name.w_ih`, `name.w_hh`, `name.b_ih`, `name.b_hh`.
     pub fn new(l: &mut Layout, name: &str, i: usize, h: usize) -> Self {
@@ -184,7 +191,7 @@ impl Gru {
                 let r = sigmoid(gir[k] + ghr[k]);
                 let z = sigmoid(gir[h + k] + ghr[h + k]);
                 let ghn = ghr[2 * h + k];
-                let n = (gir[2 * h + k] + r * ghn).tanh();
+                let n = tanh(gir[2 * h + k] + r * ghn);
                 tape.r[o] = r;
                 tape.z[o] = z;
                 tape.n[o] = n;
