@@ -224,8 +224,6 @@ impl Nets {
 struct Workspace {
     agent: AgentTape,
     mixer: MixerTape,
-    /// Chosen (online) or target-max (target) per-agent Q `[T B, N]`.
-    qs: Vec<f32>,
 }
 
 /// The fused learner: online and target parameters, gradient and Adam state, all flat.
@@ -301,7 +299,6 @@ impl FusedLearner {
         let ws = || Workspace {
             agent: nets.new_tape(),
             mixer: MixerTape::default(),
-            qs: Vec::new(),
         };
         Ok(FusedLearner {
             target: params.clone(),
@@ -508,8 +505,6 @@ impl FusedLearner {
         let loss = td_loss as f64 + aux.iter().map(|(_, v)| v).sum::<f64>();
         self.last_timing[0] = (t1 - t0).as_secs_f64();
         self.last_timing[1] = t1.elapsed().as_secs_f64();
-        self.online.qs = chosen;
-        self.target_ws.qs = tmax;
         TrainStats {
             loss,
             td_loss: td_loss as f64,
