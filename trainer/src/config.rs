@@ -206,6 +206,13 @@ pub struct ScheduleConfig {
     pub test_episodes: usize,
     /// Write a checkpoint every this many env steps (0: only at the end). Default 100,000.
     pub checkpoint_interval: u64,
+    /// Laydowns (built-in names or files) played greedily at every test besides the training
+    /// laydown, one row each in the run's `track.csv`: the out-of-distribution early warning.
+    /// World maps only (the toy game has no laydowns and ignores it). Default `["test3"]`;
+    /// `[]` turns tracking off.
+    pub track_laydowns: Vec<String>,
+    /// Greedy episodes per tracked laydown per test (the test seed set). Default 32.
+    pub track_episodes: usize,
 }
 
 /// Auxiliary-loss weights (used by methods that define the losses).
@@ -325,6 +332,8 @@ impl Default for ScheduleConfig {
             test_interval: 10_000,
             test_episodes: 32,
             checkpoint_interval: 100_000,
+            track_laydowns: vec!["test3".to_string()],
+            track_episodes: 32,
         }
     }
 }
@@ -488,6 +497,9 @@ impl TrainConfig {
                     "learner.backend = \"fused\" does not implement {why}; use \"tch\" or \"auto\""
                 )));
             }
+        }
+        if !self.schedule.track_laydowns.is_empty() && self.schedule.track_episodes == 0 {
+            return bad("schedule.track_episodes must be >= 1 when schedule.track_laydowns is set");
         }
         if !(0.0..=1.0).contains(&self.learner.td_lambda) {
             return bad("learner.td_lambda must be in [0, 1]");

@@ -42,17 +42,10 @@ pub struct LaydownEval {
     pub hallucinations: Option<hallucination::HallucinationSteps>,
 }
 
-/// The 95% Wilson score interval of `k` successes in `n` trials.
+/// The 95% Wilson score interval of `k` successes in `n` trials (the swarm's,
+/// [`firmware_sim::scripted::wilson`]: exactly 0 / 1 at the ends).
 pub fn wilson(k: usize, n: usize) -> (f64, f64) {
-    if n == 0 {
-        return (0.0, 1.0);
-    }
-    let z = 1.959_963_984_540_054_f64;
-    let (n, p) = (n as f64, k as f64 / n as f64);
-    let denom = 1.0 + z * z / n;
-    let centre = (p + z * z / (2.0 * n)) / denom;
-    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
-    ((centre - half).max(0.0), (centre + half).min(1.0))
+    firmware_sim::scripted::wilson(k, n)
 }
 
 /// Evaluates the run in `run_dir` on each `(laydown, env factory)` with `episodes` greedy

@@ -75,9 +75,35 @@ fn read_columns(path: &Path, x: &str, ys: &[&str]) -> Result<(Vec<f64>, Vec<Vec<
     Ok((xs, yv))
 }
 
-/// Draws test and train win rate against env steps from `metrics` into `png`.
+/// The tracked laydowns' greedy win rates from a run's `track.csv` (`crate::train::TRACK_FILE`):
+/// per laydown, in order of first appearance, its `(t_env, win_rate)` points. Empty where the
+/// file is absent; malformed rows are skipped.
+fn read_tracked(path: &Path) -> Vec<(String, Vec<(f64, f64)>)> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
+    let mut out: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let (Some(t), Some(name), Some(w)) = (f.first(), f.get(1), f.get(3)) else {
+            continue;
+        };
+        let (Ok(t), Ok(w)) = (t.parse::<f64>(), w.parse::<f64>()) else {
+            continue;
+        };
+        match out.iter_mut().find(|(n, _)| n == name) {
+            Some((_, pts)) => pts.push((t, w)),
+            None => out.push((name.to_string(), vec![(t, w)])),
+        }
+    }
+    out
+}
+
+/// Draws test and train win rate against env steps from `metrics` into `png`, with the greedy
+/// win rate of every laydown tracked in the `track.csv` next to `metrics`, if there is one.
 pub fn training_curve(metrics: &Path, png: &Path) -> Result<(), PlotError> {
     let (xs, ys) = read_columns(metrics, "t_env", &["test_win_rate", "train_win_rate"])?;
+    let tracked = read_tracked(&metrics.with_file_name(crate::train::TRACK_FILE));
     let text = font_ready();
     let root = BitMapBackend::new(png, (800, 500)).into_drawing_area();
     let d = |e: &dyn std::fmt::Display| PlotError::Draw(e.to_string());
@@ -104,21 +130,37 @@ pub fn training_curve(metrics: &Path, png: &Path) -> Result<(), PlotError> {
             .y_labels(0);
     }
     mesh.draw().map_err(|e| d(&e))?;
-    let series = [("test (greedy)", &BLUE), ("train (epsilon-greedy)", &RED)];
-    for (k, (name, color)) in series.iter().enumerate() {
-        let pts: Vec<(f64, f64)> = xs
+    let mut series: Vec<(String, RGBColor, Vec<(f64, f64)>)> = Vec::new();
+    for (k, (name, color)) in [("test (greedy)", BLUE), ("train (epsilon-greedy)", RED)]
+        .into_iter()
+        .enumerate()
+    {
+        let pts = xs
             .iter()
             .zip(&ys[k])
             .filter(|(_, y)| y.is_finite())
             .map(|(&x, &y)| (x, y))
             .collect();
+        series.push((name.to_string(), color, pts));
+    }
+    let palette = [
+        RGBColor(0, 150, 0),
+        RGBColor(200, 0, 200),
+        RGBColor(0, 170, 170),
+        RGBColor(230, 140, 0),
+        RGBColor(110, 110, 110),
+    ];
+    for (k, (name, pts)) in tracked.into_iter().enumerate() {
+        series.push((format!("{name} (greedy)"), palette[k % palette.len()], pts));
+    }
+    for (name, color, pts) in &series {
+        let color = *color;
         let s = chart
-            .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+            .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))
             .map_err(|e| d(&e))?;
         if text {
-            let c = *color;
-            s.label(*name).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+            s.label(name.as_str()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
             });
         }
     }

@@ -2,7 +2,8 @@
 //! checkpoints and resume.
 //!
 //! Run directory layout: `config.toml` (resolved config), `run.json` (dims and provenance),
-//! `metrics.csv` (one row per test), `train_curve.png`, `checkpoint/` (`state.json`,
+//! `metrics.csv` (one row per test), `track.csv` (one row per test and tracked laydown,
+//! `schedule.track_laydowns`), `train_curve.png`, `checkpoint/` (`state.json`,
 //! `params.safetensors`, `replay.bin`), written atomically through `checkpoint.tmp/`.
 
 use crate::backend::Backend;
@@ -152,6 +153,44 @@ pub const METRIC_COLUMNS: &[&str] = &[
     "elapsed_s",
     "env_steps_per_s",
 ];
+
+/// The file of a run's tracked laydowns (`schedule.track_laydowns`), next to `metrics.csv`.
+pub const TRACK_FILE: &str = "track.csv";
+
+/// The columns of [`TRACK_FILE`]: one row per tracked laydown per test; `win_lo`, `win_hi` the
+/// 95% Wilson interval of `win_rate`.
+pub const TRACK_COLUMNS: &[&str] = &[
+    "t_env",
+    "laydown",
+    "episodes",
+    "win_rate",
+    "win_lo",
+    "win_hi",
+    "test_return",
+    "test_timeout_rate",
+];
+
+/// One greedy runner (as wide as the training runner) per tracked laydown of a world map;
+/// none for the toy game. Fails on a laydown the map does not have.
+fn tracked_runners(
+    cfg: &TrainConfig,
+    map: &str,
+    device: Device,
+) -> Result<Vec<(String, Runner)>, TrainError> {
+    if firmware_sim::world::MapId::from_name(map).is_none() {
+        return Ok(Vec::new());
+    }
+    let mut out = Vec::new();
+    for name in &cfg.schedule.track_laydowns {
+        let make = crate::sim::factory(map, name)
+            .map_err(|e| TrainError::Run(format!("schedule.track_laydowns: {name}: {e}")))?;
+        let envs = (0..cfg.n_envs)
+            .map(|w| make(w))
+            .collect::<Result<Vec<_>, _>>()?;
+        out.push((name.clone(), Runner::new(envs, device)?));
+    }
+    Ok(out)
+}
 
 /// Results of greedy test episodes.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -348,6 +387,8 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             .map(firmware_sim::world::WorldConfig::new),
     };
     let metrics_path = out.join("metrics.csv");
+    let track_path = out.join(TRACK_FILE);
+    let mut tracked = tracked_runners(cfg, &opts.map, device)?;
     tch::manual_seed(stream_seed(cfg.seed, "torch") as i64 & i64::MAX);
     let mut learner = Backend::new(dims, cfg)?;
     if let Backend::Fused(l) = &mut learner {
@@ -372,6 +413,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         let f = fs::File::open(&rp).map_err(io_err(&rp))?;
         let buffer = ReplayBuffer::read_from(&mut BufReader::with_capacity(1 << 20, f))?;
         truncate_metrics(&metrics_path, progress.t_env)?;
+        truncate_metrics(&track_path, progress.t_env)?;
         eprintln!(
             "resumed {} at t_env {} ({} episodes)",
             out.display(),
@@ -395,6 +437,9 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         )
         .map_err(io_err(&rj))?;
         fs::write(&metrics_path, METRIC_COLUMNS.join(",") + "\n").map_err(io_err(&metrics_path))?;
+        if !tracked.is_empty() {
+            fs::write(&track_path, TRACK_COLUMNS.join(",") + "\n").map_err(io_err(&track_path))?;
+        }
         let progress = Progress {
             t_env: 0,
             episodes: 0,
@@ -433,6 +478,23 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         .append(true)
         .open(&metrics_path)
         .map_err(io_err(&metrics_path))?;
+    let track_seeds: Vec<u64> = (0..cfg.schedule.track_episodes as u64)
+        .map(|i| episode_seed(cfg.seed, "test", 0, i))
+        .collect();
+    let mut track_csv = if tracked.is_empty() {
+        None
+    } else {
+        if !track_path.exists() {
+            // A run resumed from before tracking existed starts its file here.
+            fs::write(&track_path, TRACK_COLUMNS.join(",") + "\n").map_err(io_err(&track_path))?;
+        }
+        Some(
+            fs::OpenOptions::new()
+                .append(true)
+                .open(&track_path)
+                .map_err(io_err(&track_path))?,
+        )
+    };
     let mut last_test = TestResult::default();
     loop {
         // Greedy test (and a metrics row) when due, also at t = 0 and at the end.
@@ -465,13 +527,41 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             ];
             writeln!(metrics, "{}", fmt_row(&row)).map_err(io_err(&metrics_path))?;
             metrics.flush().map_err(io_err(&metrics_path))?;
-            let msg = format!(
+            let mut msg = format!(
                 "test win {:.2} ret {:.2} | train win {:.2} | loss {:.4}",
                 last_test.win_rate,
                 last_test.mean_return,
                 w.wins as f64 / ne,
                 w.loss_sum / ns
             );
+            if let Some(f) = track_csv.as_mut() {
+                for (name, r) in tracked.iter_mut() {
+                    let t = greedy_test(r, learner.actor().as_mut(), &track_seeds)?;
+                    let wins = (t.win_rate * t.episodes as f64).round() as usize;
+                    let (lo, hi) = crate::eval::wilson(wins, t.episodes);
+                    let row = [
+                        progress.t_env as f64,
+                        t.episodes as f64,
+                        t.win_rate,
+                        lo,
+                        hi,
+                        t.mean_return,
+                        t.timeout_rate,
+                    ];
+                    // The laydown (a name or a path) is the only text column; a comma in a
+                    // path is written as ';' so that the file splits on commas.
+                    writeln!(
+                        f,
+                        "{},{},{}",
+                        row[0],
+                        name.replace(',', ";"),
+                        fmt_row(&row[1..])
+                    )
+                    .map_err(io_err(&track_path))?;
+                    msg.push_str(&format!(" | {name} {:.2}", t.win_rate));
+                }
+                f.flush().map_err(io_err(&track_path))?;
+            }
             if opts.progress {
                 bar.set_message(msg.clone());
             }
