@@ -1,11 +1,13 @@
 //! Host-side world for the COP toolkit: a deterministic SMAC-like combat simulator of the
 //! paper's three maps (`world`), laydowns as data (`laydown`), an episode wrapper with seeded
 //! resets (`env`), scripted reference policies (`scripted`), a PNG renderer (`render`), a world
-//! benchmark (`bench`), the radio-range emulator (`radio`), and the swarm harness that runs
+//! benchmark (`bench`), the radio-range emulator (`radio`), the world-to-agent adapter (`adapter`:
+//! the runtime spec of a world, the model check), and the swarm harness that runs
 //! deployed runtime agents in the world behind the radio (`swarm`). The `cop-sim` binary wraps
 //! them in a command line.
 #![deny(missing_docs)]
 
+pub mod adapter;
 pub mod bench;
 pub mod env;
 pub mod laydown;

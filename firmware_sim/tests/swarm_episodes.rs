@@ -1,11 +1,10 @@
 //! Whole swarm episodes: determinism across thread counts, garbled payloads, over-limit
 //! payloads, the message-dropping test, model/world mismatches.
 
+use firmware_sim::adapter::{spec_for_map, AdapterError};
 use firmware_sim::laydown::Laydown;
 use firmware_sim::radio::{Profile, RadioConfig, RadioError};
-use firmware_sim::swarm::{
-    spec_for_map, untrained_model, EpisodeStats, Swarm, SwarmConfig, SwarmError,
-};
+use firmware_sim::swarm::{untrained_model, EpisodeStats, Swarm, SwarmConfig, SwarmError};
 use firmware_sim::world::{MapId, WorldConfig};
 use runtime::model::Model;
 use runtime::spec::MsgBits;
@@ -200,7 +199,10 @@ fn a_model_for_another_map_or_preset_is_a_clear_error() {
         .err()
         .expect("wrong map accepted");
     assert!(
-        matches!(e, SwarmError::ModelMismatch { field: "map", .. }),
+        matches!(
+            e,
+            SwarmError::Adapter(AdapterError::ModelMismatch { field: "map", .. })
+        ),
         "{e}"
     );
     let model = Model::new_checked(untrained_model(MAP)).unwrap();
@@ -212,10 +214,10 @@ fn a_model_for_another_map_or_preset_is_a_clear_error() {
     assert!(
         matches!(
             e,
-            SwarmError::ModelMismatch {
+            SwarmError::Adapter(AdapterError::ModelMismatch {
                 field: "obs_dim",
                 ..
-            }
+            })
         ),
         "{e}"
     );

@@ -4,9 +4,8 @@
 //! Regenerate them (after a model format or spec change) with
 //! `COP_WRITE_UNTRAINED=1 cargo test -p firmware_sim --test swarm_untrained`.
 
-use firmware_sim::swarm::{
-    spec_for_map, untrained_model, UNTRAINED_CLIP, UNTRAINED_MSG_BYTES, UNTRAINED_SEED,
-};
+use firmware_sim::adapter::spec_for_map;
+use firmware_sim::swarm::{untrained_model, UNTRAINED_CLIP, UNTRAINED_MSG_BYTES, UNTRAINED_SEED};
 use firmware_sim::world::{MapId, WorldConfig};
 use runtime::model::Model;
 use runtime::spec::MsgBits;

@@ -489,18 +489,7 @@ impl<'m, 'a> Agent<'m, 'a> {
         let n_agents = spec.n_agents as usize;
         let me = self.index as usize;
         // (block start, block width, own?) of unit u in this agent's observation.
-        let block = |u: usize| -> (usize, usize, bool) {
-            if u == me {
-                (lay.own_start as usize, lay.own_block as usize, true)
-            } else if u < n_agents {
-                let slot = if u < me { u } else { u - 1 };
-                let w = lay.ally_block as usize;
-                (lay.ally_start as usize + slot * w, w, false)
-            } else {
-                let w = lay.enemy_block as usize;
-                (lay.enemy_start as usize + (u - n_agents) * w, w, false)
-            }
-        };
+        let block = |u: usize| lay.block(me, u, n_agents);
         for u in 0..spec.n_units() {
             let (start, w, own) = block(u);
             let visible = own

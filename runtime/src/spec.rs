@@ -118,6 +118,27 @@ pub struct ObsLayout {
     pub own_block: u16,
 }
 
+impl ObsLayout {
+    /// The observation block `(start, width, own)` of unit slot `u` in agent `me`'s
+    /// observation, for `n_agents` allies: the own block for `u == me`, other-ally block `u`
+    /// (`u < me`) or `u - 1` (`me < u < n_agents`), enemy block `u - n_agents` otherwise. The
+    /// one definition of the block rule (the agent's visibility and merge, the float reference,
+    /// the world adapter and the trainer read it).
+    #[inline]
+    pub fn block(&self, me: usize, u: usize, n_agents: usize) -> (usize, usize, bool) {
+        if u == me {
+            (self.own_start as usize, self.own_block as usize, true)
+        } else if u < n_agents {
+            let slot = if u < me { u } else { u - 1 };
+            let w = self.ally_block as usize;
+            (self.ally_start as usize + slot * w, w, false)
+        } else {
+            let w = self.enemy_block as usize;
+            (self.enemy_start as usize + (u - n_agents) * w, w, false)
+        }
+    }
+}
+
 /// One egocentric state dimension of the COP merge table.
 ///
 /// Unit slots are allies `0..n_agents` then enemies. For agent `i` and ally slot `j != i` the
@@ -230,6 +251,32 @@ fn dim(field: &'static str, value: usize, max: usize) -> Result<(), SpecError> {
         Ok(())
     }
 }
+
+/// The layer widths of the COP architecture (the spec fields of the same names).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Widths {
+    /// LOP autoencoder hidden width.
+    pub lop_hidden: u16,
+    /// LOP latent `z_lop` width.
+    pub z_lop: u16,
+    /// GRU hidden width.
+    pub hidden: u16,
+    /// Attention head width (key, query and value per head).
+    pub head_dim: u16,
+    /// Q head hidden width.
+    pub q_hidden: u16,
+}
+
+/// The architecture's default widths: the paper's (LOP hidden 64, `z_lop` 32, GRU 64, head
+/// dim 32, Q hidden 64). The one definition: the world adapter, the reference spec and the
+/// trainer's config defaults read it.
+pub const DEFAULT_WIDTHS: Widths = Widths {
+    lop_hidden: 64,
+    z_lop: 32,
+    hidden: 64,
+    head_dim: 32,
+    q_hidden: 64,
+};
 
 /// Attention heads the architecture uses for a payload of `msg_bytes`: 1 up to 8 bytes, else 4.
 pub const fn heads_for(msg_bytes: u8) -> u8 {
@@ -567,12 +614,12 @@ pub fn spec_1o_10b(msg_bytes: u8, bits: MsgBits, clip: f32) -> Spec {
         obs_dim: 84,
         ego_dim: 71,
         n_actions: 7,
-        lop_hidden: 64,
-        z_lop: 32,
-        hidden: 64,
+        lop_hidden: DEFAULT_WIDTHS.lop_hidden,
+        z_lop: DEFAULT_WIDTHS.z_lop,
+        hidden: DEFAULT_WIDTHS.hidden,
         heads: heads_for(msg_bytes),
-        head_dim: 32,
-        q_hidden: 64,
+        head_dim: DEFAULT_WIDTHS.head_dim,
+        q_hidden: DEFAULT_WIDTHS.q_hidden,
         msg_bytes,
         msg_bits: bits,
         quant: QuantScheme::Int8V1,
@@ -591,6 +638,25 @@ pub fn spec_1o_10b(msg_bytes: u8, bits: MsgBits, clip: f32) -> Spec {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_block_rule_skips_the_agent_itself_among_the_allies() {
+        let lay = ObsLayout {
+            enemy_start: 4,
+            enemy_block: 6,
+            ally_start: 16,
+            ally_block: 5,
+            own_start: 31,
+            own_block: 2,
+        };
+        // Agent 1 of 3: ally 0 is other-ally block 0, ally 2 is block 1, enemy 0 after them.
+        assert_eq!(lay.block(1, 1, 3), (31, 2, true));
+        assert_eq!(lay.block(1, 0, 3), (16, 5, false));
+        assert_eq!(lay.block(1, 2, 3), (21, 5, false));
+        assert_eq!(lay.block(1, 3, 3), (4, 6, false));
+        assert_eq!(lay.block(1, 4, 3), (10, 6, false));
+        assert_eq!(lay.block(0, 1, 3), (16, 5, false));
+    }
 
     #[test]
     fn spec_1o_10b_is_valid_and_sized_as_the_architecture_says() {

@@ -341,21 +341,7 @@ impl<'w> FloatAgent<'w> {
         let lay = &s.obs_layout;
         let n_agents = s.n_agents as usize;
         let me = self.index;
-        let block = |u: usize| -> (usize, usize, bool) {
-            if u == me {
-                (lay.own_start as usize, lay.own_block as usize, true)
-            } else if u < n_agents {
-                let slot = if u < me { u } else { u - 1 };
-                (
-                    lay.ally_start as usize + slot * lay.ally_block as usize,
-                    lay.ally_block as usize,
-                    false,
-                )
-            } else {
-                let wd = lay.enemy_block as usize;
-                (lay.enemy_start as usize + (u - n_agents) * wd, wd, false)
-            }
-        };
+        let block = |u: usize| lay.block(me, u, n_agents);
         let seen: Vec<bool> = (0..s.n_units())
             .map(|u| {
                 let (st, wd, own) = block(u);

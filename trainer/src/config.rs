@@ -300,7 +300,8 @@ impl Default for LearnerConfig {
 impl Default for AgentConfig {
     fn default() -> Self {
         AgentConfig {
-            hidden: 64,
+            // The agent GRU of every method; COP's is the runtime's (one definition).
+            hidden: i64::from(runtime::spec::DEFAULT_WIDTHS.hidden),
             agent_id: true,
             last_action: true,
         }
@@ -406,10 +407,10 @@ impl Default for CopConfig {
             comm_range: 16.0,
             message_dropout: 0.0,
             heads: 0,
-            head_dim: 32,
-            lop_hidden: 64,
-            z_lop: 32,
-            q_hidden: 64,
+            head_dim: i64::from(runtime::spec::DEFAULT_WIDTHS.head_dim),
+            lop_hidden: i64::from(runtime::spec::DEFAULT_WIDTHS.lop_hidden),
+            z_lop: i64::from(runtime::spec::DEFAULT_WIDTHS.z_lop),
+            q_hidden: i64::from(runtime::spec::DEFAULT_WIDTHS.q_hidden),
             clip_init: 1.0,
             learn_clip: true,
             td_gradient: TdGradient::All,

@@ -75,6 +75,9 @@ fn read_columns(path: &Path, x: &str, ys: &[&str]) -> Result<(Vec<f64>, Vec<Vec<
     Ok((xs, yv))
 }
 
+/// A named line: label, colour, points.
+type Curve = (String, RGBColor, Vec<(f64, f64)>);
+
 /// The tracked laydowns' greedy win rates from a run's `track.csv` (`crate::train::TRACK_FILE`):
 /// per laydown, in order of first appearance, its `(t_env, win_rate)` points. Empty where the
 /// file is absent; malformed rows are skipped.
@@ -130,7 +133,7 @@ pub fn training_curve(metrics: &Path, png: &Path) -> Result<(), PlotError> {
             .y_labels(0);
     }
     mesh.draw().map_err(|e| d(&e))?;
-    let mut series: Vec<(String, RGBColor, Vec<(f64, f64)>)> = Vec::new();
+    let mut series: Vec<Curve> = Vec::new();
     for (k, (name, color)) in [("test (greedy)", BLUE), ("train (epsilon-greedy)", RED)]
         .into_iter()
         .enumerate()

@@ -185,7 +185,7 @@ fn tracked_runners(
         let make = crate::sim::factory(map, name)
             .map_err(|e| TrainError::Run(format!("schedule.track_laydowns: {name}: {e}")))?;
         let envs = (0..cfg.n_envs)
-            .map(|w| make(w))
+            .map(&make)
             .collect::<Result<Vec<_>, _>>()?;
         out.push((name.clone(), Runner::new(envs, device)?));
     }

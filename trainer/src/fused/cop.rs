@@ -66,21 +66,8 @@ impl MergePlan {
             spec.ego_dim as usize,
         );
         let lay = &spec.obs_layout;
-        let block = |i: usize, u: usize| -> (usize, usize, bool) {
-            if u == i {
-                (lay.own_start as usize, lay.own_block as usize, true)
-            } else if u < na {
-                let slot = if u < i { u } else { u - 1 };
-                (
-                    lay.ally_start as usize + slot * lay.ally_block as usize,
-                    lay.ally_block as usize,
-                    false,
-                )
-            } else {
-                let w = lay.enemy_block as usize;
-                (lay.enemy_start as usize + (u - na) * w, w, false)
-            }
-        };
+        // The runtime's block rule.
+        let block = |i: usize, u: usize| lay.block(i, u, na);
         let mut gather = vec![0usize; na * s];
         let mut has_src = vec![false; na * s];
         let mut blocks = Vec::with_capacity(na * nu);

@@ -111,8 +111,8 @@ pub fn cop_spec(map: MapId, cfg: &TrainConfig) -> Result<Spec, MethodError> {
     let c = &cfg.cop;
     let u16_ = |v: usize| u16::try_from(v).map_err(|_| setup(format!("{v} does not fit the spec")));
     // One definition of the world-to-runtime layout (dims, observation blocks, merge table):
-    // the swarm's, which the deployed agents are checked against.
-    let mut spec = firmware_sim::swarm::spec_for_map(
+    // the world adapter's, which the deployed agents are checked against.
+    let mut spec = firmware_sim::adapter::spec_for_map(
         &WorldConfig::new(map),
         c.message_bytes,
         msg_bits(c),
