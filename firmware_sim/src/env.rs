@@ -1,5 +1,5 @@
 //! Episode wrapper: a [`World`] plus the [`Laydown`] its episodes start from, reset by an
-//! episode seed (spec `world.md`, "Seeding and evaluation protocol").
+//! episode seed (`docs/WORLD.md`, "Seeded randomness" and "Evaluation protocol").
 //!
 //! ```
 //! use firmware_sim::env::{episode_seed, Env};

@@ -1,4 +1,4 @@
-//! Laydowns: initial-state distributions as data files (spec `world.md`, "Laydowns").
+//! Laydowns: initial-state distributions as data files (`docs/WORLD.md`, "Laydowns").
 //!
 //! A laydown is a TOML file naming its map, the enemy policy and groups of units, each with a
 //! placement (`point`, `rect`, `disk`, `annulus`, or a weighted `choice` of those, nestable).
@@ -37,7 +37,8 @@ pub const PACK_GAP: f32 = 0.05;
 
 /// Default start-jitter radius in cells (`start_jitter` when a laydown file gives none): every
 /// unit placed by a `point` is offset uniformly in a disk of this radius (see
-/// `docs/LAYDOWNS.md`, "Start jitter"; spec world-notes 7.8 suggests `Disk(., 0.5)`).
+/// `docs/LAYDOWNS.md`, "Seeded variation: start jitter and attack jitter"; `docs/WORLD.md`,
+/// "Seeded randomness").
 pub const DEFAULT_START_JITTER: f32 = 0.5;
 
 /// Error loading or validating a laydown. Every variant names the source (file path or

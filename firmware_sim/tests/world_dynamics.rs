@@ -1,4 +1,4 @@
-//! Physics sanity facts of world.md / world-notes 7.10, measured in the simulator.
+//! Physics sanity facts of `docs/WORLD.md` ("Units", "Step dynamics"), measured in the simulator.
 
 mod world_common;
 

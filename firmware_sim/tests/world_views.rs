@@ -39,7 +39,8 @@ fn default_dims_match_smac() {
 
 #[test]
 fn hard_preset_dims_match_world_notes() {
-    // world-notes 3.7: 73 / 43 / 34 (other units' health features off, own health kept).
+    // docs/WORLD.md, "Dimensions": 73 / 43 / 34 (other units' health features off, own
+    // health kept).
     for (map, obs) in [
         (MapId::O1B10VsR1, 73),
         (MapId::O1R2VsR4, 43),

@@ -1,8 +1,9 @@
 //! The one typed training configuration (serde + TOML) with documented defaults.
 //!
-//! The defaults are the shared learner defaults of `spec/trainer.md` (PyMARL / EPyMARL /
-//! pymarl2 practice). Every run prints the resolved config and saves it as `config.toml` in its
-//! run directory; `--config FILE` loads a partial TOML file over these defaults.
+//! The defaults are the shared learner defaults of `docs/TRAINER.md`, "Config and defaults"
+//! (PyMARL / EPyMARL / pymarl2 practice). Every run prints the resolved config and saves it as
+//! `config.toml` in its run directory; `--config FILE` loads a partial TOML file over these
+//! defaults.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;

@@ -1,4 +1,4 @@
-//! Scripted enemy policies (world.md "Enemy policies", world-notes 7.5), run at the start of
+//! Scripted enemy policies (`docs/WORLD.md`, "Enemy policies"), run at the start of
 //! every game loop for every alive enemy, in enemy order.
 //!
 //! - [`EnemyPolicy::Guard`]: keep the target while it is alive and within `leash` (edge

@@ -114,8 +114,9 @@ impl MapId {
         }
     }
 
-    /// Index of the set bit in an ally's type one-hot (spec: 1o_10b Overlord `[1,0]`,
-    /// Baneling `[0,1]`; 1o_2r Roach `[1,0]`, Overlord `[0,1]`), `None` without type bits.
+    /// Index of the set bit in an ally's type one-hot (`docs/WORLD.md`, "Type one-hots and
+    /// agent order": 1o_10b Overlord `[1,0]`, Baneling `[0,1]`; 1o_2r Roach `[1,0]`, Overlord
+    /// `[0,1]`), `None` without type bits.
     pub fn ally_type_bit(self, kind: UnitKind) -> Option<usize> {
         match (self, kind) {
             (MapId::O1B10VsR1, UnitKind::Overlord) => Some(0),

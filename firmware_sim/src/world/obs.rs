@@ -1,6 +1,6 @@
 //! Observations, state, masks, visibility, egocentric state and the COP merge layout.
 //!
-//! # Layouts (SMAC, world-notes 3.3 / 3.4 / 7.6)
+//! # Layouts (SMAC; `docs/WORLD.md`, "Observation, state and COP views")
 //! Observation of agent `i` (all zero when `i` is dead):
 //! `[move(4) | enemy e: attackable, dist/sight, dx/sight, dy/sight, (health, (shield))?, type |
 //!  other ally j (j != i, in agent order): 1, dist/sight, dx/sight, dy/sight, (health,
@@ -24,8 +24,8 @@
 //! agent i's own position, `obs_index == None`), valid exactly when the unit's obs block
 //! `obs[gate_start .. gate_start + gate_len]` is not all zero (the unit is alive and within
 //! sight; for agent i's own row: agent i is alive). Scales: health, shield and type 1; `dx, dy`
-//! `sight / 32` (obs positions are divided by sight, ego positions by 32). This is
-//! `obs_to_ego_state` of world-notes 7.6; [`EgoLayout::apply`] evaluates it, returning the
+//! `sight / 32` (obs positions are divided by sight, ego positions by 32). This is the merge
+//! layout of `docs/WORLD.md`, "COP views"; [`EgoLayout::apply`] evaluates it, returning the
 //! partial ego state and its mask (`true`: supplied by the observation).
 
 use super::sim::WorldConfig;

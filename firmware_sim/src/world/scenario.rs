@@ -17,7 +17,7 @@ pub struct Spawn {
     pub y: f32,
 }
 
-/// The scripted enemy behaviour (spec `world.md`, "Enemy policies").
+/// The scripted enemy behaviour (`docs/WORLD.md`, "Enemy policies").
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum EnemyPolicy {

@@ -26,7 +26,7 @@
 //!    160 loops have passed since the last damage;
 //! 9. units at HP <= 0 die (dropped from collisions, targeting and observation).
 //!
-//! # Choices where the spec is silent
+//! # Choices of ours (tagged `[ours]` in `docs/WORLD.md`)
 //! - Actions that are out of range or not available (see [`World::avail_actions_into`]) are
 //!   replaced by `stop` for a live agent and `no-op` for a dead one, and counted in
 //!   [`World::invalid_actions`]; the replaced action is what the state's last-action block shows.
@@ -42,7 +42,8 @@
 //!   (default) enemy regeneration between hits counts as positive reward and can push the
 //!   return slightly above 20.
 //! - Ego states of a dead agent are taken relative to where it died.
-//! - `attack_jitter` is on by default (issue 18; the spec names it as an optional knob, off),
+//! - `attack_jitter` is on by default (issue 18; the original specification had it as an
+//!   optional knob, off: `docs/WORLD.md`, "Differences from the original specification"),
 //!   so that episodes from a fixed start still differ from seed to seed, as SC2's do. The
 //!   first shot of an episode is not delayed: the jitter is added after each shot.
 //!   [`WorldConfig::exact`] turns it (and the laydowns' start jitter) off.
@@ -81,7 +82,7 @@ pub enum OverlordAttack {
     Stop,
 }
 
-/// World configuration: the map and every knob the spec names.
+/// World configuration: the map and every knob (`docs/WORLD.md`, "Knobs").
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct WorldConfig {
     /// Which map.
@@ -100,8 +101,8 @@ pub struct WorldConfig {
     pub reaper_cliff_jump: bool,
     /// Add `U{0,1,2}` loops to each weapon cooldown after every shot, drawn from the world's
     /// seeded RNG: a stand-in for SC2's random attack delay ("virtually all units in
-    /// StarCraft II have a random delay", Blizzard). On by default since issue 18 (the spec
-    /// names it as an optional knob, off); `false` gives exact weapon periods.
+    /// StarCraft II have a random delay", Blizzard). On by default since issue 18 (the original
+    /// specification had it as an optional knob, off); `false` gives exact weapon periods.
     pub attack_jitter: bool,
     /// How the Overlord handles attack actions.
     pub overlord_attack: OverlordAttack,
@@ -125,7 +126,8 @@ pub struct WorldConfig {
 }
 
 impl WorldConfig {
-    /// The spec defaults (SMAC `sc2` preset): sight 9, shoot 6, all health features.
+    /// The defaults (SMAC's `sc2` preset; `docs/WORLD.md`, "Presets"): sight 9, shoot 6, all
+    /// health features.
     pub fn new(map: MapId) -> Self {
         WorldConfig {
             map,
@@ -160,7 +162,7 @@ impl WorldConfig {
 
     /// The `sc2_hard` preset: sight 2, shoot 2, no health features of other units. Own health
     /// stays on (smac_plus keeps `obs_own_health`), which gives the 73 / 43 / 34 obs dims of
-    /// world-notes 3.7.
+    /// `docs/WORLD.md`, "Dimensions".
     pub fn hard(map: MapId) -> Self {
         WorldConfig {
             sight: 2.0,

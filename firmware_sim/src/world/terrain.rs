@@ -124,7 +124,8 @@ mod tests {
         assert_eq!(a.blocked_count(), 90);
         let b = Terrain::parse(include_str!("../../maps/1o_2r_vs_4r.grid")).unwrap();
         assert_eq!(b.blocked_count(), 392);
-        // Spot checks against world-notes: y=9 has x 13-16 blocked on 1o_10b; pit covers x 7-24 at y 6.
+        // Spot checks against docs/WORLD.md, "Terrain": y=9 has x 13-16 blocked on 1o_10b;
+        // the pit covers x 7-24 at y 6.
         assert!(a.blocked_cell(13, 9) && a.blocked_cell(16, 9) && !a.blocked_cell(17, 9));
         assert!(b.blocked_cell(7, 6) && b.blocked_cell(24, 6) && !b.blocked_cell(25, 6));
         assert!(b.blocked_cell(8, 5) && !b.blocked_cell(7, 5));

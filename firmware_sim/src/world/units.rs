@@ -1,4 +1,4 @@
-//! Unit kinds and their normal-speed stats (spec `world.md`, "Units").
+//! Unit kinds and their normal-speed stats (`docs/WORLD.md`, "Units").
 
 use serde::{Deserialize, Serialize};
 
@@ -262,7 +262,7 @@ impl UnitKind {
     }
 }
 
-/// The baneling damage stats version (spec knob `bane_damage`).
+/// The baneling damage stats version (knob `bane_damage`, `docs/WORLD.md`, "Units").
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum BaneDamage {
     /// SC2 4.10 (the version SMAC used): 16 (+19 vs Light). The default.
