@@ -49,7 +49,8 @@ def main(args):
             k = sum(round(r["win_rate"] * r["episodes"]) for r in rows)
             n = sum(r["episodes"] for r in rows)
             lo, hi = wilson(k, n)
-            rm, rs = mean_std([r["return_mean"] for r in rows])
+            # `mean_return` since the shared outcome type (issue 16); older JSON says `return_mean`.
+            rm, rs = mean_std([r.get("mean_return", r.get("return_mean")) for r in rows])
             to = sum(r["timeout_rate"] * r["episodes"] for r in rows) / n * 100
             mets = [r["metric"] for r in rows if r.get("metric") is not None]
             met = f"{sum(mets) / len(mets):.4f}" if mets else "-"

@@ -11,6 +11,7 @@
 
 use crate::env::{episode_seed, splitmix64, Env, EnvError};
 use crate::laydown::Laydown;
+use crate::outcome::{EpisodeEnd, Outcome};
 use crate::world::units::LOOPS_PER_STEP;
 use crate::world::{BaneDamage, UnitView, WorldConfig};
 use rand::{Rng, SeedableRng};
@@ -81,72 +82,18 @@ pub struct EpisodeResult {
     pub dead_enemies: usize,
 }
 
-/// Aggregate of many episodes.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Summary {
-    /// Number of episodes.
-    pub episodes: usize,
-    /// Number won.
-    pub wins: usize,
-    /// `wins / episodes`.
-    pub win_rate: f64,
-    /// 95% Wilson score interval of the win rate, lower bound.
-    pub win_rate_lo: f64,
-    /// 95% Wilson score interval of the win rate, upper bound.
-    pub win_rate_hi: f64,
-    /// Mean episode return.
-    pub mean_return: f64,
-    /// Standard deviation of the episode return (population).
-    pub std_return: f64,
-    /// Fraction of episodes that ended at the step limit.
-    pub timeout_rate: f64,
-    /// Mean episode length in steps.
-    pub mean_steps: f64,
-}
-
-/// 95% Wilson score interval (z = 1.96) of `wins` successes in `n` trials.
-pub fn wilson(wins: usize, n: usize) -> (f64, f64) {
-    if n == 0 {
-        return (0.0, 1.0);
-    }
-    let z = 1.959_963_984_540_054_f64;
-    let (nf, p) = (n as f64, wins as f64 / n as f64);
-    let denom = 1.0 + z * z / nf;
-    let center = (p + z * z / (2.0 * nf)) / denom;
-    let half = z * (p * (1.0 - p) / nf + z * z / (4.0 * nf * nf)).sqrt() / denom;
-    let lo = if wins == 0 {
-        0.0
-    } else {
-        (center - half).max(0.0)
-    };
-    let hi = if wins == n {
-        1.0
-    } else {
-        (center + half).min(1.0)
-    };
-    (lo, hi)
-}
+/// Aggregate of many episodes: the shared [`Outcome`].
+pub type Summary = Outcome;
 
 /// Summarize episodes, summing in their given order (so the result does not depend on how
 /// they were computed in parallel).
 pub fn summarize(results: &[EpisodeResult]) -> Summary {
-    let n = results.len();
-    let wins = results.iter().filter(|r| r.won).count();
-    let nf = n.max(1) as f64;
-    let mean = results.iter().map(|r| r.ret).sum::<f64>() / nf;
-    let var = results.iter().map(|r| (r.ret - mean).powi(2)).sum::<f64>() / nf;
-    let (lo, hi) = wilson(wins, n);
-    Summary {
-        episodes: n,
-        wins,
-        win_rate: wins as f64 / nf,
-        win_rate_lo: lo,
-        win_rate_hi: hi,
-        mean_return: mean,
-        std_return: var.sqrt(),
-        timeout_rate: results.iter().filter(|r| r.timeout).count() as f64 / nf,
-        mean_steps: results.iter().map(|r| r.steps as f64).sum::<f64>() / nf,
-    }
+    Outcome::of(results.iter().map(|r| EpisodeEnd {
+        won: r.won,
+        timeout: r.timeout,
+        ret: r.ret,
+        steps: u64::from(r.steps),
+    }))
 }
 
 /// A search point counts as visited once an alive ally is this close to it.
@@ -410,22 +357,4 @@ pub fn evaluate(
             )
             .collect()
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn wilson_matches_known_values() {
-        // 50 / 100: 0.4038 .. 0.5962 (standard tables).
-        let (lo, hi) = wilson(50, 100);
-        assert!(
-            (lo - 0.4038).abs() < 1e-3 && (hi - 0.5962).abs() < 1e-3,
-            "{lo} {hi}"
-        );
-        let (lo, hi) = wilson(0, 20);
-        assert_eq!(lo, 0.0);
-        assert!((hi - 0.1611).abs() < 1e-3, "{hi}");
-    }
 }

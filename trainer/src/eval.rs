@@ -11,6 +11,7 @@ use crate::learner::{Learner, Nets};
 use crate::runner::Runner;
 use crate::seeds::episode_seed;
 use crate::train::{find_checkpoint, greedy_test, EnvFactory, TrainError};
+use firmware_sim::outcome::Outcome;
 use serde::Serialize;
 use std::path::Path;
 use tch::Device;
@@ -20,32 +21,17 @@ use tch::Device;
 pub struct LaydownEval {
     /// Laydown name or file.
     pub laydown: String,
-    /// Episodes run.
-    pub episodes: usize,
-    /// Wins / episodes.
-    pub win_rate: f64,
-    /// 95% Wilson interval of the win rate, low end.
-    pub win_lo: f64,
-    /// 95% Wilson interval of the win rate, high end.
-    pub win_hi: f64,
-    /// Mean return.
-    pub return_mean: f64,
-    /// Std of the return.
-    pub return_std: f64,
-    /// Timeouts / episodes.
-    pub timeout_rate: f64,
+    /// How the episodes ended (the shared outcome: `episodes`, `wins`, `win_rate`,
+    /// `win_rate_lo`, `win_rate_hi`, `mean_return`, `std_return`, `timeout_rate`,
+    /// `mean_steps`, flattened into this record's JSON).
+    #[serde(flatten)]
+    pub outcome: Outcome,
     /// The method's metric (e.g. COP MSE), when it has one.
     pub metric: Option<f64>,
     /// Hallucinations within / beyond sight per alive agent step, overall and per time step
     /// (COP runs on world maps; the swarm's definition, [`hallucination`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hallucinations: Option<hallucination::HallucinationSteps>,
-}
-
-/// The 95% Wilson score interval of `k` successes in `n` trials (the swarm's,
-/// [`firmware_sim::scripted::wilson`]: exactly 0 / 1 at the ends).
-pub fn wilson(k: usize, n: usize) -> (f64, f64) {
-    firmware_sim::scripted::wilson(k, n)
 }
 
 /// Evaluates the run in `run_dir` on each `(laydown, env factory)` with `episodes` greedy
@@ -91,17 +77,9 @@ pub fn evaluate(
         };
         let mut actor = crate::runner::MethodActor::new(method, runner.dims(), Device::Cpu);
         let r = greedy_test(&mut runner, &mut actor, &seeds)?;
-        let wins = (r.win_rate * r.episodes as f64).round() as usize;
-        let (lo, hi) = wilson(wins, r.episodes);
         results.push(LaydownEval {
             laydown: name.clone(),
-            episodes: r.episodes,
-            win_rate: r.win_rate,
-            win_lo: lo,
-            win_hi: hi,
-            return_mean: r.mean_return,
-            return_std: r.std_return,
-            timeout_rate: r.timeout_rate,
+            outcome: r.outcome,
             metric: r.metric,
             hallucinations: probe.map(|p| p.summary()),
         });
@@ -133,13 +111,13 @@ pub fn markdown_table(rows: &[LaydownEval], metric_name: &str) -> String {
         s += &format!(
             "| {} | {} | {:.1}% [{:.1}, {:.1}] | {:.2} +- {:.2} | {:.1}% |",
             r.laydown,
-            r.episodes,
-            100.0 * r.win_rate,
-            100.0 * r.win_lo,
-            100.0 * r.win_hi,
-            r.return_mean,
-            r.return_std,
-            100.0 * r.timeout_rate
+            r.outcome.episodes,
+            100.0 * r.outcome.win_rate,
+            100.0 * r.outcome.win_rate_lo,
+            100.0 * r.outcome.win_rate_hi,
+            r.outcome.mean_return,
+            r.outcome.std_return,
+            100.0 * r.outcome.timeout_rate
         );
         if has_metric {
             s += &match r.metric {
@@ -159,22 +137,4 @@ pub fn markdown_table(rows: &[LaydownEval], metric_name: &str) -> String {
         s.push('\n');
     }
     s
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn wilson_matches_known_values() {
-        // 8/10: Wilson 95% = [0.490, 0.943].
-        let (lo, hi) = wilson(8, 10);
-        assert!(
-            (lo - 0.4902).abs() < 1e-3 && (hi - 0.9433).abs() < 1e-3,
-            "{lo} {hi}"
-        );
-        let (lo, hi) = wilson(0, 20);
-        assert_eq!(lo, 0.0);
-        assert!((hi - 0.1611).abs() < 1e-3);
-    }
 }

@@ -13,6 +13,7 @@ use crate::learner::{LearnerError, TrainStats};
 use crate::replay::{ReplayBuffer, ReplayError};
 use crate::runner::{Actor, Policy, Runner};
 use crate::seeds::{episode_seed, stream_seed};
+use firmware_sim::outcome::{EpisodeEnd, Outcome};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -157,17 +158,18 @@ pub const METRIC_COLUMNS: &[&str] = &[
 /// The file of a run's tracked laydowns (`schedule.track_laydowns`), next to `metrics.csv`.
 pub const TRACK_FILE: &str = "track.csv";
 
-/// The columns of [`TRACK_FILE`]: one row per tracked laydown per test; `win_lo`, `win_hi` the
-/// 95% Wilson interval of `win_rate`.
+/// The columns of [`TRACK_FILE`]: one row per tracked laydown per test; `win_rate_lo`,
+/// `win_rate_hi` the 95% Wilson interval of `win_rate` (the names of
+/// [`firmware_sim::outcome::Outcome`]).
 pub const TRACK_COLUMNS: &[&str] = &[
     "t_env",
     "laydown",
     "episodes",
     "win_rate",
-    "win_lo",
-    "win_hi",
-    "test_return",
-    "test_timeout_rate",
+    "win_rate_lo",
+    "win_rate_hi",
+    "mean_return",
+    "timeout_rate",
 ];
 
 /// One greedy runner (as wide as the training runner) per tracked laydown of a world map;
@@ -184,27 +186,18 @@ fn tracked_runners(
     for name in &cfg.schedule.track_laydowns {
         let make = crate::sim::factory(map, name)
             .map_err(|e| TrainError::Run(format!("schedule.track_laydowns: {name}: {e}")))?;
-        let envs = (0..cfg.n_envs)
-            .map(&make)
-            .collect::<Result<Vec<_>, _>>()?;
+        let envs = (0..cfg.n_envs).map(&make).collect::<Result<Vec<_>, _>>()?;
         out.push((name.clone(), Runner::new(envs, device)?));
     }
     Ok(out)
 }
 
 /// Results of greedy test episodes.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct TestResult {
-    /// Wins / episodes.
-    pub win_rate: f64,
-    /// Mean return.
-    pub mean_return: f64,
-    /// Std of the return.
-    pub std_return: f64,
-    /// Timeouts / episodes.
-    pub timeout_rate: f64,
-    /// Episodes.
-    pub episodes: usize,
+    /// How the episodes ended (the shared outcome type: win rate with its Wilson interval,
+    /// return, timeouts, length).
+    pub outcome: Outcome,
     /// Method metric mean (sum / count), if the method has one.
     pub metric: Option<f64>,
 }
@@ -215,28 +208,23 @@ pub fn greedy_test(
     actor: &mut dyn Actor,
     seeds: &[u64],
 ) -> Result<TestResult, EnvError> {
-    let mut rets = Vec::new();
-    let (mut wins, mut timeouts) = (0usize, 0usize);
+    let mut ends = Vec::with_capacity(seeds.len());
     let (mut ms, mut mc) = (0.0, 0.0);
     let mut dummy = ChaCha8Rng::seed_from_u64(0);
     for chunk in seeds.chunks(runner.n_envs()) {
         for (ep, x) in runner.run_actor(actor, chunk, Policy::Greedy, &mut dummy)? {
-            rets.push(ep.ret() as f64);
-            wins += usize::from(ep.won);
-            timeouts += usize::from(ep.timeout);
+            ends.push(EpisodeEnd {
+                won: ep.won,
+                timeout: ep.timeout,
+                ret: ep.ret() as f64,
+                steps: ep.len as u64,
+            });
             ms += x.metric_sum;
             mc += x.metric_count;
         }
     }
-    let n = rets.len().max(1) as f64;
-    let mean = rets.iter().sum::<f64>() / n;
-    let var = rets.iter().map(|r| (r - mean) * (r - mean)).sum::<f64>() / n;
     Ok(TestResult {
-        win_rate: wins as f64 / n,
-        mean_return: mean,
-        std_return: var.sqrt(),
-        timeout_rate: timeouts as f64 / n,
-        episodes: rets.len(),
+        outcome: Outcome::of(ends),
         metric: (mc > 0.0).then(|| ms / mc),
     })
 }
@@ -513,9 +501,9 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
                 cfg.epsilon.at(progress.t_env),
                 w.wins as f64 / ne,
                 w.return_sum / ne,
-                last_test.win_rate,
-                last_test.mean_return,
-                last_test.timeout_rate,
+                last_test.outcome.win_rate,
+                last_test.outcome.mean_return,
+                last_test.outcome.timeout_rate,
                 w.loss_sum / ns,
                 w.td_sum / ns,
                 aux_total / ns,
@@ -529,22 +517,20 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             metrics.flush().map_err(io_err(&metrics_path))?;
             let mut msg = format!(
                 "test win {:.2} ret {:.2} | train win {:.2} | loss {:.4}",
-                last_test.win_rate,
-                last_test.mean_return,
+                last_test.outcome.win_rate,
+                last_test.outcome.mean_return,
                 w.wins as f64 / ne,
                 w.loss_sum / ns
             );
             if let Some(f) = track_csv.as_mut() {
                 for (name, r) in tracked.iter_mut() {
-                    let t = greedy_test(r, learner.actor().as_mut(), &track_seeds)?;
-                    let wins = (t.win_rate * t.episodes as f64).round() as usize;
-                    let (lo, hi) = crate::eval::wilson(wins, t.episodes);
+                    let t = greedy_test(r, learner.actor().as_mut(), &track_seeds)?.outcome;
                     let row = [
                         progress.t_env as f64,
                         t.episodes as f64,
                         t.win_rate,
-                        lo,
-                        hi,
+                        t.win_rate_lo,
+                        t.win_rate_hi,
                         t.mean_return,
                         t.timeout_rate,
                     ];

@@ -54,13 +54,13 @@ fn every_baseline_learns_the_toy_game() {
             .unwrap();
         eprintln!(
             "{method}: test return {first:.3} -> {:.3}",
-            s.last_test.mean_return
+            s.last_test.outcome.mean_return
         );
         // A uniformly random policy earns about a quarter per step; the optimum is one per step.
         assert!(
-            s.last_test.mean_return > 2.0 * first.max(1.0),
+            s.last_test.outcome.mean_return > 2.0 * first.max(1.0),
             "{method}: test return {first} -> {}",
-            s.last_test.mean_return
+            s.last_test.outcome.mean_return
         );
     }
 }

@@ -135,7 +135,7 @@ fn toy_learning(learner_extra: &str) -> (f64, f64) {
         .unwrap()
         .parse()
         .unwrap();
-    (first, s.last_test.mean_return)
+    (first, s.last_test.outcome.mean_return)
 }
 
 #[test]

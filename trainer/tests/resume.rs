@@ -199,9 +199,9 @@ fn eval_reports_every_laydown() {
     for r in v.as_array().unwrap() {
         assert_eq!(r["episodes"], 10);
         let (lo, w, hi) = (
-            r["win_lo"].as_f64().unwrap(),
+            r["win_rate_lo"].as_f64().unwrap(),
             r["win_rate"].as_f64().unwrap(),
-            r["win_hi"].as_f64().unwrap(),
+            r["win_rate_hi"].as_f64().unwrap(),
         );
         assert!(lo <= w && w <= hi);
     }

@@ -1,8 +1,8 @@
 //! Per-episode counters of the swarm and their summary over many episodes.
 
 use super::{EpisodeRun, EpisodeStats};
+use crate::outcome::{EpisodeEnd, Outcome};
 use crate::radio::{DropCounts, RadioStats};
-use crate::scripted::wilson;
 use serde::Serialize;
 
 /// Sums of squared COP errors, per element, split by the provenance of the element's unit.
@@ -261,29 +261,6 @@ impl Histogram {
     }
 }
 
-/// Win, return and timeouts over the episodes.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct Outcome {
-    /// Episodes.
-    pub episodes: usize,
-    /// Won.
-    pub wins: usize,
-    /// `wins / episodes`.
-    pub win_rate: f64,
-    /// 95 % Wilson interval, lower bound.
-    pub win_rate_lo: f64,
-    /// 95 % Wilson interval, upper bound.
-    pub win_rate_hi: f64,
-    /// Mean return.
-    pub mean_return: f64,
-    /// Standard deviation of the return (population).
-    pub std_return: f64,
-    /// Fraction of episodes ending at the step limit.
-    pub timeout_rate: f64,
-    /// Mean length in steps.
-    pub mean_steps: f64,
-}
-
 /// How the episodes that were not won ended: what the enemies had left and how many allies
 /// were lost. On `1o_10b_vs_1r` a non-win with the roach at 1 HP is one baneling short of a win
 /// (10 x 16 damage against 145 HP), while an untouched roach means the banelings never reached
@@ -439,22 +416,12 @@ pub struct SwarmSummary {
 pub fn summarize(runs: &[EpisodeRun]) -> SwarmSummary {
     let stats: Vec<&EpisodeStats> = runs.iter().map(|r| &r.stats).collect();
     let n = stats.len();
-    let nf = n.max(1) as f64;
-    let wins = stats.iter().filter(|s| s.won).count();
-    let mean = stats.iter().map(|s| s.ret).sum::<f64>() / nf;
-    let var = stats.iter().map(|s| (s.ret - mean).powi(2)).sum::<f64>() / nf;
-    let (lo, hi) = wilson(wins, n);
-    let outcome = Outcome {
-        episodes: n,
-        wins,
-        win_rate: wins as f64 / nf,
-        win_rate_lo: lo,
-        win_rate_hi: hi,
-        mean_return: mean,
-        std_return: var.sqrt(),
-        timeout_rate: stats.iter().filter(|s| s.timeout).count() as f64 / nf,
-        mean_steps: stats.iter().map(|s| f64::from(s.steps)).sum::<f64>() / nf,
-    };
+    let outcome = Outcome::of(stats.iter().map(|s| EpisodeEnd {
+        won: s.won,
+        timeout: s.timeout,
+        ret: s.ret,
+        steps: u64::from(s.steps),
+    }));
     let mut cop = CopError::default();
     let mut h = Hallucinations::default();
     let mut messages = MessageStats::default();

@@ -373,7 +373,7 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
     }
     println!(
         "done: {} env steps, {} episodes, {} training steps, {:.0} env steps/s; last test win rate {:.3}, return {:.2}",
-        s.t_env, s.episodes, s.train_steps, s.env_steps_per_s, s.last_test.win_rate, s.last_test.mean_return
+        s.t_env, s.episodes, s.train_steps, s.env_steps_per_s, s.last_test.outcome.win_rate, s.last_test.outcome.mean_return
     );
     println!("run directory: {}", out.display());
     Ok(())
@@ -467,7 +467,7 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<()> {
         println!(
             "| {} | {:.1} | {:.2} / {:.2} | {:.1}, {:.2}, {:.1}/{} | {:.1}/{} | {} | {} | {:.3} / {:.3} |",
             r.laydown,
-            100.0 * r.win_rate,
+            100.0 * r.outcome.win_rate,
             r.s0.present_fraction,
             r.s0.visible_at_t0_fraction,
             r.init.pos_err_cells,

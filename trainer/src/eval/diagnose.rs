@@ -25,7 +25,6 @@
 //! - **Hallucinations** per time step ([`super::hallucination`], the swarm's definition).
 
 use super::hallucination::{count_step, HallucinationAccum, HallucinationSteps, UnitDims};
-use super::wilson;
 use crate::config::TrainConfig;
 use crate::env::EnvDims;
 use crate::methods::cop::CopAgent;
@@ -33,6 +32,7 @@ use crate::methods::{Method, MethodStep, StepInputs};
 use crate::runner::{Policy, Runner};
 use crate::seeds::episode_seed;
 use crate::train::{find_checkpoint, EnvFactory, TrainError};
+use firmware_sim::outcome::{EpisodeEnd, Outcome};
 use firmware_sim::world::{MapId, UnitKind};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -182,22 +182,15 @@ pub struct DeadSlots {
 pub struct S0Diagnosis {
     /// Laydown name or file.
     pub laydown: String,
-    /// Episodes.
-    pub episodes: usize,
     /// Inboxes emptied.
     pub no_messages: bool,
     /// Unit slot diagnosed.
     pub unit: usize,
     /// Reference slot.
     pub ref_unit: Option<usize>,
-    /// Greedy win rate.
-    pub win_rate: f64,
-    /// 95% Wilson interval, low.
-    pub win_lo: f64,
-    /// 95% Wilson interval, high.
-    pub win_hi: f64,
-    /// Mean return.
-    pub return_mean: f64,
+    /// How the greedy episodes ended (the shared outcome, flattened into the JSON).
+    #[serde(flatten)]
+    pub outcome: Outcome,
     /// Merged-COP MSE over all dims, alive agents, all steps (the `eval` metric).
     pub cop_mse: f64,
     /// The unit's `s0` row.
@@ -544,18 +537,21 @@ pub fn diagnose(
         .map(|i| episode_seed(opts.seed, name, 0, i))
         .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let (mut wins, mut ret, mut ms, mut mc) = (0usize, 0.0f64, 0.0f64, 0.0f64);
+    let (mut ends, mut ms, mut mc) = (Vec::new(), 0.0f64, 0.0f64);
     for chunk in seeds.chunks(runner.n_envs()) {
         for (ep, x) in runner.run(&probe, chunk, Policy::Greedy, &mut rng)? {
-            wins += usize::from(ep.won);
-            ret += f64::from(ep.ret());
+            ends.push(EpisodeEnd {
+                won: ep.won,
+                timeout: ep.timeout,
+                ret: f64::from(ep.ret()),
+                steps: ep.len as u64,
+            });
             ms += x.metric_sum;
             mc += x.metric_count;
         }
     }
     let s = probe.sums.into_inner();
     let div = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
-    let (lo, hi) = wilson(wins, seeds.len());
     let (mx, my) = (div(s.sx, s.m), div(s.sy, s.m));
     let cov = div(s.sxy, s.m) - mx * my;
     let (vx, vy) = (div(s.sxx, s.m) - mx * mx, div(s.syy, s.m) - my * my);
@@ -587,14 +583,10 @@ pub fn diagnose(
         .collect();
     Ok(S0Diagnosis {
         laydown: name.to_string(),
-        episodes: seeds.len(),
         no_messages: opts.no_messages,
         unit,
         ref_unit,
-        win_rate: div(wins as f64, seeds.len() as f64),
-        win_lo: lo,
-        win_hi: hi,
-        return_mean: div(ret, seeds.len() as f64),
+        outcome: Outcome::of(ends),
         cop_mse: div(ms, mc),
         s0: S0Entry {
             agents: s.s0_agents as usize,

@@ -65,6 +65,10 @@ def main():
             sys.exit(f"{name}: no row in snapshots.csv (run --collect)")
         run = name.split("@")[0]
         ev = json.load(open(f))[0]
+        # Older eval JSON (before the shared outcome type) names the interval and mean return
+        # `win_lo`, `win_hi`, `return_mean`.
+        for new, old in (("win_rate_lo", "win_lo"), ("win_rate_hi", "win_hi"), ("mean_return", "return_mean")):
+            ev.setdefault(new, ev.get(old))
         s = snaps[name]
         out.append((list(LABELS).index(run), int(s["t_env"]), run, float(s["elapsed_s"]), ev))
     print("| replay ratio | seed | env steps | wall time (run) | greedy train win % (1000 episodes) [95% CI] | return | COP MSE |")
@@ -73,7 +77,7 @@ def main():
         label, seed = LABELS[run]
         print(
             f"| {label} | {seed} | {t:,} | {el / 60:.0f} min | {100 * ev['win_rate']:.1f} "
-            f"[{100 * ev['win_lo']:.1f}, {100 * ev['win_hi']:.1f}] | {ev['return_mean']:.2f} | {ev['metric']:.4f} |"
+            f"[{100 * ev['win_rate_lo']:.1f}, {100 * ev['win_rate_hi']:.1f}] | {ev['mean_return']:.2f} | {ev['metric']:.4f} |"
         )
 
 
