@@ -1,4 +1,4 @@
-//! Build script: decides whether the Arm DSP kernels in `src/arch.rs` are compiled.
+//! Build script: decides whether the Arm DSP kernels in `src/arch/dsp.rs` are compiled.
 //!
 //! `cfg(target_feature = "dsp")` is never set by stable rustc, so the decision is made from
 //! the target name: Armv7E-M (`thumbv7em-*`: Cortex-M4/M7) always has the DSP extension, and
