@@ -15,7 +15,7 @@ use std::fmt::Write;
 use runtime::model::{DType, TensorInfo, ACT_LAYER, TENSOR_COUNT};
 use runtime::spec::Layer;
 
-use crate::{rust::tensor_ident, screaming, CodegenError, Loaded};
+use crate::{rust::tensor_ident, screaming, spec_dims, CodegenError, Loaded};
 
 /// The C API header, `cop.h`.
 pub const API_HEADER: &str = include_str!("../c/cop.h");
@@ -108,25 +108,8 @@ fn model_header(l: &Loaded<'_>) -> String {
     let _ = writeln!(o, "#include \"cop.h\"\n");
     let _ = writeln!(o, "#define COP_MODEL_SHA256 \"{}\"", l.sha256);
     let _ = writeln!(o, "#define COP_MODEL_FILE_BYTES {}u", l.bytes.len());
-    let dims: [(&str, usize); 15] = [
-        ("N_AGENTS", spec.n_agents as usize),
-        ("N_ENEMIES", spec.n_enemies as usize),
-        ("OBS_DIM", spec.obs_dim as usize),
-        ("EGO_DIM", spec.ego_dim as usize),
-        ("N_ACTIONS", spec.n_actions as usize),
-        ("LOP_HIDDEN", spec.lop_hidden as usize),
-        ("Z_LOP", spec.z_lop as usize),
-        ("HIDDEN", spec.hidden as usize),
-        ("HEADS", spec.heads as usize),
-        ("HEAD_DIM", spec.head_dim as usize),
-        ("COP_DIM", spec.cop_dim()),
-        ("Q_HIDDEN", spec.q_hidden as usize),
-        ("MSG_BYTES", spec.msg_bytes as usize),
-        ("MSG_BITS", spec.msg_bits.bits() as usize),
-        ("MSG_ELEMS", spec.msg_elems()),
-    ];
-    for (name, v) in dims {
-        let _ = writeln!(o, "#define COP_{name} {v}u");
+    for d in spec_dims(spec) {
+        let _ = writeln!(o, "#define COP_{} {}u", d.name, d.value);
     }
     let _ = writeln!(o, "#define COP_WEIGHT_BYTES {}u", spec.weight_bytes());
     let _ = writeln!(o, "#define COP_MACS_PER_STEP {}u", spec.macs_per_step());

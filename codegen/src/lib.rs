@@ -20,6 +20,7 @@ use std::io;
 use std::path::{Path, PathBuf};
 
 use runtime::model::{Model, ModelError};
+use runtime::spec::Spec;
 use sha2::{Digest, Sha256};
 
 pub mod build;
@@ -196,6 +197,65 @@ pub(crate) fn screaming(name: &str) -> String {
         out.push(ch.to_ascii_uppercase());
     }
     out
+}
+
+/// One dimension of a spec as the generators print it: `name` (the Rust `const`; the C macro
+/// is `COP_{name}`), its value, and the doc line of the Rust `const`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct SpecDim {
+    pub(crate) name: &'static str,
+    pub(crate) value: usize,
+    pub(crate) doc: &'static str,
+}
+
+/// The spec's dimensions, in the order both the Rust and the C output list them.
+pub(crate) fn spec_dims(spec: &Spec) -> [SpecDim; 15] {
+    let d = |name, value: usize, doc| SpecDim { name, value, doc };
+    [
+        d("N_AGENTS", spec.n_agents as usize, "Agents N."),
+        d("N_ENEMIES", spec.n_enemies as usize, "Enemies."),
+        d("OBS_DIM", spec.obs_dim as usize, "Observation size O."),
+        d(
+            "EGO_DIM",
+            spec.ego_dim as usize,
+            "Egocentric state (COP) size S.",
+        ),
+        d("N_ACTIONS", spec.n_actions as usize, "Actions A."),
+        d(
+            "LOP_HIDDEN",
+            spec.lop_hidden as usize,
+            "LOP autoencoder hidden width.",
+        ),
+        d("Z_LOP", spec.z_lop as usize, "LOP latent L."),
+        d("HIDDEN", spec.hidden as usize, "GRU hidden H."),
+        d("HEADS", spec.heads as usize, "Attention heads K."),
+        d(
+            "HEAD_DIM",
+            spec.head_dim as usize,
+            "Attention head dimension Dh.",
+        ),
+        d(
+            "COP_DIM",
+            spec.cop_dim(),
+            "Attention output (z_cop) size D = K * Dh.",
+        ),
+        d("Q_HIDDEN", spec.q_hidden as usize, "Q head hidden width."),
+        d(
+            "MSG_BYTES",
+            spec.msg_bytes as usize,
+            "Message payload bytes B.",
+        ),
+        d(
+            "MSG_BITS",
+            spec.msg_bits.bits() as usize,
+            "Bits per message element.",
+        ),
+        d(
+            "MSG_ELEMS",
+            spec.msg_elems(),
+            "Message elements M = B * 8 / bits.",
+        ),
+    ]
 }
 
 #[cfg(test)]
