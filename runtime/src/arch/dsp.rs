@@ -40,23 +40,15 @@ macro_rules! dot_word {
 /// `{w}`, sign-extend its bytes 0 and 2 (into `{t}`) and 1 and 3 (into `{w}`), and SMLAD them
 /// with the packed halfword pairs `{xl}` and `{xh}` into the accumulator `$acc` (an operand
 /// such as `"{a0}"` or a fixed register such as `"r1"`).
+#[rustfmt::skip]
 macro_rules! row_word {
     ($acc:literal, $addr:literal) => {
         concat!(
-            "ldr {w}, ",
-            $addr,
-            "\n",
+            "ldr {w}, ", $addr, "\n",
             "sxtb16 {t}, {w}\n",
-            "smlad ",
-            $acc,
-            ", {t}, {xl}, ",
-            $acc,
-            "\n",
+            "smlad ", $acc, ", {t}, {xl}, ", $acc, "\n",
             "sxtb16 {w}, {w}, ror #8\n",
-            "smlad ",
-            $acc,
-            ", {w}, {xh}, ",
-            $acc
+            "smlad ", $acc, ", {w}, {xh}, ", $acc
         )
     };
 }
