@@ -1,5 +1,5 @@
 //! Drawing scenarios from a [`Laydown`]: placements, rejection sampling, packing and start
-//! jitter (spec `world.md`, "Laydowns"; `docs/LAYDOWNS.md`).
+//! jitter (`docs/WORLD.md`, "Laydowns"; `docs/LAYDOWNS.md`).
 
 use super::{Anchor, Blocked, Laydown, Placement, PACK_GAP};
 use crate::world::terrain::MAP_SIZE_F;
