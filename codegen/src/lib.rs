@@ -151,38 +151,13 @@ pub fn read_model(path: &Path) -> Result<Vec<u8>, CodegenError> {
     })
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same directory, flushed, then
-/// renamed over `path`. On any error the temporary file is removed and `path` is untouched.
+/// [`runtime::host::write_atomic`] (a temporary file beside `path`, flushed, renamed over it;
+/// removed on error) with codegen's error type.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CodegenError> {
-    use std::io::Write;
-    let err = |source| CodegenError::Write {
+    runtime::host::write_atomic(path, bytes).map_err(|source| CodegenError::Write {
         path: path.to_owned(),
         source,
-    };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_owned(),
-        _ => PathBuf::from("."),
-    };
-    let name = path
-        .file_name()
-        .ok_or_else(|| err(io::Error::new(io::ErrorKind::InvalidInput, "no file name")))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp-{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        drop(f);
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(err(e));
-    }
-    Ok(())
+    })
 }
 
 /// `LopEnc1` -> `LOP_ENC1`: an upper-case identifier from a `CamelCase` name.

@@ -15,8 +15,10 @@
 //! - `serde` (no defaults, derive) and `thiserror` (no defaults): the spec's wire form and the
 //!   error enums (`Display` + `core::error::Error`).
 //!
-//! Features: `std` (nothing but `extern crate std`), `test-util` (host tooling in [`testing`]:
-//! random quantized models with their float weights).
+//! Features: `std` (nothing but `extern crate std`), `host` (std; host-side tooling the
+//! production pipeline uses, [`host`]: the float reference, calibration, int8 export, atomic
+//! writes), `test-util` (host plus test-only helpers in `testing`: random models, inputs and
+//! the fuzz bodies).
 #![no_std]
 #![deny(missing_docs)]
 
@@ -26,6 +28,8 @@ extern crate std;
 pub mod agent;
 pub mod arch;
 pub mod codec;
+#[cfg(feature = "host")]
+pub mod host;
 pub mod kernels;
 pub mod model;
 pub mod model_static;

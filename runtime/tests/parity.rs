@@ -1,14 +1,13 @@
 //! Float-reference parity: the quantized runtime against the plain f32 reference
-//! (`runtime::testing::FloatAgent`) on random models and random inputs.
+//! (`runtime::host::FloatAgent`) on random models and random inputs.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use runtime::agent::{Agent, Received};
+use runtime::host::FloatAgent;
 use runtime::model::Model;
 use runtime::spec::{spec_1o_10b, MsgBits, Spec};
-use runtime::testing::{
-    build_random_model, random_avail, random_ego, random_inbox, random_obs, FloatAgent,
-};
+use runtime::testing::{build_random_model, random_avail, random_ego, random_inbox, random_obs};
 
 struct Stats {
     steps: usize,
@@ -251,7 +250,8 @@ fn gru_kernel_matches_float() {
 /// reference does: it imitates the rounding steps that matter.
 #[test]
 fn fake_quant_emulation_tracks_the_quantized_agent() {
-    use runtime::testing::{calibrate, export_model, FakeQuant, FloatWeights};
+    use runtime::host::{export_model, FakeQuant, FloatWeights};
+    use runtime::testing::calibrate;
     let spec = spec_1o_10b(8, MsgBits::Eight, 2.0);
     let w = FloatWeights::random(&spec, 19);
     let cal = calibrate(&spec, &w, 19 ^ 0x5eed, 24);

@@ -9,7 +9,7 @@
 //!    `[out, in]` row-major like the runtime's; GRU `w_ih`/`w_hh` rows are gates r, z, n in both);
 //! 3. calibrates the integer path's activation ranges with the runtime's float reference on
 //!    greedy episodes in the world on the run's training laydown ([`calibrate_in_world`]);
-//! 4. quantizes (`runtime::testing::export_model`, int8 `Int8V1`), validates the bytes with
+//! 4. quantizes (`runtime::host::export_model`, int8 `Int8V1`), validates the bytes with
 //!    `Model::new_checked`, writes `MODEL.cop.tmp` and renames it over `MODEL.cop`;
 //! 5. measures greedy-action agreement of the quantized runtime agents with the float agents
 //!    ([`parity_in_world`]).
@@ -34,11 +34,11 @@ use firmware_sim::world::{MapId, World, WorldConfig};
 use rayon::prelude::*;
 use runtime::agent::{Agent, AgentError, Inbox, Received};
 use runtime::codec::{self, CodecError};
-use runtime::model::{Model, ModelError, WriteError};
-use runtime::spec::{ActPoint, Layer, Spec, SpecError};
-use runtime::testing::{
+use runtime::host::{
     export_model, export_model_with, Calibration, FakeQuant, FloatAgent, FloatLayer, FloatWeights,
 };
+use runtime::model::{Model, ModelError, WriteError};
+use runtime::spec::{ActPoint, Layer, Spec, SpecError};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -408,7 +408,7 @@ fn observe(world: &World, i: usize, obs: &mut Vec<f32>, avail: &mut Vec<bool>) {
     world.avail_actions_into(i, avail);
 }
 
-/// The runtime's float reference agents (`runtime::testing::FloatAgent`), optionally
+/// The runtime's float reference agents (`runtime::host::FloatAgent`), optionally
 /// recording calibration ranges.
 pub struct FloatTeam<'w> {
     spec: Spec,
@@ -1087,21 +1087,12 @@ pub fn build_model_gptq(
     Ok((bytes, crate::gptq::rounded_weights(weights, &rows)))
 }
 
-/// Writes `bytes` to `path` atomically (`path.tmp`, fsync, rename).
+/// [`runtime::host::write_atomic`] with the export error type.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    use std::io::Write;
-    let io = |p: &Path| {
-        let p = p.to_path_buf();
-        move |source| ExportError::Io { path: p, source }
-    };
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    let mut f = std::fs::File::create(&tmp).map_err(io(&tmp))?;
-    f.write_all(bytes).map_err(io(&tmp))?;
-    f.sync_all().map_err(io(&tmp))?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(io(path))
+    runtime::host::write_atomic(path, bytes).map_err(|source| ExportError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Exports the COP run in `run_dir` to the model file `out` (see the module docs).

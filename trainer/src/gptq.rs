@@ -14,8 +14,8 @@
 //! to the figure in `docs/TRAINER.md` (the Q head's weights were the largest single source
 //! of disagreement; `cop-train export --attribute` shows the breakdown).
 
+use runtime::host::{dequantize_rows, round_rows, FloatLayer, FloatWeights};
 use runtime::spec::Layer;
-use runtime::testing::{dequantize_rows, round_rows, FloatLayer, FloatWeights};
 
 /// Second moments `sum x x^T` of one layer's inputs.
 #[derive(Clone, Debug, PartialEq)]

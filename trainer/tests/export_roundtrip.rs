@@ -1,5 +1,5 @@
 //! Export round trip: the tch COP network and the runtime's float reference
-//! (`runtime::testing::FloatAgent`) built from the exported weights compute the same Q values
+//! (`runtime::host::FloatAgent`) built from the exported weights compute the same Q values
 //! (within 1e-4), actions and message bytes, step by step through world episodes; the spec
 //! built from the world's layout matches the runtime's hand-written 1o_10b table; the written
 //! file parses and the quantized agents agree with the float ones.
@@ -268,7 +268,7 @@ fn gptq_export_parses_and_lowers_the_weight_rounding_error() {
     // round-to-nearest weights (fresh episodes, not the calibration ones).
     let s = seeds(2, "par", 6);
     let nearest = w.int8_rounded();
-    let err = |ww: &runtime::testing::FloatWeights| {
+    let err = |ww: &runtime::host::FloatWeights| {
         agreement_in_world(
             &spec,
             &w,
