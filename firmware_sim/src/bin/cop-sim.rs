@@ -1,9 +1,11 @@
 //! `cop-sim`: the world's command line (benchmarks, pictures, scripted baselines).
 //!
 //! Each subcommand is an args struct plus a `run` function; to add one, add a variant to
-//! [`Command`] and a match arm in `main`.
+//! [`Command`] (with an example in its `after_help`) and a match arm in `main`. The flag names,
+//! the error line and the exit statuses follow docs/CLI.md, shared with `cop-train` and
+//! `cop-codegen`.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use firmware_sim::bench::bench_world;
 use firmware_sim::env::{episode_seed, Env};
@@ -12,6 +14,7 @@ use firmware_sim::render::{render_grid, Panel, RenderUnit};
 use firmware_sim::scripted::{evaluate, summarize, Controller, Policy};
 use firmware_sim::world::{BaneDamage, MapId, WorldConfig};
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::time::Instant;
 
 // The swarm subcommands (`run`, `sweep-radio`) live in their own file.
@@ -27,7 +30,17 @@ use swarm_cli::{RunArgs, SweepArgs};
 /// `--seed S` starts from `episode_seed(S, laydown name, 0, k)`, so `render` and `scripted`
 /// with the same seed show and play the same episodes.
 #[derive(Parser, Debug)]
-#[command(name = "cop-sim", version, propagate_version = true)]
+#[command(
+    name = "cop-sim",
+    version,
+    propagate_version = true,
+    after_help = "Examples:
+  cop-sim scripted --map 3s_vs_5z --policy kite --episodes 1000 --json
+  cop-sim run --model models/1o_10b_vs_1r.cop --laydown test2 --loss 0.3
+
+Exit status: 0 success, 1 runtime failure, 2 usage error. Errors print one line on stderr,
+`cop-sim: error: <message>: <cause>...` (docs/CLI.md)."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -36,18 +49,32 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Throughput benchmarks (build with --release for meaningful numbers).
-    #[command(subcommand)]
+    #[command(
+        subcommand,
+        after_help = "Example:\n  cop-sim bench world --map 3s_vs_5z --steps 200000 --threads 1 --json"
+    )]
     Bench(BenchCommand),
     /// Draw a world state (or a grid of sampled initial states) to a PNG.
+    #[command(after_help = "Examples:
+  cop-sim render --map 1o_10b_vs_1r --laydown test2 --seed 3 --out state.png
+  cop-sim render --map 1o_2r_vs_4r --laydown my.toml --grid 16 --out draws.png")]
     Render(RenderArgs),
     /// Win rate, return and timeout rate of a scripted ally policy over many episodes.
+    #[command(after_help = "Example:
+  cop-sim scripted --map 1o_2r_vs_4r --laydown test2 --policy attack-nearest --episodes 2000 --json")]
     Scripted(ScriptedArgs),
     /// The main job: run the deployed agents (one runtime instance per ally, from a model file)
     /// in the world behind the radio emulator; report win rate, COP error, hallucinations,
     /// message statistics and per-step inference time.
+    #[command(after_help = "Examples:
+  cop-sim run --model models/1o_10b_vs_1r.cop --laydown test2 --episodes 2000 --json
+  cop-sim run --model my.cop --radio nrf24 --range 16 --loss 0.3 --threads 0
+  cop-sim run --model my.cop --episodes 10 --render-episode 0 --out frames/")]
     Run(RunArgs),
     /// Win rate and COP error of the swarm against radio loss rate and range: a markdown
     /// table, JSON and PNG plots in --out.
+    #[command(after_help = "Example:
+  cop-sim sweep-radio --model models/1o_10b_vs_1r.cop --episodes 100 --losses 0,0.3,0.6 --out sweep/")]
     SweepRadio(SweepArgs),
 }
 
@@ -55,6 +82,8 @@ enum Command {
 enum BenchCommand {
     /// Env steps per second with random valid actions, reading obs, state and action masks of
     /// every agent each step; prints one JSON line with --json.
+    #[command(after_help = "Example:
+  cop-sim bench world --map 3s_vs_5z --steps 200000 --threads 1 --json")]
     World(BenchWorldArgs),
 }
 
@@ -62,10 +91,10 @@ enum BenchCommand {
 #[derive(Args, Debug, Clone)]
 struct WorldArgs {
     /// Map: 1o_10b_vs_1r, 1o_2r_vs_4r or 3s_vs_5z.
-    #[arg(long, value_parser = parse_map)]
+    #[arg(long, value_name = "MAP", value_parser = parse_map)]
     map: MapId,
     /// Baneling damage stats: 16 (SC2 4.10, as SMAC; default) or 20 (current game).
-    #[arg(long, default_value = "16", value_parser = parse_bane)]
+    #[arg(long, value_name = "16|20", default_value = "16", value_parser = parse_bane)]
     bane_damage: BaneDamage,
     /// Use the `hard` observation preset (sight 2, shoot range 2, no health of other units)
     /// instead of SMAC's default (sight 9, shoot range 6).
@@ -100,16 +129,16 @@ struct BenchWorldArgs {
     #[command(flatten)]
     world: WorldArgs,
     /// Laydown episodes start from: train, test1, test2, test3, or a laydown file.
-    #[arg(long, default_value = "train")]
+    #[arg(long, value_name = "NAME|FILE", default_value = "train")]
     laydown: String,
-    /// Total env steps over all threads.
-    #[arg(long, default_value_t = 200_000)]
+    /// Total env steps over all threads (at least 1).
+    #[arg(long, value_name = "N", default_value_t = 200_000, value_parser = at_least_one_u64)]
     steps: u64,
-    /// Worker threads, one env each.
-    #[arg(long, default_value_t = 1)]
+    /// Worker threads, one env each (0: all cores).
+    #[arg(long, value_name = "N", default_value_t = 1)]
     threads: usize,
     /// Master seed of the episodes and of the random actions.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_name = "SEED", default_value_t = 0)]
     seed: u64,
     /// Print one JSON line instead of a sentence.
     #[arg(long)]
@@ -121,27 +150,27 @@ struct RenderArgs {
     #[command(flatten)]
     world: WorldArgs,
     /// Laydown: train, test1, test2, test3, or a laydown file.
-    #[arg(long, default_value = "train")]
+    #[arg(long, value_name = "NAME|FILE", default_value = "train")]
     laydown: String,
     /// Master seed: panel k shows the episode seeded `episode_seed(seed, laydown, 0, k)`,
     /// the same episodes `scripted --seed` plays.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_name = "SEED", default_value_t = 0)]
     seed: u64,
-    /// Output PNG path.
-    #[arg(long)]
+    /// Output PNG file.
+    #[arg(long, value_name = "FILE")]
     out: PathBuf,
     /// Draw K sampled states side by side (episodes 0..K of the seed) to see the laydown's
     /// distribution.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, value_name = "K", default_value_t = 1, value_parser = at_least_one)]
     grid: usize,
     /// Advance each episode this many env steps before drawing.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_name = "N", default_value_t = 0)]
     steps: u32,
     /// Ally policy used for --steps (attack-nearest, stand, random, kite).
-    #[arg(long, default_value = "attack-nearest", value_parser = parse_policy)]
+    #[arg(long, value_name = "POLICY", default_value = "attack-nearest", value_parser = parse_policy)]
     policy: Policy,
-    /// Pixels per map cell (default 20 for one panel, 10 for a grid).
-    #[arg(long)]
+    /// Pixels per map cell, 4 to 64 (default 20 for one panel, 10 for a grid).
+    #[arg(long, value_name = "PX", value_parser = clap::value_parser!(u32).range(4..=64))]
     px: Option<u32>,
 }
 
@@ -150,22 +179,22 @@ struct ScriptedArgs {
     #[command(flatten)]
     world: WorldArgs,
     /// Laydown: train, test1, test2, test3, or a laydown file.
-    #[arg(long, default_value = "train")]
+    #[arg(long, value_name = "NAME|FILE", default_value = "train")]
     laydown: String,
     /// Ally policy: attack-nearest (armed allies attack the nearest attackable enemy, else
     /// everyone moves toward the nearest enemy the team knows of), stand, random, or kite
     /// (attack-nearest, but step away from the nearest enemy while the weapon cools down;
     /// meant for the stalkers of 3s_vs_5z).
-    #[arg(long, value_parser = parse_policy)]
+    #[arg(long, value_name = "POLICY", value_parser = parse_policy)]
     policy: Policy,
     /// Number of episodes (episode k starts from `episode_seed(seed, laydown, 0, k)`).
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, value_name = "N", default_value_t = 1000, value_parser = at_least_one)]
     episodes: usize,
     /// Master seed.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_name = "SEED", default_value_t = 0)]
     seed: u64,
     /// Worker threads (0: all cores). Results do not depend on it.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_name = "N", default_value_t = 0)]
     threads: usize,
     /// Print one JSON line instead of a sentence.
     #[arg(long)]
@@ -205,8 +234,37 @@ fn bane_number(b: BaneDamage) -> u32 {
     }
 }
 
-fn main() -> std::process::ExitCode {
-    let cli = Cli::parse();
+/// A count that must be at least 1 (`--episodes`, `--grid`).
+fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>().map_err(|e| e.to_string())? {
+        0 => Err("must be at least 1".into()),
+        n => Ok(n),
+    }
+}
+
+/// As [`at_least_one`], for `u64` counts (`--steps`).
+fn at_least_one_u64(s: &str) -> Result<u64, String> {
+    match s.parse::<u64>().map_err(|e| e.to_string())? {
+        0 => Err("must be at least 1".into()),
+        n => Ok(n),
+    }
+}
+
+/// `--threads N`: N worker threads, 0 for all cores (rayon's count, which
+/// `RAYON_NUM_THREADS` may set).
+fn resolve_threads(n: usize) -> usize {
+    if n == 0 {
+        rayon::current_num_threads()
+    } else {
+        n
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return cli_error::clap_exit(e),
+    };
     let result = match cli.command {
         Command::Bench(BenchCommand::World(a)) => run_bench_world(a),
         Command::Render(a) => run_render(a),
@@ -214,12 +272,66 @@ fn main() -> std::process::ExitCode {
         Command::Run(a) => swarm_cli::run(a),
         Command::SweepRadio(a) => swarm_cli::sweep(a),
     };
-    match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("cop-sim: error: {e:#}");
-            std::process::ExitCode::FAILURE
+    cli_error::exit(result)
+}
+
+/// The error line and exit statuses of docs/CLI.md (the same in `cop-train` and
+/// `cop-codegen`).
+mod cli_error {
+    use std::process::ExitCode;
+
+    const BIN: &str = "cop-sim";
+    /// A runtime failure: a file that cannot be read or is invalid, a failed run.
+    const FAILURE: u8 = 1;
+    /// A command line that is wrong in itself (clap's status for its own errors).
+    const USAGE: u8 = 2;
+
+    /// `e` and its causes on one line, joined by `: `. A cause whose text is already on
+    /// the line (an error that also prints its source in its own message) is left out, so
+    /// each cause shows once.
+    pub fn error_line(e: &anyhow::Error) -> String {
+        let mut line = String::new();
+        for cause in e.chain() {
+            let text = cause.to_string();
+            let text = text.trim_end();
+            if text.is_empty() || line.contains(text) {
+                continue;
+            }
+            if !line.is_empty() {
+                line.push_str(": ");
+            }
+            line.push_str(text);
         }
+        line
+    }
+
+    /// Prints `cop-sim: error: ...` for a failed command: status 1 (every check of the
+    /// command line alone is clap's, status 2).
+    pub fn exit(result: anyhow::Result<()>) -> ExitCode {
+        match result {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("{BIN}: error: {}", error_line(&e));
+                ExitCode::from(FAILURE)
+            }
+        }
+    }
+
+    /// `--help` and `--version` on stdout with status 0; clap's usage errors on stderr as
+    /// `cop-sim: error: ...` (with clap's tip and usage lines) and status 2; the help that
+    /// stands in for a missing subcommand on stderr, also with status 2.
+    pub fn clap_exit(e: clap::Error) -> ExitCode {
+        if !e.use_stderr() {
+            // Help or version: nothing useful to do if stdout is closed.
+            let _ = e.print();
+            return ExitCode::SUCCESS;
+        }
+        let text = e.render().to_string();
+        match text.strip_prefix("error: ") {
+            Some(rest) => eprint!("{BIN}: error: {rest}"),
+            None => eprint!("{text}"),
+        }
+        ExitCode::from(USAGE)
     }
 }
 
@@ -229,14 +341,11 @@ fn load_laydown(map: MapId, name: &str) -> Result<Laydown> {
 }
 
 fn run_bench_world(a: BenchWorldArgs) -> Result<()> {
-    if a.threads == 0 || a.steps == 0 {
-        bail!("--threads and --steps must be at least 1");
-    }
     let cfg = a.world.config();
     let lay = load_laydown(cfg.map, &a.laydown)?;
-    let r = bench_world(&cfg, &lay, a.steps, a.threads, a.seed)?;
+    let r = bench_world(&cfg, &lay, a.steps, resolve_threads(a.threads), a.seed)?;
     if cfg!(debug_assertions) {
-        eprintln!("warning: debug build; benchmark numbers need --release");
+        eprintln!("cop-sim: warning: debug build; benchmark numbers need --release");
     }
     if a.json {
         println!("{}", serde_json_line(&r)?);
@@ -262,9 +371,6 @@ fn serde_json_line<T: serde::Serialize>(v: &T) -> Result<String> {
 }
 
 fn run_render(a: RenderArgs) -> Result<()> {
-    if a.grid == 0 {
-        bail!("--grid must be at least 1");
-    }
     let cfg = a.world.config();
     let lay = load_laydown(cfg.map, &a.laydown)?;
     let mut env = Env::new(cfg.clone(), lay)?;
@@ -295,9 +401,6 @@ fn run_render(a: RenderArgs) -> Result<()> {
     }
     let cols = (a.grid as f64).sqrt().ceil() as usize;
     let px = a.px.unwrap_or(if a.grid == 1 { 20 } else { 10 });
-    if !(4..=64).contains(&px) {
-        bail!("--px must be between 4 and 64");
-    }
     let img = render_grid(&panels, cols, px);
     img.write_png(&a.out)?;
     eprintln!(
@@ -330,20 +433,13 @@ struct ScriptedReport<'a> {
 }
 
 fn run_scripted(a: ScriptedArgs) -> Result<()> {
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
     let cfg = a.world.config();
     let lay = load_laydown(cfg.map, &a.laydown)?;
     let t0 = Instant::now();
     let results = evaluate(&cfg, &lay, a.policy, a.seed, a.episodes, a.threads)?;
     let seconds = t0.elapsed().as_secs_f64();
     let s = summarize(&results);
-    let threads = if a.threads == 0 {
-        rayon::current_num_threads()
-    } else {
-        a.threads
-    };
+    let threads = resolve_threads(a.threads);
     if a.json {
         let r = ScriptedReport {
             map: cfg.map.name(),

@@ -1,6 +1,6 @@
 //! `cop-sim run` and `cop-sim sweep-radio`: the deployed swarm in the world behind the radio.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::Args;
 use firmware_sim::laydown::Laydown;
 use firmware_sim::radio::{GilbertElliott, Profile, RadioConfig};
@@ -22,10 +22,10 @@ use std::time::Instant;
 pub struct SwarmWorldArgs {
     /// Map: 1o_10b_vs_1r, 1o_2r_vs_4r or 3s_vs_5z. Default: the model's map, or 1o_10b_vs_1r
     /// when no --model is given.
-    #[arg(long, value_parser = super::parse_map)]
+    #[arg(long, value_name = "MAP", value_parser = super::parse_map)]
     map: Option<MapId>,
     /// Baneling damage stats: 16 (SC2 4.10, as SMAC; default) or 20 (current game).
-    #[arg(long, default_value = "16", value_parser = super::parse_bane)]
+    #[arg(long, value_name = "16|20", default_value = "16", value_parser = super::parse_bane)]
     bane_damage: BaneDamage,
     /// Use the `hard` observation preset (sight 2, shoot range 2, no health of other units);
     /// the model must have been trained for it (its observation size differs).
@@ -57,35 +57,35 @@ pub struct RadioArgs {
     /// Radio profile: nrf24 (32 B payload, range 16), ble-adv (24 B, 8), lora-us915-sf10 (11 B,
     /// 64), ieee802154 (116 B, 12) or ideal (no limit, everyone hears everyone; the default). A
     /// model whose message is larger than the profile's payload is refused at start-up.
-    #[arg(long)]
+    #[arg(long, value_name = "PROFILE")]
     radio: Option<Profile>,
     /// Radio range rho in map cells (a teammate hears a message iff d < rho); default: the
     /// profile's.
-    #[arg(long)]
+    #[arg(long, value_name = "CELLS")]
     range: Option<f32>,
     /// Independent frame loss probability per link and frame, in [0, 1] (default 0).
-    #[arg(long)]
+    #[arg(long, value_name = "P")]
     loss: Option<f64>,
     /// Gilbert-Elliott burst loss `p_gb,p_bg[,loss_bad[,loss_good]]`: per-step probabilities of a
     /// link going bad and of recovering, the loss probability in the bad state (default 1) and
     /// in the good state (default 0).
-    #[arg(long, value_parser = parse_burst)]
+    #[arg(long, value_name = "P_GB,P_BG[,LOSS_BAD[,LOSS_GOOD]]", value_parser = parse_burst)]
     burst: Option<GilbertElliott>,
     /// Steps from sending to delivery (at least 1; default 1, the paper's setting).
-    #[arg(long)]
+    #[arg(long, value_name = "STEPS")]
     latency: Option<u32>,
     /// Bit error rate on payload bits, in [0, 1] (default 0). With the frame check on (default)
     /// a frame with any flipped bit is dropped.
-    #[arg(long)]
+    #[arg(long, value_name = "P")]
     ber: Option<f64>,
     /// Turn the frame check off: frames with bit errors are delivered garbled to the decoder.
     #[arg(long)]
     no_frame_check: bool,
     /// Probability that a delivered frame arrives twice (default 0).
-    #[arg(long)]
+    #[arg(long, value_name = "P")]
     duplicate: Option<f64>,
     /// Probability that a delivered frame is held back one extra step (default 0).
-    #[arg(long)]
+    #[arg(long, value_name = "P")]
     reorder: Option<f64>,
 }
 
@@ -159,16 +159,31 @@ fn parse_burst(s: &str) -> Result<GilbertElliott, String> {
     })
 }
 
-fn parse_list(name: &str, s: &str) -> Result<Vec<f64>> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("{name} {s:?}: expected comma-separated numbers"))?;
-    if v.is_empty() || v.iter().any(|x| !x.is_finite()) {
-        bail!("{name} {s:?}: expected comma-separated finite numbers");
+/// One loss rate of `--losses`.
+fn parse_probability(s: &str) -> Result<f64, String> {
+    let p: f64 = s.trim().parse().map_err(|e| format!("{e}"))?;
+    if !(0.0..=1.0).contains(&p) {
+        return Err(format!("{p} is not a probability in [0, 1]"));
     }
-    Ok(v)
+    Ok(p)
+}
+
+/// One range of `--ranges` (map cells).
+fn parse_positive(s: &str) -> Result<f64, String> {
+    let r: f64 = s.trim().parse().map_err(|e| format!("{e}"))?;
+    if !(r.is_finite() && r > 0.0) {
+        return Err(format!("{r} must be a finite number > 0"));
+    }
+    Ok(r)
+}
+
+/// `--health-threshold`.
+fn parse_finite(s: &str) -> Result<f32, String> {
+    let x: f32 = s.trim().parse().map_err(|e| format!("{e}"))?;
+    if !x.is_finite() {
+        return Err("must be a finite number".into());
+    }
+    Ok(x)
 }
 
 /// `cop-sim run`.
@@ -177,16 +192,16 @@ pub struct RunArgs {
     /// Model file (.cop, from the trainer's export). Default: models/<map>.cop if it exists
     /// (looked up in ./models and in the repository's models/), else the shipped untrained model
     /// (random weights, reported as UNTRAINED: its numbers are plumbing only).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     model: Option<PathBuf>,
     #[command(flatten)]
     world: SwarmWorldArgs,
     /// Laydown episodes start from: train, test1, test2, test3, or a laydown file.
-    #[arg(long, default_value = "train")]
+    #[arg(long, value_name = "NAME|FILE", default_value = "train")]
     laydown: String,
     /// Number of episodes (episode k starts from `episode_seed(seed, laydown, 0, k)`, the same
     /// episodes `scripted` plays).
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, value_name = "N", default_value_t = 200, value_parser = super::at_least_one)]
     episodes: usize,
     #[command(flatten)]
     radio: RadioArgs,
@@ -194,27 +209,27 @@ pub struct RunArgs {
     #[arg(long)]
     no_messages: bool,
     /// Master seed of the episodes (the radio of each episode is seeded from its episode seed).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_name = "SEED", default_value_t = 0)]
     seed: u64,
     /// Worker threads (0: all cores). Results other than timings do not depend on it.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_name = "N", default_value_t = 0)]
     threads: usize,
     /// A unit counts as present in a COP when its predicted health fraction is above this
     /// (for the hallucination counts and the pictures).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, value_name = "H", default_value_t = 0.1, value_parser = parse_finite)]
     health_threshold: f32,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
     /// Also write PNGs of episode K (the true state beside every agent's COP, one file per
     /// step) into --out.
-    #[arg(long, requires = "out")]
+    #[arg(long, value_name = "K", requires = "out")]
     render_episode: Option<u64>,
     /// Output directory for --render-episode.
-    #[arg(long)]
+    #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
-    /// Pixels per map cell in the pictures.
-    #[arg(long, default_value_t = 8)]
+    /// Pixels per map cell in the pictures, 2 to 64.
+    #[arg(long, value_name = "PX", default_value_t = 8, value_parser = clap::value_parser!(u32).range(2..=64))]
     px: u32,
 }
 
@@ -222,37 +237,49 @@ pub struct RunArgs {
 #[derive(Args, Debug)]
 pub struct SweepArgs {
     /// Model file; default as for `run`.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     model: Option<PathBuf>,
     #[command(flatten)]
     world: SwarmWorldArgs,
     /// Laydown: train, test1, test2, test3, or a laydown file.
-    #[arg(long, default_value = "train")]
+    #[arg(long, value_name = "NAME|FILE", default_value = "train")]
     laydown: String,
     /// Episodes per sweep point (the same episode seeds at every point).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, value_name = "N", default_value_t = 100, value_parser = super::at_least_one)]
     episodes: usize,
     /// Radio profile of every point (its payload limit applies).
-    #[arg(long, default_value = "ideal")]
+    #[arg(long, value_name = "PROFILE", default_value = "ideal")]
     radio: Profile,
-    /// Loss rates of the loss sweep (at --range).
-    #[arg(long, default_value = "0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9")]
-    losses: String,
-    /// Range of the loss sweep; default: the profile's.
-    #[arg(long)]
+    /// Loss rates of the loss sweep (at --range), comma-separated, each in [0, 1].
+    #[arg(
+        long,
+        value_name = "P,...",
+        default_value = "0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9",
+        value_delimiter = ',',
+        value_parser = parse_probability
+    )]
+    losses: Vec<f64>,
+    /// Range of the loss sweep in map cells; default: the profile's.
+    #[arg(long, value_name = "CELLS")]
     range: Option<f32>,
-    /// Ranges (map cells) of the range sweep (at loss 0). The maps are 32 x 32 cells; sight is
-    /// 9 by default.
-    #[arg(long, default_value = "1,2,4,6,9,12,16,24,32,46")]
-    ranges: String,
+    /// Ranges (map cells, each > 0) of the range sweep (at loss 0), comma-separated. The maps
+    /// are 32 x 32 cells; sight is 9 by default.
+    #[arg(
+        long,
+        value_name = "CELLS,...",
+        default_value = "1,2,4,6,9,12,16,24,32,46",
+        value_delimiter = ',',
+        value_parser = parse_positive
+    )]
+    ranges: Vec<f64>,
     /// Master seed.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_name = "SEED", default_value_t = 0)]
     seed: u64,
     /// Worker threads (0: all cores).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_name = "N", default_value_t = 0)]
     threads: usize,
     /// Output directory: sweep.md, sweep.json, sweep_loss.png, sweep_range.png.
-    #[arg(long)]
+    #[arg(long, value_name = "DIR")]
     out: PathBuf,
 }
 
@@ -420,25 +447,8 @@ impl Progress {
     }
 }
 
-fn threads_used(t: usize) -> usize {
-    if t == 0 {
-        rayon::current_num_threads()
-    } else {
-        t
-    }
-}
-
 /// `cop-sim run`.
 pub fn run(a: RunArgs) -> Result<()> {
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    if !(2..=64).contains(&a.px) {
-        bail!("--px must be between 2 and 64");
-    }
-    if !a.health_threshold.is_finite() {
-        bail!("--health-threshold must be a finite number");
-    }
     let lm = load_model(a.model.as_deref(), a.world.map)?;
     let model = Model::new_checked(&lm.bytes).expect("validated in load_model");
     let cfg_world = world_config(&a.world, lm.map);
@@ -477,7 +487,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     if let (Some(k), Some(dir)) = (a.render_episode, a.out.as_ref()) {
         render_episode(&swarm, k, dir, a.px)?;
     }
-    let threads = threads_used(a.threads);
+    let threads = super::resolve_threads(a.threads);
     let report = RunReport {
         command: "run",
         map: lm.map.name(),
@@ -735,17 +745,7 @@ struct SweepReport<'a> {
 
 /// `cop-sim sweep-radio`.
 pub fn sweep(a: SweepArgs) -> Result<()> {
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    let losses = parse_list("--losses", &a.losses)?;
-    if let Some(l) = losses.iter().find(|l| !(0.0..=1.0).contains(*l)) {
-        bail!("--losses: {l} is not a probability in [0, 1]");
-    }
-    let ranges = parse_list("--ranges", &a.ranges)?;
-    if let Some(r) = ranges.iter().find(|r| **r <= 0.0) {
-        bail!("--ranges: {r} must be > 0");
-    }
+    let (losses, ranges) = (&a.losses, &a.ranges);
     let lm = load_model(a.model.as_deref(), a.world.map)?;
     let model = Model::new_checked(&lm.bytes).expect("validated in load_model");
     let world = world_config(&a.world, lm.map);
@@ -779,7 +779,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         &point(base.clone(), true, "no messages".into())?,
     );
     let mut loss_sweep = Vec::new();
-    for &l in &losses {
+    for &l in losses {
         let cfg = RadioConfig {
             loss: l,
             ..base.clone()
@@ -788,7 +788,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         loss_sweep.push(SweepPoint::new(l, base_range, false, &s));
     }
     let mut range_sweep = Vec::new();
-    for &r in &ranges {
+    for &r in ranges {
         let cfg = RadioConfig {
             range: Some(r as f32),
             ..base.clone()
