@@ -128,7 +128,7 @@ cp "$RV_ELF" "$RV_GEN_ELF"
 run rv32-generated "$RV_GEN_ELF" qemu-system-riscv32 -machine virt -bios none
 cargo build --quiet --release --manifest-path firmware/Cargo.toml -p fw-rv32 --target "$RV"
 echo "== firmware: codegen report of the model"
-cargo run --quiet --manifest-path codegen/Cargo.toml --bin cop-codegen -- report "$DATA/model.cop" --json \
+cargo run --quiet --manifest-path codegen/Cargo.toml --bin cop-codegen -- report --model "$DATA/model.cop" --json \
   | sed 's/^{/{"bench":"codegen_report",/'
 
 echo "firmware OK"

@@ -62,27 +62,29 @@ fn bad_models_fail_cleanly_and_write_nothing() {
         let m = model.to_str().unwrap();
         // A fresh --out is not created; an existing one is left as it was.
         let out = d.join("out.rs");
-        let o = cli(&["rust", m, "--out", out.to_str().unwrap()]);
+        let o = cli(&["rust", "--model", m, "--out", out.to_str().unwrap()]);
         assert!(!o.status.success(), "{name}");
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(msg), "{name}: {err}");
         assert!(err.contains(name), "{name}: names the file: {err}");
         assert!(!out.exists(), "{name}: wrote {out:?}");
         std::fs::write(&out, "previous").unwrap();
-        assert!(!cli(&["rust", m, "--out", out.to_str().unwrap()])
-            .status
-            .success());
+        assert!(
+            !cli(&["rust", "--model", m, "--out", out.to_str().unwrap()])
+                .status
+                .success()
+        );
         assert_eq!(std::fs::read_to_string(&out).unwrap(), "previous");
         std::fs::remove_file(&out).unwrap();
         let cdir = d.join("c");
-        assert!(!cli(&["c", m, "--out-dir", cdir.to_str().unwrap()])
+        assert!(!cli(&["c", "--model", m, "--out", cdir.to_str().unwrap()])
             .status
             .success());
         assert!(!cdir.exists() || files_in(&cdir).is_empty());
-        let o = cli(&["report", m, "--json"]);
+        let o = cli(&["report", "--model", m, "--json"]);
         assert!(!o.status.success() && o.stdout.is_empty(), "{name}");
     }
-    let o = cli(&["rust", d.join("missing.cop").to_str().unwrap()]);
+    let o = cli(&["rust", "--model", d.join("missing.cop").to_str().unwrap()]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("missing.cop"));
     // No temporary file was left behind anywhere.
@@ -103,9 +105,9 @@ fn error_line_names_each_cause_once() {
     std::fs::write(&magic, b"not a model file, just some bytes here").unwrap();
     let m = magic.to_str().unwrap();
     for args in [
-        vec!["rust", m],
-        vec!["c", m, "--out-dir", d.join("c").to_str().unwrap()],
-        vec!["report", m],
+        vec!["rust", "--model", m],
+        vec!["c", "--model", m, "--out", d.join("c").to_str().unwrap()],
+        vec!["report", "--model", m],
     ] {
         let o = cli(&args);
         assert!(!o.status.success());
@@ -119,7 +121,7 @@ fn error_line_names_each_cause_once() {
     }
     let missing = d.join("missing.cop");
     let m = missing.to_str().unwrap();
-    let o = cli(&["report", m]);
+    let o = cli(&["report", "--model", m]);
     let io = std::fs::read(&missing).unwrap_err();
     assert_eq!(
         String::from_utf8_lossy(&o.stderr),
@@ -131,6 +133,7 @@ fn error_line_names_each_cause_once() {
     let out = d.join("no-such-dir").join("model.rs");
     let o = cli(&[
         "rust",
+        "--model",
         small.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
@@ -159,7 +162,7 @@ fn good_model_outputs() {
     std::fs::write(&model, SMALL_COP).unwrap();
     let m = model.to_str().unwrap();
     let out = d.join("model.rs");
-    assert!(cli(&["rust", m, "--out", out.to_str().unwrap()])
+    assert!(cli(&["rust", "--model", m, "--out", out.to_str().unwrap()])
         .status
         .success());
     assert_eq!(
@@ -167,11 +170,11 @@ fn good_model_outputs() {
         codegen::rust::generate(SMALL_COP).unwrap()
     );
     let cdir = d.join("c");
-    assert!(cli(&["c", m, "--out-dir", cdir.to_str().unwrap()])
+    assert!(cli(&["c", "--model", m, "--out", cdir.to_str().unwrap()])
         .status
         .success());
     assert_eq!(files_in(&cdir), ["cop.h", "cop_model.h"]);
-    let o = cli(&["report", m, "--json"]);
+    let o = cli(&["report", "--model", m, "--json"]);
     assert!(o.status.success());
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let spec = runtime::model::Model::new_checked(SMALL_COP)
@@ -189,7 +192,7 @@ fn good_model_outputs() {
         .map(|l| l["per_step"].as_u64().unwrap())
         .sum();
     assert_eq!(by_layer as usize, spec.macs_per_step());
-    let o = cli(&["report", m]);
+    let o = cli(&["report", "--model", m]);
     assert!(o.status.success());
     assert!(String::from_utf8_lossy(&o.stdout).contains("STM32F103"));
     assert!(files_in(d).iter().all(|f| !f.contains(".tmp-")));

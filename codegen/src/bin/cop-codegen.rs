@@ -1,57 +1,97 @@
 //! `cop-codegen`: model file to Rust source, C headers, or a resource report.
 //!
 //! ```text
-//! cop-codegen rust MODEL.cop [--out model.rs] [--module NAME]
-//! cop-codegen c MODEL.cop --out-dir DIR
-//! cop-codegen report MODEL.cop [--json]
+//! cop-codegen rust --model MODEL.cop [--out model.rs] [--module NAME]
+//! cop-codegen c --model MODEL.cop --out DIR
+//! cop-codegen report --model MODEL.cop [--json]
 //! ```
 //! A rejected model file prints the parser's reason and exits 1, writing nothing; outputs are
-//! written to a temporary file and renamed into place.
+//! written to a temporary file and renamed into place. Flag names, the error line and the exit
+//! statuses follow docs/CLI.md (shared with `cop-sim` and `cop-train`); the old spellings (the
+//! model as a positional argument, `c --out-dir`) are hidden aliases until 0.2.
 
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 use codegen::{c, read_model, report::Report, rust, write_atomic};
 
 #[derive(Parser)]
 #[command(
     name = "cop-codegen",
     version,
-    about = "COP model file to Rust/C source, and a resource report"
+    propagate_version = true,
+    about = "COP model file to Rust/C source, and a resource report",
+    after_help = "Examples:
+  cop-codegen report --model models/1o_10b_vs_1r.cop
+  cop-codegen rust --model my.cop --out src/model.rs
+
+Exit status: 0 success, 1 runtime failure, 2 usage error. Errors print one line on stderr,
+`cop-codegen: error: <message>: <cause>...` (docs/CLI.md)."
 )]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
 }
 
+/// The model file: `--model FILE`, or (old spelling, hidden until 0.2) a positional argument.
+#[derive(Args)]
+struct ModelArg {
+    /// The model file (.cop, from `cop-train export`).
+    #[arg(
+        long,
+        value_name = "FILE",
+        required_unless_present = "model_positional"
+    )]
+    model: Option<PathBuf>,
+    /// The model file as a positional argument (before 0.2's `--model`).
+    #[arg(value_name = "MODEL", hide = true, conflicts_with = "model")]
+    model_positional: Option<PathBuf>,
+}
+
+impl ModelArg {
+    fn path(self) -> PathBuf {
+        self.model
+            .or(self.model_positional)
+            .expect("clap requires --model or the positional model")
+    }
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Rust source with static tensors and a `static MODEL` (no parsing at boot).
+    #[command(after_help = "Examples:
+  cop-codegen rust --model models/1o_10b_vs_1r.cop --out src/model.rs
+  cop-codegen rust --model my.cop --module swarm_model > model.rs")]
     Rust {
-        /// The model file.
-        model: PathBuf,
+        #[command(flatten)]
+        model: ModelArg,
         /// Output file (default: standard output).
-        #[arg(long)]
+        #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
         /// Name of the generated module.
-        #[arg(long, default_value = "cop_model")]
+        #[arg(long, value_name = "NAME", default_value = "cop_model")]
         module: String,
     },
     /// C headers: `cop.h` (the C API of the cop-capi staticlib) and `cop_model.h` (weights).
+    #[command(after_help = "Example:
+  cop-codegen c --model models/1o_10b_vs_1r.cop --out include/")]
     C {
-        /// The model file.
-        model: PathBuf,
+        #[command(flatten)]
+        model: ModelArg,
         /// Directory for the headers (created if missing).
-        #[arg(long)]
-        out_dir: PathBuf,
+        #[arg(long, value_name = "DIR", alias = "out-dir")]
+        out: PathBuf,
     },
     /// Flash, RAM, MACs per step by layer, message bytes and target chips.
+    #[command(after_help = "Examples:
+  cop-codegen report --model models/1o_10b_vs_1r.cop
+  cop-codegen report --model my.cop --json")]
     Report {
-        /// The model file.
-        model: PathBuf,
+        #[command(flatten)]
+        model: ModelArg,
         /// One JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -61,6 +101,7 @@ enum Cmd {
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Rust { model, out, module } => {
+            let model = model.path();
             let bytes = read_model(&model)?;
             let opts = rust::Options {
                 module,
@@ -73,7 +114,11 @@ fn run(cli: Cli) -> Result<()> {
                 None => std::io::stdout().write_all(src.as_bytes())?,
             }
         }
-        Cmd::C { model, out_dir } => {
+        Cmd::C {
+            model,
+            out: out_dir,
+        } => {
+            let model = model.path();
             let bytes = read_model(&model)?;
             let files = c::generate(&bytes).with_context(|| format!("{}", model.display()))?;
             std::fs::create_dir_all(&out_dir)
@@ -83,6 +128,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Cmd::Report { model, json } => {
+            let model = model.path();
             let bytes = read_model(&model)?;
             let r = Report::new(&bytes).with_context(|| format!("{}", model.display()))?;
             let text = if json { r.to_json() } else { r.to_text() };
@@ -93,11 +139,67 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("cop-codegen: error: {e:#}");
-            ExitCode::FAILURE
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return cli_error::clap_exit(e),
+    };
+    cli_error::exit(run(cli))
+}
+
+/// The error line and exit statuses of docs/CLI.md (the same in `cop-sim` and `cop-train`).
+mod cli_error {
+    use std::process::ExitCode;
+
+    const BIN: &str = "cop-codegen";
+    /// A runtime failure: a file that cannot be read, written or parsed.
+    const FAILURE: u8 = 1;
+    /// A command line that is wrong in itself (clap's status for its own errors).
+    const USAGE: u8 = 2;
+
+    /// `e` and its causes on one line, joined by `: `. A cause whose text is already on
+    /// the line (an error that also prints its source in its own message) is left out, so
+    /// each cause shows once.
+    pub fn error_line(e: &anyhow::Error) -> String {
+        let mut line = String::new();
+        for cause in e.chain() {
+            let text = cause.to_string();
+            let text = text.trim_end();
+            if text.is_empty() || line.contains(text) {
+                continue;
+            }
+            if !line.is_empty() {
+                line.push_str(": ");
+            }
+            line.push_str(text);
         }
+        line
+    }
+
+    /// Prints `cop-codegen: error: ...` for a failed command: status 1.
+    pub fn exit(result: anyhow::Result<()>) -> ExitCode {
+        match result {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("{BIN}: error: {}", error_line(&e));
+                ExitCode::from(FAILURE)
+            }
+        }
+    }
+
+    /// `--help` and `--version` on stdout with status 0; clap's usage errors on stderr as
+    /// `cop-codegen: error: ...` (with clap's tip and usage lines) and status 2; the help
+    /// that stands in for a missing subcommand on stderr, also with status 2.
+    pub fn clap_exit(e: clap::Error) -> ExitCode {
+        if !e.use_stderr() {
+            // Help or version: nothing useful to do if stdout is closed.
+            let _ = e.print();
+            return ExitCode::SUCCESS;
+        }
+        let text = e.render().to_string();
+        match text.strip_prefix("error: ") {
+            Some(rest) => eprint!("{BIN}: error: {rest}"),
+            None => eprint!("{text}"),
+        }
+        ExitCode::from(USAGE)
     }
 }
