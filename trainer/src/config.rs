@@ -35,7 +35,7 @@ pub enum ConfigError {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
-    /// Map name (`1o_10b_vs_1r`, `1o_2r_vs_4r`, `bane_vs_hM`). Set by `--map`.
+    /// Map name (`1o_10b_vs_1r`, `1o_2r_vs_4r`, `3s_vs_5z`, or `toy`). Set by `--map`.
     pub map: String,
     /// Method name from the registry (`qmix`, later `cop` and the baselines). Set by `--method`.
     pub method: String,

@@ -5,10 +5,14 @@
 //! cop-train train --resume runs/qmix-s1
 //! cop-train eval --run runs/qmix-s1 --laydowns train,test1,test2,test3 --episodes 1000
 //! ```
+//! Flag names, the error line and the exit statuses follow docs/CLI.md (shared with `cop-sim`
+//! and `cop-codegen`); the old spelling `train --comm-range` is a hidden alias of `--range`
+//! until 0.2.
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
+use std::process::ExitCode;
 use trainer::config::TrainConfig;
 use trainer::env::{EnvError, MarlEnv, ToyEnv};
 use trainer::eval::{evaluate, markdown_table};
@@ -18,7 +22,14 @@ use trainer::train::{train, EnvFactory, TrainOptions};
 #[command(
     name = "cop-train",
     version,
-    about = "Train QMIX-family methods (COP and baselines) and evaluate them"
+    propagate_version = true,
+    about = "Train QMIX-family methods (COP and baselines) and evaluate them",
+    after_help = "Examples:
+  cop-train train --map 1o_10b_vs_1r --method cop --seed 1 --threads 1 --out runs/cop-s1
+  cop-train eval --run runs/cop-s1 --laydowns train,test1,test2,test3 --json
+
+Exit status: 0 success, 1 runtime failure, 2 usage error. Errors print one line on stderr,
+`cop-train: error: <message>: <cause>...` (docs/CLI.md)."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -28,24 +39,43 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     /// Train a method (or resume a run with --resume DIR).
+    #[command(after_help = "Examples:
+  cop-train train --map 1o_10b_vs_1r --method cop --seed 1 --steps 2000000 --threads 1 --out runs/cop-s1
+  cop-train train --map 3s_vs_5z --method qmix --config budget.toml --out runs/qmix-s1
+  cop-train train --resume runs/cop-s1 --steps 3000000 --quiet")]
     Train(TrainArgs),
     /// Evaluate a trained run greedily on laydowns (fixed seed set).
+    #[command(after_help = "Examples:
+  cop-train eval --run runs/cop-s1
+  cop-train eval --run runs/cop-s1 --laydowns train,my_laydown.toml --episodes 300 --json")]
     Eval(EvalArgs),
     /// Does a COP run use the initial state s0? Per laydown: the unit's s0 entry, the GRU's
     /// initial state decoded alone vs s0, the unit's COP error at chosen steps, dead-slot
     /// decoding and hallucinations per step, with or without messages (docs/RESULTS.md,
     /// "Does the COP use s0?").
+    #[command(after_help = "Examples:
+  cop-train diagnose-s0 --run runs/cop-s1 --laydowns train,test3 --episodes 200
+  cop-train diagnose-s0 --run runs/cop-s1 --no-messages --json")]
     DiagnoseS0(DiagnoseArgs),
     /// Print the default config as TOML (a starting point for --config).
+    #[command(after_help = "Example:\n  cop-train default-config > my.toml")]
     DefaultConfig,
     /// Export a trained COP run to the runtime's int8 model file (calibrated in the world,
     /// written atomically) and report float-vs-quantized greedy-action agreement.
+    #[command(after_help = "Examples:
+  cop-train export --run runs/cop-s1 --out models/1o_10b_vs_1r.cop
+  cop-train export --run runs/cop-s1 --out my.cop --compare-episodes 500 --attribute")]
     Export(ExportArgs),
     /// Plot a metrics column against env steps for several methods (mean over seeds, min..max
     /// band) into a PNG, e.g. to compare training curves.
+    #[command(after_help = "Example:
+  cop-train plot --curve cop=runs/cop-s1,runs/cop-s2 --curve qmix=runs/qmix-s1 --out curves.png")]
     Plot(PlotArgs),
     /// Benchmarks (one JSON line per result with --json).
-    #[command(subcommand)]
+    #[command(
+        subcommand,
+        after_help = "Example:\n  cop-train bench learner --map 1o_10b_vs_1r --method cop --batch 32 --json"
+    )]
     Bench(BenchCmd),
 }
 
@@ -53,36 +83,43 @@ enum Cmd {
 enum BenchCmd {
     /// The cost of one learner update per backend, side by side on the same batch of random
     /// play (ms per update split into forward / backward / optimizer, and GFLOP/s).
-    ///
-    /// Example: `cop-train bench learner --map 1o_10b_vs_1r --method cop --batch 32 --json`
+    #[command(after_help = "Examples:
+  cop-train bench learner --map 1o_10b_vs_1r --method cop --batch 32 --json
+  cop-train bench learner --method qmix --backend fused --threads 2")]
     Learner(BenchLearnerArgs),
 }
 
 #[derive(Args)]
 struct BenchLearnerArgs {
-    /// Map (1o_10b_vs_1r, 1o_2r_vs_4r, 3s_vs_5z).
-    #[arg(long, default_value = "1o_10b_vs_1r")]
+    /// Map: 1o_10b_vs_1r, 1o_2r_vs_4r, 3s_vs_5z, or `toy` (a tiny built-in test game).
+    #[arg(long, value_name = "MAP", default_value = "1o_10b_vs_1r", value_parser = parse_map)]
     map: String,
     /// Method (fused: qmix, cop, qmix-wstate-s0, qmix-wstate-st; tch: all).
-    #[arg(long, default_value = "cop")]
+    #[arg(long, value_name = "METHOD", default_value = "cop", value_parser = parse_method)]
     method: String,
     /// A config file whose learner and network settings to use (map and method flags win).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Episodes per update.
-    #[arg(long, default_value_t = 32)]
+    /// Episodes per update (at least 1).
+    #[arg(long, value_name = "N", default_value_t = 32, value_parser = at_least_one)]
     batch: usize,
-    /// Timed updates per backend.
-    #[arg(long, default_value_t = 10)]
+    /// Timed updates per backend (at least 1).
+    #[arg(long, value_name = "N", default_value_t = 10, value_parser = at_least_one)]
     updates: usize,
     /// Untimed updates first.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, value_name = "N", default_value_t = 2)]
     warmup: usize,
-    /// Threads (fused: 2 runs the target unroll beside the online one; tch: torch threads).
-    #[arg(long, default_value_t = 1)]
+    /// Compute threads of the learner (fused: 2 or more runs the target unroll beside the
+    /// online one; tch: torch threads); 0: all cores.
+    #[arg(long, value_name = "N", default_value_t = 1)]
     threads: usize,
     /// Backends to run, comma-separated.
-    #[arg(long, default_value = "fused,tch", value_delimiter = ',')]
+    #[arg(
+        long,
+        value_name = "fused,tch",
+        default_value = "fused,tch",
+        value_delimiter = ','
+    )]
     backend: Vec<String>,
     /// One JSON line per backend instead of a table.
     #[arg(long)]
@@ -93,39 +130,39 @@ struct BenchLearnerArgs {
 struct PlotArgs {
     /// A curve: `LABEL=RUN_DIR[,RUN_DIR...]` (one run directory per seed, each with its
     /// `metrics.csv`). Repeat for each method.
-    #[arg(long = "curve", required = true)]
+    #[arg(long = "curve", value_name = "LABEL=DIR[,DIR...]", required = true)]
     curves: Vec<String>,
     /// The `metrics.csv` column to plot (e.g. test_win_rate, test_return, train_return).
-    #[arg(long, default_value = "test_win_rate")]
+    #[arg(long, value_name = "COLUMN", default_value = "test_win_rate")]
     column: String,
     /// Right end of the x axis in env steps (default: the longest curve).
-    #[arg(long)]
+    #[arg(long, value_name = "STEPS")]
     x_max: Option<f64>,
     /// PNG file to write.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     out: PathBuf,
 }
 
 #[derive(Args)]
 struct ExportArgs {
     /// Run directory of a `--method cop` run.
-    #[arg(long)]
+    #[arg(long, value_name = "DIR")]
     run: PathBuf,
     /// Model file to write (e.g. MODEL.cop).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     out: PathBuf,
     /// Greedy calibration episodes on the run's training laydown.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, value_name = "N", default_value_t = 64)]
     calib_episodes: usize,
     /// Episodes of the float-vs-quantized action-agreement check.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, value_name = "N", default_value_t = 50)]
     parity_episodes: usize,
     /// Also compare greedy win rates of the float (tch) and exported models over this many
     /// episodes on the training laydown (0: skip).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_name = "N", default_value_t = 0)]
     compare_episodes: usize,
     /// Seed of the calibration / parity / comparison episode seeds.
-    #[arg(long, default_value_t = 7)]
+    #[arg(long, value_name = "SEED", default_value_t = 7)]
     seed: u64,
     /// Also attribute the parity loss: the agreement of float agents that imitate one
     /// rounding step of the int8 pipeline at a time (weights, hybrid-layer inputs, runtime
@@ -134,7 +171,7 @@ struct ExportArgs {
     attribute: bool,
     /// Weight rounding: `gptq` (error-compensating, on the calibration rollouts' layer
     /// inputs; docs/TRAINER.md) or `nearest` (each weight to its nearest int8 step).
-    #[arg(long, value_enum, default_value_t = RoundingArg::Gptq)]
+    #[arg(long, value_name = "ROUNDING", value_enum, default_value_t = RoundingArg::Gptq)]
     rounding: RoundingArg,
 }
 
@@ -147,58 +184,59 @@ enum RoundingArg {
 
 #[derive(Args)]
 struct TrainArgs {
-    /// Map: 1o_10b_vs_1r, 1o_2r_vs_4r, bane_vs_hM, or `toy` (a tiny built-in test game).
-    #[arg(long)]
+    /// Map: 1o_10b_vs_1r, 1o_2r_vs_4r, 3s_vs_5z, or `toy` (a tiny built-in test game).
+    #[arg(long, value_name = "MAP", value_parser = parse_map)]
     map: Option<String>,
     /// Method name: qmix, cop, qmix-wstate (or qmix-wstate-s0 / qmix-wstate-st), qmix-att,
     /// tarmac, ndq, masia (docs/BASELINES.md).
-    #[arg(long)]
+    #[arg(long, value_name = "METHOD", value_parser = parse_method)]
     method: Option<String>,
     /// Training laydown: a built-in name (train, test1, ...) or a laydown file [default: train].
-    #[arg(long)]
+    #[arg(long, value_name = "NAME|FILE")]
     laydown: Option<String>,
     /// Total env steps to train for [default: config's t_max, 2,000,000].
-    #[arg(long)]
+    #[arg(long, value_name = "N")]
     steps: Option<u64>,
     /// Master seed of every random draw [default: 1].
-    #[arg(long)]
+    #[arg(long, value_name = "SEED")]
     seed: Option<u64>,
     /// TOML file with config overrides (see `cop-train default-config`); flags win over it.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// Run directory (created); holds config, metrics, curve and checkpoints.
-    #[arg(long, conflicts_with = "resume")]
+    #[arg(long, value_name = "DIR", conflicts_with = "resume")]
     out: Option<PathBuf>,
     /// Continue the run in DIR from its last checkpoint (its saved config is used; --steps may
     /// raise the budget).
     #[arg(long, value_name = "DIR")]
     resume: Option<PathBuf>,
     /// Worlds rolled out in parallel [default: 8].
-    #[arg(long)]
+    #[arg(long, value_name = "K")]
     envs: Option<usize>,
-    /// Threads: torch threads of the tch learner; the fused learner runs its target unroll
-    /// beside the online one at 2 or more [default: 1].
-    #[arg(long)]
+    /// Compute threads of the learner: torch threads of the tch learner; the fused learner
+    /// runs its target unroll beside the online one at 2 or more; 0: all cores [default: 1].
+    #[arg(long, value_name = "N")]
     threads: Option<usize>,
     /// Learner backend: `auto` (fused where it implements the method, else tch), `fused`, or
     /// `tch` [default: the config's `learner.backend`, auto]. Both write the same checkpoint
     /// format, so it may also be given with --resume to continue a run on the other backend.
-    #[arg(long, value_parser = ["auto", "fused", "tch"])]
+    #[arg(long, value_name = "BACKEND", value_parser = ["auto", "fused", "tch"])]
     backend: Option<String>,
     /// No progress bar (log lines only).
     #[arg(long)]
     quiet: bool,
     /// COP: message payload bytes B (1..=32) [default: 8].
-    #[arg(long)]
+    #[arg(long, value_name = "B")]
     message_bytes: Option<u8>,
     /// COP: bits per message element, 8 or 4 [default: 8].
-    #[arg(long)]
+    #[arg(long, value_name = "BITS")]
     message_bits: Option<u32>,
-    /// COP: radio range rho in map cells [default: 16].
-    #[arg(long)]
+    /// Radio range rho in map cells (COP and the message baselines: a teammate hears a
+    /// message iff d < rho; `cop.comm_range`) [default: 16].
+    #[arg(long = "range", value_name = "CELLS", alias = "comm-range")]
     comm_range: Option<f32>,
     /// COP: message dropout probability in training unrolls [default: 0].
-    #[arg(long)]
+    #[arg(long, value_name = "P")]
     message_dropout: Option<f64>,
     /// COP: train only the COP formation (no TD gradient into the agent network:
     /// `cop.td_gradient = "none"`).
@@ -209,19 +247,25 @@ struct TrainArgs {
 #[derive(Args)]
 struct EvalArgs {
     /// Run directory written by `cop-train train`.
-    #[arg(long)]
+    #[arg(long, value_name = "DIR")]
     run: PathBuf,
-    /// Comma-separated laydown names or files.
-    #[arg(long, default_value = "train,test1,test2,test3", value_delimiter = ',')]
+    /// Comma-separated laydown names or files (one row each).
+    #[arg(
+        long,
+        value_name = "NAME|FILE,...",
+        default_value = "train,test1,test2,test3",
+        value_delimiter = ',',
+        alias = "laydown"
+    )]
     laydowns: Vec<String>,
-    /// Greedy episodes per laydown.
-    #[arg(long, default_value_t = 1000)]
+    /// Greedy episodes per laydown (at least 1).
+    #[arg(long, value_name = "N", default_value_t = 1000, value_parser = at_least_one)]
     episodes: usize,
     /// Seed of the fixed evaluation seed set (the same for every run and method).
-    #[arg(long, default_value_t = 20_000)]
+    #[arg(long, value_name = "SEED", default_value_t = 20_000)]
     seed: u64,
     /// Worlds in parallel.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, value_name = "K", default_value_t = 8)]
     envs: usize,
     /// Print JSON instead of a markdown table.
     #[arg(long)]
@@ -231,35 +275,89 @@ struct EvalArgs {
 #[derive(Args)]
 struct DiagnoseArgs {
     /// Run directory of a `--method cop` run on a world map.
-    #[arg(long)]
+    #[arg(long, value_name = "DIR")]
     run: PathBuf,
-    /// Comma-separated laydown names or files.
-    #[arg(long, default_value = "train,test1,test2,test3", value_delimiter = ',')]
+    /// Comma-separated laydown names or files (one row each).
+    #[arg(
+        long,
+        value_name = "NAME|FILE,...",
+        default_value = "train,test1,test2,test3",
+        value_delimiter = ',',
+        alias = "laydown"
+    )]
     laydowns: Vec<String>,
-    /// Greedy episodes per laydown.
-    #[arg(long, default_value_t = 200)]
+    /// Greedy episodes per laydown (at least 1).
+    #[arg(long, value_name = "N", default_value_t = 200, value_parser = at_least_one)]
     episodes: usize,
     /// Seed of the evaluation seed set (the same episodes as `eval --seed`).
-    #[arg(long, default_value_t = 20_000)]
+    #[arg(long, value_name = "SEED", default_value_t = 20_000)]
     seed: u64,
     /// Worlds in parallel.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, value_name = "K", default_value_t = 8)]
     envs: usize,
     /// Time steps at which the unit's COP error is reported.
-    #[arg(long, default_value = "0,10,25", value_delimiter = ',')]
+    #[arg(
+        long,
+        value_name = "T,...",
+        default_value = "0,10,25",
+        value_delimiter = ','
+    )]
     at_steps: Vec<usize>,
     /// Empty every inbox (z_cop = 0): the same episodes without messages.
     #[arg(long)]
     no_messages: bool,
     /// Unit slot to diagnose (allies in agent order, then enemies) [default: the first enemy].
-    #[arg(long)]
+    #[arg(long, value_name = "SLOT")]
     unit: Option<usize>,
     /// Reference slot the decoded unit is compared with [default: the Overlord, if any].
-    #[arg(long)]
+    #[arg(long, value_name = "SLOT")]
     ref_unit: Option<usize>,
     /// Print JSON (one object per laydown) instead of a summary table.
     #[arg(long)]
     json: bool,
+}
+
+/// `--map`: a world map or `toy`.
+fn parse_map(s: &str) -> Result<String, String> {
+    use firmware_sim::world::MapId;
+    if s == "toy" || MapId::from_name(s).is_some() {
+        return Ok(s.to_string());
+    }
+    let known: Vec<&str> = MapId::ALL.iter().map(|m| m.name()).collect();
+    Err(format!(
+        "unknown map '{s}' (known: {}, toy)",
+        known.join(", ")
+    ))
+}
+
+/// `--method`: one of [`trainer::methods::METHODS`].
+fn parse_method(s: &str) -> Result<String, String> {
+    let known = trainer::methods::METHODS;
+    if known.contains(&s) {
+        return Ok(s.to_string());
+    }
+    Err(format!(
+        "unknown method '{s}' (known: {})",
+        known.join(", ")
+    ))
+}
+
+/// A count that must be at least 1 (`--episodes`, `--batch`, `--updates`).
+fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>().map_err(|e| e.to_string())? {
+        0 => Err("must be at least 1".into()),
+        n => Ok(n),
+    }
+}
+
+/// `--threads N`: N compute threads, 0 for all cores (rayon's count, which
+/// `RAYON_NUM_THREADS` may set), as in `cop-sim`.
+fn resolve_threads(n: usize) -> usize {
+    if n == 0 {
+        rayon::current_num_threads()
+    } else {
+        n
+    }
 }
 
 /// Builds the environment factory for a map and laydown.
@@ -284,16 +382,31 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
     let (mut cfg, out, resume) = match (&a.resume, &a.out) {
         (Some(dir), _) => {
             let p = dir.join("config.toml");
+            // Every other flag would be silently ignored: the run's saved config wins.
+            let given: Vec<&str> = [
+                ("--map", a.map.is_some()),
+                ("--method", a.method.is_some()),
+                ("--laydown", a.laydown.is_some()),
+                ("--seed", a.seed.is_some()),
+                ("--config", a.config.is_some()),
+                ("--envs", a.envs.is_some()),
+                ("--message-bytes", a.message_bytes.is_some()),
+                ("--message-bits", a.message_bits.is_some()),
+                ("--range", a.comm_range.is_some()),
+                ("--message-dropout", a.message_dropout.is_some()),
+                ("--freeze-policy", a.freeze_policy),
+            ]
+            .into_iter()
+            .filter_map(|(flag, on)| on.then_some(flag))
+            .collect();
+            if !given.is_empty() {
+                return Err(cli_error::usage(format!(
+                    "--resume uses the run's saved config: only --steps, --threads, --backend and --quiet may be given (not {})",
+                    given.join(", ")
+                )));
+            }
             let cfg = TrainConfig::load(&p)
                 .with_context(|| format!("--resume {}: not a run directory", dir.display()))?;
-            if a.map.is_some()
-                || a.method.is_some()
-                || a.laydown.is_some()
-                || a.config.is_some()
-                || a.seed.is_some()
-            {
-                bail!("--resume uses the run's saved config: only --steps, --threads, --backend and --quiet may be given");
-            }
             (cfg, dir.clone(), true)
         }
         (None, Some(out)) => {
@@ -306,7 +419,11 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
                     cfg.map = m.clone();
                     cfg.method = me.clone();
                 }
-                _ => bail!("train needs --map and --method (or --resume DIR)"),
+                _ => {
+                    return Err(cli_error::usage(
+                        "train needs --map and --method (or --resume DIR)",
+                    ))
+                }
             }
             if let Some(l) = &a.laydown {
                 cfg.laydown = l.clone();
@@ -334,13 +451,13 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
             }
             (cfg, out.clone(), false)
         }
-        (None, None) => bail!("train needs --out DIR (or --resume DIR)"),
+        (None, None) => return Err(cli_error::usage("train needs --out DIR (or --resume DIR)")),
     };
     if let Some(s) = a.steps {
         cfg.t_max = s;
     }
     if let Some(t) = a.threads {
-        cfg.torch_threads = t;
+        cfg.torch_threads = resolve_threads(t);
     }
     if let Some(b) = &a.backend {
         cfg.learner.backend = match b.as_str() {
@@ -382,9 +499,6 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
 fn cmd_eval(a: EvalArgs) -> Result<()> {
     let cfg = TrainConfig::load(&a.run.join("config.toml"))
         .with_context(|| format!("--run {}: not a run directory", a.run.display()))?;
-    if a.episodes == 0 {
-        bail!("--episodes must be >= 1");
-    }
     let factories: Vec<(String, Box<EnvFactory<'static>>)> = a
         .laydowns
         .iter()
@@ -414,9 +528,6 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
 
 fn cmd_diagnose(a: DiagnoseArgs) -> Result<()> {
     use trainer::eval::diagnose::{diagnose, load_cop, DiagnoseOptions};
-    if a.episodes == 0 {
-        bail!("--episodes must be >= 1");
-    }
     let run = load_cop(&a.run).with_context(|| format!("--run {}", a.run.display()))?;
     tch::set_num_threads(run.cfg.torch_threads as i32);
     let opts = DiagnoseOptions {
@@ -580,19 +691,23 @@ fn cmd_plot(a: PlotArgs) -> Result<()> {
     use trainer::plot::{compare_curves, CurveGroup};
     let mut groups = Vec::new();
     for c in &a.curves {
-        let (label, dirs) = c
-            .split_once('=')
-            .ok_or_else(|| anyhow::anyhow!("--curve '{c}': expected LABEL=RUN_DIR[,RUN_DIR...]"))?;
+        let (label, dirs) = c.split_once('=').ok_or_else(|| {
+            cli_error::usage(format!(
+                "--curve '{c}': expected LABEL=RUN_DIR[,RUN_DIR...]"
+            ))
+        })?;
         let metrics: Vec<PathBuf> = dirs
             .split(',')
             .filter(|d| !d.is_empty())
             .map(|d| PathBuf::from(d).join("metrics.csv"))
             .collect();
-        if let Some(m) = metrics.iter().find(|m| !m.exists()) {
-            anyhow::bail!("--curve '{c}': {} does not exist", m.display());
-        }
         if metrics.is_empty() {
-            anyhow::bail!("--curve '{c}': no run directory given");
+            return Err(cli_error::usage(format!(
+                "--curve '{c}': no run directory given"
+            )));
+        }
+        if let Some(m) = metrics.iter().find(|m| !m.exists()) {
+            bail!("--curve '{c}': {} does not exist", m.display());
         }
         groups.push(CurveGroup {
             label: label.to_string(),
@@ -612,16 +727,13 @@ fn cmd_bench_learner(a: BenchLearnerArgs) -> Result<()> {
     cfg.map = a.map.clone();
     cfg.method = a.method.clone();
     cfg.validate()?;
-    if a.batch == 0 || a.updates == 0 {
-        bail!("--batch and --updates must be >= 1");
-    }
     let make = env_factory(&cfg.map, &cfg.laydown)?;
     let opts = trainer::bench::BenchOptions {
         cfg,
         batch: a.batch,
         warmup: a.warmup,
         updates: a.updates,
-        threads: a.threads.max(1),
+        threads: resolve_threads(a.threads),
         backends: a.backend.clone(),
     };
     let rows =
@@ -656,8 +768,12 @@ fn cmd_bench_learner(a: BenchLearnerArgs) -> Result<()> {
     Ok(())
 }
 
-fn main() -> Result<()> {
-    match Cli::parse().cmd {
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return cli_error::clap_exit(e),
+    };
+    let result = match cli.cmd {
         Cmd::Train(a) => cmd_train(a),
         Cmd::Eval(a) => cmd_eval(a),
         Cmd::DiagnoseS0(a) => cmd_diagnose(a),
@@ -668,5 +784,87 @@ fn main() -> Result<()> {
             print!("{}", TrainConfig::default().to_toml());
             Ok(())
         }
+    };
+    cli_error::exit(result)
+}
+
+/// The error line and exit statuses of docs/CLI.md (the same in `cop-sim` and
+/// `cop-codegen`).
+mod cli_error {
+    use std::process::ExitCode;
+
+    const BIN: &str = "cop-train";
+    /// A runtime failure: a file that cannot be read or is invalid, a failed run.
+    const FAILURE: u8 = 1;
+    /// A command line that is wrong in itself (clap's status for its own errors).
+    const USAGE: u8 = 2;
+
+    /// A command-line error found after parsing (flags that do not go together): exit
+    /// status 2, like clap's own.
+    #[derive(Debug)]
+    struct UsageError(String);
+
+    impl std::fmt::Display for UsageError {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str(&self.0)
+        }
+    }
+
+    impl std::error::Error for UsageError {}
+
+    /// A [`UsageError`] (exit status 2).
+    pub fn usage(msg: impl Into<String>) -> anyhow::Error {
+        UsageError(msg.into()).into()
+    }
+
+    /// `e` and its causes on one line, joined by `: `. A cause whose text is already on
+    /// the line (an error that also prints its source in its own message) is left out, so
+    /// each cause shows once.
+    pub fn error_line(e: &anyhow::Error) -> String {
+        let mut line = String::new();
+        for cause in e.chain() {
+            let text = cause.to_string();
+            let text = text.trim_end();
+            if text.is_empty() || line.contains(text) {
+                continue;
+            }
+            if !line.is_empty() {
+                line.push_str(": ");
+            }
+            line.push_str(text);
+        }
+        line
+    }
+
+    /// Prints `cop-train: error: ...` for a failed command; 1, or 2 for a usage error.
+    pub fn exit(result: anyhow::Result<()>) -> ExitCode {
+        match result {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("{BIN}: error: {}", error_line(&e));
+                ExitCode::from(if e.downcast_ref::<UsageError>().is_some() {
+                    USAGE
+                } else {
+                    FAILURE
+                })
+            }
+        }
+    }
+
+    /// `--help` and `--version` on stdout with status 0; clap's usage errors on stderr as
+    /// `cop-train: error: ...` (with clap's tip and usage lines) and status 2; the help
+    /// that stands in for a missing subcommand on stderr, also with status 2.
+    pub fn clap_exit(e: clap::Error) -> ExitCode {
+        if !e.use_stderr() {
+            // Help or version: nothing useful to do if stdout is closed.
+            let _ = e.print();
+            return ExitCode::SUCCESS;
+        }
+        let text = e.render().to_string();
+        match text.strip_prefix("error: ") {
+            Some(rest) => eprint!("{BIN}: error: {rest}"),
+            None => eprint!("{text}"),
+        }
+        ExitCode::from(USAGE)
     }
 }
