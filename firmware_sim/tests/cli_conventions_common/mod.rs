@@ -7,6 +7,11 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::process::{Command, Output};
+use std::sync::Mutex;
+
+/// `--help` texts already read, by binary and command path (`cop-train` takes most of a
+/// second to start: it loads libtorch).
+static HELP: Mutex<BTreeMap<(&'static str, Vec<String>), String>> = Mutex::new(BTreeMap::new());
 
 /// A binary under test: its name (as printed in errors) and path.
 pub struct Bin {
@@ -26,6 +31,10 @@ impl Bin {
 
     /// `--help` of a (sub)command; it must succeed with the text on stdout.
     pub fn help(&self, path: &[&str]) -> String {
+        let key = (self.path, path.iter().map(|p| p.to_string()).collect());
+        if let Some(h) = HELP.lock().unwrap().get(&key) {
+            return h.clone();
+        }
         let mut args = path.to_vec();
         args.push("--help");
         let o = self.run(&args);
@@ -35,7 +44,9 @@ impl Bin {
             "{} {args:?}: help on stderr",
             self.name
         );
-        String::from_utf8(o.stdout).unwrap()
+        let h = String::from_utf8(o.stdout).unwrap();
+        HELP.lock().unwrap().insert(key, h.clone());
+        h
     }
 
     /// Every command path with subcommands of its own, the top level (`[]`) included.
@@ -324,28 +335,35 @@ pub fn assert_usage_error(bin: &Bin, args: &[&str], message: &str) {
     assert_eq!(err.matches("error:").count(), 1, "{err}");
 }
 
-/// A runtime failure: status 1 and exactly one line on stderr, `<bin>: error: <line>`, with
-/// no backtrace, no `Caused by:` and no cause twice. Returns the message after the prefix.
+/// A runtime failure: status 1 and the error last on stderr, `<bin>: error: <message>`, with
+/// no backtrace, no `Caused by:` and no cause twice; one line unless a cause's own text spans
+/// lines (a TOML parse error shows the offending line). Returns the message after the prefix.
 pub fn assert_runtime_error(bin: &Bin, args: &[&str]) -> String {
     let o = bin.run(args);
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     assert_eq!(o.status.code(), Some(1), "{} {args:?}: {err}", bin.name);
     let prefix = format!("{}: error: ", bin.name);
-    let lines: Vec<&str> = err.lines().filter(|l| l.contains("error")).collect();
-    assert_eq!(lines.len(), 1, "{} {args:?}: {err}", bin.name);
-    assert!(
-        lines[0].starts_with(&prefix),
+    assert_eq!(
+        err.matches(&prefix).count(),
+        1,
         "{} {args:?}: {err}",
         bin.name
     );
-    assert!(
-        err.ends_with('\n') && err.lines().last() == Some(lines[0]),
-        "{err}"
-    );
+    assert!(err.ends_with('\n'), "{err}");
+    let at = err
+        .find(&format!("\n{prefix}"))
+        .map(|i| i + 1)
+        .or_else(|| err.starts_with(&prefix).then_some(0))
+        .unwrap_or_else(|| {
+            panic!(
+                "{} {args:?}: no line starts with {prefix:?}: {err}",
+                bin.name
+            )
+        });
     for bad in ["Caused by", "Stack backtrace", "Error: "] {
         assert!(!err.contains(bad), "{} {args:?}: {bad} in {err}", bin.name);
     }
-    let msg = lines[0][prefix.len()..].to_string();
+    let msg = err[at + prefix.len()..].trim_end().to_string();
     let causes: Vec<&str> = msg.split(": ").collect();
     for (i, c) in causes.iter().enumerate() {
         assert!(
