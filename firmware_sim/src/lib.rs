@@ -1,7 +1,7 @@
 //! Host-side world for the COP toolkit: a deterministic SMAC-like combat simulator of the
 //! paper's three maps (`world`), laydowns as data (`laydown`), an episode wrapper with seeded
 //! resets (`env`), episode outcomes and their intervals (`outcome`), scripted reference policies
-//! (`scripted`), a PNG renderer (`render`), a world
+//! (`scripted`), a PNG renderer (`render`) and line charts on it (`plot`), a world
 //! benchmark (`bench`), the radio-range emulator (`radio`), the world-to-agent adapter (`adapter`:
 //! the runtime spec of a world, the model check), and the swarm harness that runs
 //! deployed runtime agents in the world behind the radio (`swarm`). The `cop-sim` binary wraps
@@ -13,6 +13,7 @@ pub mod bench;
 pub mod env;
 pub mod laydown;
 pub mod outcome;
+pub mod plot;
 pub mod radio;
 pub mod render;
 pub mod scripted;

@@ -60,7 +60,7 @@
 mod draw;
 mod stats;
 
-pub use draw::{line_plot, render_step, Series};
+pub use draw::render_step;
 pub use stats::{
     summarize, CopError, Hallucinations, Histogram, InboxCounts, InferenceSummary, MessageStats,
     NonWins, SwarmSummary, TimingSummary,

@@ -3,11 +3,10 @@
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use firmware_sim::laydown::Laydown;
+use firmware_sim::plot::{line_plot, Series};
 use firmware_sim::radio::{GilbertElliott, Profile, RadioConfig};
 use firmware_sim::render::{Image, Rgb};
-use firmware_sim::swarm::{
-    line_plot, render_step, untrained_model, Series, Swarm, SwarmConfig, SwarmSummary,
-};
+use firmware_sim::swarm::{render_step, untrained_model, Swarm, SwarmConfig, SwarmSummary};
 use firmware_sim::world::{BaneDamage, MapId, WorldConfig};
 use runtime::model::Model;
 use serde::Serialize;
