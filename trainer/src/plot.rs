@@ -1,8 +1,9 @@
-//! Training-curve PNGs (plotters, bitmap backend). Text needs a TrueType font: the first of
-//! `COP_FONT` and a few common system paths (DejaVu Sans, Liberation Sans) that exists is used;
-//! without one the curve is drawn without labels.
+//! Training-curve PNGs, drawn with `firmware_sim::plot` (the workspace's one plotting path:
+//! a hand rasterizer and a built-in bitmap font, so labels are always drawn and no font file
+//! or plotting crate is needed).
 
-use plotters::prelude::*;
+use firmware_sim::plot::{Band, Chart, Series, PALETTE};
+use firmware_sim::render::Rgb;
 use std::path::Path;
 
 /// Errors of plotting.
@@ -14,34 +15,6 @@ pub enum PlotError {
     /// Drawing failed.
     #[error("drawing: {0}")]
     Draw(String),
-}
-
-const FONT_PATHS: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-];
-
-/// Registers a font with plotters once; true if text can be drawn.
-fn font_ready() -> bool {
-    static READY: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *READY.get_or_init(|| {
-        let env = std::env::var("COP_FONT").ok();
-        let candidates = env
-            .iter()
-            .map(String::as_str)
-            .chain(FONT_PATHS.iter().copied());
-        for p in candidates {
-            if let Ok(bytes) = std::fs::read(p) {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
-                    return true;
-                }
-            }
-        }
-        false
-    })
 }
 
 /// Reads `metrics.csv` columns `x` and `ys`.
@@ -75,9 +48,6 @@ fn read_columns(path: &Path, x: &str, ys: &[&str]) -> Result<(Vec<f64>, Vec<Vec<
     Ok((xs, yv))
 }
 
-/// A named line: label, colour, points.
-type Curve = (String, RGBColor, Vec<(f64, f64)>);
-
 /// The tracked laydowns' greedy win rates from a run's `track.csv` (`crate::train::TRACK_FILE`):
 /// per laydown, in order of first appearance, its `(t_env, win_rate)` points. Empty where the
 /// file is absent; malformed rows are skipped.
@@ -102,81 +72,50 @@ fn read_tracked(path: &Path) -> Vec<(String, Vec<(f64, f64)>)> {
     out
 }
 
+/// Writes `chart` to `png`.
+fn write(chart: &Chart, png: &Path) -> Result<(), PlotError> {
+    chart
+        .draw()
+        .write_png(png)
+        .map_err(|e| PlotError::Draw(e.to_string()))
+}
+
+/// Width and height of [`training_curve`]'s PNG.
+const TRAINING_CURVE_SIZE: (u32, u32) = (800, 500);
+
+/// Width and height of [`compare_curves`]' PNG.
+const COMPARE_CURVES_SIZE: (u32, u32) = (900, 540);
+
 /// Draws test and train win rate against env steps from `metrics` into `png`, with the greedy
 /// win rate of every laydown tracked in the `track.csv` next to `metrics`, if there is one.
 pub fn training_curve(metrics: &Path, png: &Path) -> Result<(), PlotError> {
     let (xs, ys) = read_columns(metrics, "t_env", &["test_win_rate", "train_win_rate"])?;
     let tracked = read_tracked(&metrics.with_file_name(crate::train::TRACK_FILE));
-    let text = font_ready();
-    let root = BitMapBackend::new(png, (800, 500)).into_drawing_area();
-    let d = |e: &dyn std::fmt::Display| PlotError::Draw(e.to_string());
-    root.fill(&WHITE).map_err(|e| d(&e))?;
-    let x_max = xs.iter().copied().fold(1.0, f64::max);
-    let mut builder = ChartBuilder::on(&root);
-    builder
-        .margin(20)
-        .x_label_area_size(if text { 40 } else { 5 })
-        .y_label_area_size(if text { 50 } else { 5 });
-    if text {
-        builder.caption("win rate vs env steps", ("sans-serif", 22));
-    }
-    let mut chart = builder
-        .build_cartesian_2d(0.0..x_max, 0.0..1.0)
-        .map_err(|e| d(&e))?;
-    let mut mesh = chart.configure_mesh();
-    if text {
-        mesh.x_desc("env steps").y_desc("win rate");
-    } else {
-        mesh.disable_x_mesh()
-            .disable_y_mesh()
-            .x_labels(0)
-            .y_labels(0);
-    }
-    mesh.draw().map_err(|e| d(&e))?;
-    let mut series: Vec<Curve> = Vec::new();
-    for (k, (name, color)) in [("test (greedy)", BLUE), ("train (epsilon-greedy)", RED)]
+    let mut chart = Chart::new("win rate vs env steps", "env steps", "win rate");
+    (chart.width, chart.height) = TRAINING_CURVE_SIZE;
+    (chart.x_min, chart.y_min, chart.y_max) = (Some(0.0), Some(0.0), Some(1.0));
+    const TEST: Rgb = [31, 119, 180];
+    const TRAIN: Rgb = [214, 39, 40];
+    for (k, (label, color)) in [("test (greedy)", TEST), ("train (epsilon-greedy)", TRAIN)]
         .into_iter()
         .enumerate()
     {
-        let pts = xs
-            .iter()
-            .zip(&ys[k])
-            .filter(|(_, y)| y.is_finite())
-            .map(|(&x, &y)| (x, y))
-            .collect();
-        series.push((name.to_string(), color, pts));
+        chart.series.push(Series {
+            label: label.into(),
+            color,
+            points: xs.iter().copied().zip(ys[k].iter().copied()).collect(),
+        });
     }
-    let palette = [
-        RGBColor(0, 150, 0),
-        RGBColor(200, 0, 200),
-        RGBColor(0, 170, 170),
-        RGBColor(230, 140, 0),
-        RGBColor(110, 110, 110),
-    ];
-    for (k, (name, pts)) in tracked.into_iter().enumerate() {
-        series.push((format!("{name} (greedy)"), palette[k % palette.len()], pts));
+    // The tracked laydowns in the palette's other colors (not test's blue or train's red).
+    let others = &PALETTE[2..];
+    for (k, (name, points)) in tracked.into_iter().enumerate() {
+        chart.series.push(Series {
+            label: format!("{name} (greedy)"),
+            color: others[k % others.len()],
+            points,
+        });
     }
-    for (name, color, pts) in &series {
-        let color = *color;
-        let s = chart
-            .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))
-            .map_err(|e| d(&e))?;
-        if text {
-            s.label(name.as_str()).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
-        }
-    }
-    if text {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| d(&e))?;
-    }
-    root.present().map_err(|e| d(&e))?;
-    Ok(())
+    write(&chart, png)
 }
 
 /// One curve of [`compare_curves`]: a label and the `metrics.csv` files of its seeds.
@@ -232,92 +171,39 @@ pub fn compare_curves(
     x_max: Option<f64>,
     png: &Path,
 ) -> Result<(), PlotError> {
-    const COLORS: [RGBColor; 8] = [
-        RGBColor(31, 119, 180),
-        RGBColor(214, 39, 40),
-        RGBColor(44, 160, 44),
-        RGBColor(255, 127, 14),
-        RGBColor(148, 103, 189),
-        RGBColor(140, 86, 75),
-        RGBColor(227, 119, 194),
-        RGBColor(23, 190, 207),
-    ];
     let curves: Vec<Vec<(f64, f64, f64, f64)>> = groups
         .iter()
         .map(|g| group_mean(g, column))
         .collect::<Result<_, _>>()?;
-    let all = curves.iter().flatten();
-    let data_x = all.clone().map(|r| r.0).fold(1.0, f64::max);
+    let data_x = curves.iter().flatten().map(|r| r.0).fold(1.0, f64::max);
     let x_max = x_max.unwrap_or(data_x);
-    let y_max = all.map(|r| r.3).fold(0.0, f64::max);
-    let y_max = if column.contains("win") || column.contains("rate") {
+    let mut chart = Chart::new(
+        &format!("{column} vs env steps (mean over seeds, band: min..max)"),
+        "env steps",
+        column,
+    );
+    (chart.width, chart.height) = COMPARE_CURVES_SIZE;
+    (chart.x_min, chart.x_max, chart.y_min) = (Some(0.0), Some(x_max), Some(0.0));
+    let y_max = curves.iter().flatten().map(|r| r.3).fold(0.0, f64::max);
+    chart.y_max = Some(if column.contains("win") || column.contains("rate") {
         1.0
     } else {
         (y_max * 1.1).max(1e-6)
-    };
-    let text = font_ready();
-    let root = BitMapBackend::new(png, (900, 540)).into_drawing_area();
-    let d = |e: &dyn std::fmt::Display| PlotError::Draw(e.to_string());
-    root.fill(&WHITE).map_err(|e| d(&e))?;
-    let mut builder = ChartBuilder::on(&root);
-    builder
-        .margin(20)
-        .x_label_area_size(if text { 40 } else { 5 })
-        .y_label_area_size(if text { 60 } else { 5 });
-    if text {
-        builder.caption(
-            format!("{column} vs env steps (mean over seeds, band: min..max)"),
-            ("sans-serif", 20),
-        );
-    }
-    let mut chart = builder
-        .build_cartesian_2d(0.0..x_max, 0.0..y_max)
-        .map_err(|e| d(&e))?;
-    let mut mesh = chart.configure_mesh();
-    if text {
-        mesh.x_desc("env steps").y_desc(column);
-    } else {
-        mesh.x_labels(0).y_labels(0);
-    }
-    mesh.draw().map_err(|e| d(&e))?;
+    });
     for (k, (g, rows)) in groups.iter().zip(&curves).enumerate() {
-        let color = COLORS[k % COLORS.len()];
+        let color = PALETTE[k % PALETTE.len()];
         let rows: Vec<_> = rows.iter().filter(|r| r.0 <= x_max).collect();
-        let band: Vec<(f64, f64)> = rows
-            .iter()
-            .map(|r| (r.0, r.3))
-            .chain(rows.iter().rev().map(|r| (r.0, r.2)))
-            .collect();
-        chart
-            .draw_series(std::iter::once(Polygon::new(
-                band,
-                color.mix(0.15).filled(),
-            )))
-            .map_err(|e| d(&e))?;
-        let s = chart
-            .draw_series(LineSeries::new(
-                rows.iter().map(|r| (r.0, r.1)),
-                color.stroke_width(2),
-            ))
-            .map_err(|e| d(&e))?;
-        if text {
-            let label = format!("{} ({} seeds)", g.label, g.metrics.len());
-            s.label(label).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
-        }
+        chart.bands.push(Band::new(
+            color,
+            rows.iter().map(|r| (r.0, r.2, r.3)).collect(),
+        ));
+        chart.series.push(Series {
+            label: format!("{} ({} seeds)", g.label, g.metrics.len()),
+            color,
+            points: rows.iter().map(|r| (r.0, r.1)).collect(),
+        });
     }
-    if text {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| d(&e))?;
-    }
-    root.present().map_err(|e| d(&e))?;
-    Ok(())
+    write(&chart, png)
 }
 
 #[cfg(test)]
@@ -340,7 +226,60 @@ mod tests {
         assert_eq!(rows, vec![(0.0, 2.0, 1.0, 3.0), (10_000.0, 4.0, 3.0, 5.0)]);
         let png = dir.join("c.png");
         compare_curves(&[g], "test_return", None, &png).unwrap();
-        assert!(std::fs::metadata(&png).unwrap().len() > 100);
+        assert_eq!(png_size(&png), COMPARE_CURVES_SIZE);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Width and height from a PNG's signature and IHDR chunk.
+    fn png_size(png: &Path) -> (u32, u32) {
+        let b = std::fs::read(png).unwrap();
+        assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "PNG signature");
+        assert_eq!(&b[12..16], b"IHDR");
+        let be = |i: usize| u32::from_be_bytes(b[i..i + 4].try_into().unwrap());
+        (be(16), be(20))
+    }
+
+    #[test]
+    fn training_curve_draws_metrics_and_tracked_laydowns() {
+        let dir = tempfile::tempdir().unwrap();
+        let metrics = dir.path().join("metrics.csv");
+        let mut csv = String::from("t_env,episodes,test_win_rate,train_win_rate\n");
+        for k in 0..=20u32 {
+            let t = k * 10_000;
+            let test = if k % 2 == 0 {
+                format!("{}", f64::from(k) / 25.0)
+            } else {
+                "nan".into()
+            };
+            let train = f64::from(k) / 30.0 + 0.05 * f64::from(k % 3);
+            csv += &format!("{t},{},{test},{train}\n", k * 7);
+        }
+        std::fs::write(&metrics, csv).unwrap();
+        let mut track = crate::train::TRACK_COLUMNS.join(",") + "\n";
+        for k in 0..=10u32 {
+            for (name, w) in [("spread", 0.5), ("edge_left", 0.2)] {
+                let r = w * f64::from(k) / 10.0;
+                track += &format!("{},{name},32,{r},0,1,0.5,0\n", k * 20_000);
+            }
+        }
+        track += "garbage row\n";
+        std::fs::write(dir.path().join(crate::train::TRACK_FILE), track).unwrap();
+        let tracked = read_tracked(&dir.path().join(crate::train::TRACK_FILE));
+        assert_eq!(tracked.len(), 2);
+        assert_eq!(tracked[1].0, "edge_left");
+        assert_eq!(tracked[1].1.len(), 11);
+        let png = dir.path().join("train_curve.png");
+        training_curve(&metrics, &png).unwrap();
+        assert_eq!(png_size(&png), TRAINING_CURVE_SIZE);
+        // Without a track.csv the curve is still drawn.
+        std::fs::remove_file(dir.path().join(crate::train::TRACK_FILE)).unwrap();
+        training_curve(&metrics, &png).unwrap();
+        assert_eq!(png_size(&png), TRAINING_CURVE_SIZE);
+        // A missing column is an error, not a picture.
+        std::fs::write(&metrics, "t_env,test_win_rate\n0,0\n").unwrap();
+        assert!(matches!(
+            training_curve(&metrics, &png),
+            Err(PlotError::Metrics(_))
+        ));
     }
 }
