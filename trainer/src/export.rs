@@ -14,10 +14,12 @@
 //! 5. measures greedy-action agreement of the quantized runtime agents with the float agents
 //!    ([`parity_in_world`]).
 //!
-//! The harness ([`Harness`], [`run_episode`]) steps one agent per unit of a `World` and
-//! delivers their payloads with `firmware_sim`'s radio (ideal profile, range `cop.comm_range`,
-//! latency 1): a message sent at step t is in the receivers' inbox at t + 1, exactly the
-//! inbox the trainer's COP method attends over.
+//! Teams run through the one episode harness, `firmware_sim::harness` (the swarm's): a
+//! [`Harness`] holds a world and an ideal radio (range `cop.comm_range`, latency 1), and
+//! [`run_episode`] steps a [`Team`] there; a message sent at step t is in the receivers' inbox
+//! at t + 1, exactly the inbox the trainer's COP method attends over. The parity check runs
+//! the quantized team in lockstep beside the float team (each hearing its own messages) as
+//! one harness team.
 
 use crate::config::{ConfigError, TrainConfig};
 use crate::env::EnvDims;
@@ -28,6 +30,7 @@ use crate::methods::{Method, MethodError, StepInputs};
 use crate::runner::greedy_action;
 use crate::seeds::episode_seed;
 use firmware_sim::env::{Env, EnvError};
+use firmware_sim::harness::{self, EpisodeEnd, StepIo};
 use firmware_sim::laydown::{Laydown, LaydownError};
 use firmware_sim::radio::{Profile, Radio, RadioConfig, RadioError};
 use firmware_sim::world::{MapId, World, WorldConfig};
@@ -275,6 +278,7 @@ pub fn spec_and_weights(
 /// radio configuration, for running teams of agents.
 pub struct Harness {
     env: Env,
+    radio: Radio,
     radio_cfg: RadioConfig,
     payload_bytes: usize,
     limit: usize,
@@ -297,8 +301,10 @@ impl Harness {
             ..RadioConfig::for_profile(Profile::Ideal)
         };
         let env = Env::new(WorldConfig::new(map), (*laydown).clone())?;
+        let radio = Radio::new(radio_cfg.clone(), payload_bytes, env.n_agents(), 0)?;
         Ok(Harness {
             env,
+            radio,
             radio_cfg,
             payload_bytes,
             limit: map.limit() as usize,
@@ -346,31 +352,21 @@ impl Harness {
     }
 }
 
-/// Delivers `payloads` sent at step `t` and returns every agent's inbox for step `t + 1`.
-fn deliver(
-    radio: &mut Radio,
-    h: &Harness,
-    t: usize,
-    payloads: &[Vec<u8>],
-) -> Result<Vec<Msgs>, ExportError> {
-    let (pos, alive) = h.positions();
-    let out: Vec<Option<&[u8]>> = payloads
-        .iter()
-        .zip(&alive)
-        .map(|(p, &a)| (a && !p.is_empty()).then_some(p.as_slice()))
-        .collect();
-    radio.step(t as u32, &pos, &alive, &out)?;
-    Ok((0..pos.len())
+/// Every agent's inbox in `radio` now, as `(sender, payload)` lists.
+fn inboxes_of(radio: &Radio, n: usize) -> Vec<Msgs> {
+    (0..n)
         .map(|i| {
             radio
                 .inbox(i)
                 .map(|d| (d.sender, d.payload.to_vec()))
                 .collect()
         })
-        .collect())
+        .collect()
 }
 
-/// A team of agents controlled together: one action and one payload per agent per step.
+/// A team of agents controlled together, handed its inboxes as [`Msgs`]: one action and one
+/// payload per agent per step. It runs in the world through the one episode harness,
+/// [`firmware_sim::harness`] ([`run_episode`] adapts it with [`AsHarnessTeam`]).
 pub trait Team {
     /// Starts an episode in `world` (after its reset).
     fn reset(&mut self, world: &World) -> Result<(), ExportError>;
@@ -652,41 +648,41 @@ impl Team for TchTeam<'_> {
     }
 }
 
-/// How one episode ended.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct EpisodeEnd {
-    /// The allies won.
-    pub won: bool,
-    /// Steps taken.
-    pub steps: usize,
-    /// Sum of rewards.
-    pub ret: f32,
+/// A [`Team`] as a [`firmware_sim::harness::Team`]: each step it reads every agent's inbox
+/// from the harness's radio.
+pub struct AsHarnessTeam<'t, 'u>(pub &'t mut (dyn Team + 'u));
+
+impl harness::Team for AsHarnessTeam<'_, '_> {
+    type Error = ExportError;
+
+    fn reset(&mut self, env: &Env) -> Result<(), ExportError> {
+        self.0.reset(env.world())
+    }
+
+    fn act(
+        &mut self,
+        io: &StepIo<'_>,
+        actions: &mut [usize],
+        payloads: &mut [Vec<u8>],
+    ) -> Result<(), ExportError> {
+        let inboxes = inboxes_of(io.radio, io.alive.len());
+        let (a, p) = self.0.act(io.env.world(), io.t as usize, &inboxes)?;
+        actions.copy_from_slice(&a);
+        for (dst, src) in payloads.iter_mut().zip(p) {
+            *dst = src;
+        }
+        Ok(())
+    }
 }
 
-/// Runs episode `seed` with `team` in the harness (radio delivery between steps).
+/// Runs episode `seed` with `team` in the harness's world and radio (the one episode harness,
+/// [`firmware_sim::harness::run_episode`]; the ideal radio's seed changes nothing).
 pub fn run_episode(
     h: &mut Harness,
     team: &mut dyn Team,
     seed: u64,
 ) -> Result<EpisodeEnd, ExportError> {
-    h.reset(seed)?;
-    team.reset(h.world())?;
-    let mut radio = h.radio()?;
-    let n = h.world().n_agents();
-    let mut inboxes: Vec<Msgs> = vec![Vec::new(); n];
-    let mut end = EpisodeEnd::default();
-    for t in 0..h.limit {
-        let (actions, payloads) = team.act(h.world(), t, &inboxes)?;
-        inboxes = deliver(&mut radio, h, t, &payloads)?;
-        let o = h.step(&actions);
-        end.steps = t + 1;
-        end.ret += o.reward;
-        if o.terminated {
-            end.won = o.info.won;
-            break;
-        }
-    }
-    Ok(end)
+    harness::run_episode(&mut h.env, &mut h.radio, &mut AsHarnessTeam(team), seed, 0)
 }
 
 /// Episode seeds of a named stream (`episode_seed(seed, stream, 0, i)`).
@@ -824,6 +820,72 @@ pub fn parity_in_world(
     )
 }
 
+/// The float team driving the world with a candidate team in lockstep beside it: both see the
+/// same world every step (the float team's actions move it), each hears its own team's messages
+/// (the candidate over its own radio, stepped with the same positions), and the candidate's
+/// actions and Q-values are compared with the float team's on alive agents.
+struct Lockstep<'w, T> {
+    float: FloatTeam<'w>,
+    cand: T,
+    cand_radio: Radio,
+    parity: Parity,
+    qerr: f64,
+}
+
+impl<T: QTeam> harness::Team for Lockstep<'_, T> {
+    type Error = ExportError;
+
+    fn reset(&mut self, env: &Env) -> Result<(), ExportError> {
+        self.cand_radio.reset(0);
+        self.float.reset(env.world())?;
+        self.cand.reset(env.world())
+    }
+
+    fn act(
+        &mut self,
+        io: &StepIo<'_>,
+        actions: &mut [usize],
+        payloads: &mut [Vec<u8>],
+    ) -> Result<(), ExportError> {
+        let (world, t, n) = (io.env.world(), io.t as usize, io.alive.len());
+        let (fa, fp) = self.float.act(world, t, &inboxes_of(io.radio, n))?;
+        let (qa, qp) = self.cand.act(world, t, &inboxes_of(&self.cand_radio, n))?;
+        let p = &mut self.parity;
+        let mut avail = vec![false; world.n_actions()];
+        for i in (0..n).filter(|&i| io.alive[i]) {
+            p.steps += 1;
+            p.agree += u64::from(fa[i] == qa[i]);
+            world.avail_actions_into(i, &mut avail);
+            if q_gap(&self.float.last_q[i], &avail) >= DECISIVE_GAP {
+                p.decisive_steps += 1;
+                p.decisive_agree += u64::from(fa[i] == qa[i]);
+            }
+            let qq = self.cand.q(i);
+            self.qerr += self.float.last_q[i]
+                .iter()
+                .zip(qq)
+                .map(|(a, b)| f64::from((a - b).abs()))
+                .sum::<f64>()
+                / qq.len() as f64;
+        }
+        // The candidate's messages go out over its own radio, as the harness sends the float
+        // team's: alive senders with a payload, this step's positions.
+        let units: Vec<_> = world.units().take(n).collect();
+        let pos: Vec<(f32, f32)> = units.iter().map(|u| (u.x, u.y)).collect();
+        let out: Vec<Option<&[u8]>> = qp
+            .iter()
+            .zip(io.alive)
+            .map(|(p, &a)| (a && !p.is_empty()).then_some(p.as_slice()))
+            .collect();
+        self.cand_radio.step(io.t, &pos, io.alive, &out)?;
+        actions.copy_from_slice(&fa);
+        for (dst, src) in payloads.iter_mut().zip(fp) {
+            *dst = src;
+        }
+        Ok(())
+    }
+}
+
 /// Like [`parity_in_world`] with any candidate team (made fresh per episode by `make`) in
 /// place of the quantized runtime agents.
 pub fn agreement_in_world<T: QTeam>(
@@ -839,48 +901,19 @@ pub fn agreement_in_world<T: QTeam>(
         .par_iter()
         .map(|&seed| {
             let mut h = Harness::new(map, laydown.clone(), comm_range, spec.msg_bytes as usize)?;
-            h.reset(seed)?;
-            let mut ft = FloatTeam::new(spec, w, false);
-            let mut qt = make();
-            ft.reset(h.world())?;
-            qt.reset(h.world())?;
-            let (mut fr, mut qr) = (h.radio()?, h.radio()?);
-            let n = h.world().n_agents();
-            let (mut fin, mut qin): (Vec<Msgs>, Vec<Msgs>) =
-                (vec![Vec::new(); n], vec![Vec::new(); n]);
-            let mut p = Parity {
-                episodes: 1,
-                ..Parity::default()
+            let mut lock = Lockstep {
+                float: FloatTeam::new(spec, w, false),
+                cand: make(),
+                cand_radio: h.radio()?,
+                parity: Parity {
+                    episodes: 1,
+                    ..Parity::default()
+                },
+                qerr: 0.0,
             };
-            let mut qerr = 0.0f64;
-            for t in 0..h.limit {
-                let alive: Vec<bool> = h.world().units().take(n).map(|u| u.alive).collect();
-                let (fa, fp) = ft.act(h.world(), t, &fin)?;
-                let (qa, qp) = qt.act(h.world(), t, &qin)?;
-                let mut avail = vec![false; h.world().n_actions()];
-                for i in (0..n).filter(|&i| alive[i]) {
-                    p.steps += 1;
-                    p.agree += u64::from(fa[i] == qa[i]);
-                    h.world().avail_actions_into(i, &mut avail);
-                    if q_gap(&ft.last_q[i], &avail) >= DECISIVE_GAP {
-                        p.decisive_steps += 1;
-                        p.decisive_agree += u64::from(fa[i] == qa[i]);
-                    }
-                    let qq = qt.q(i);
-                    qerr += ft.last_q[i]
-                        .iter()
-                        .zip(qq)
-                        .map(|(a, b)| f64::from((a - b).abs()))
-                        .sum::<f64>()
-                        / qq.len() as f64;
-                }
-                fin = deliver(&mut fr, &h, t, &fp)?;
-                qin = deliver(&mut qr, &h, t, &qp)?;
-                if h.step(&fa).terminated {
-                    break;
-                }
-            }
-            p.mean_abs_q_err = qerr;
+            harness::run_episode(&mut h.env, &mut h.radio, &mut lock, seed, 0)?;
+            let mut p = lock.parity;
+            p.mean_abs_q_err = lock.qerr;
             Ok(p)
         })
         .collect::<Result<_, ExportError>>()?;
@@ -1003,8 +1036,8 @@ pub fn win_rate<'t>(
         .collect::<Result<_, _>>()?;
     let n = ends.len().max(1) as f64;
     Ok((
-        ends.iter().filter(|e| e.won).count() as f64 / n,
-        ends.iter().map(|e| f64::from(e.ret)).sum::<f64>() / n,
+        ends.iter().filter(|e| e.info.won).count() as f64 / n,
+        ends.iter().map(|e| e.ret).sum::<f64>() / n,
     ))
 }
 

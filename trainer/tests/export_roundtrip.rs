@@ -219,6 +219,7 @@ fn exported_model_parses_and_agrees_with_the_float_model() {
         wf += f64::from(u8::from(
             trainer::export::run_episode(&mut h, &mut team as &mut dyn Team, sd)
                 .unwrap()
+                .info
                 .won,
         ));
     }

@@ -68,6 +68,7 @@ pub use stats::{
 
 use crate::adapter::{check_model, AdapterError, UnitIndex};
 use crate::env::{episode_seed, splitmix64, Env, EnvError};
+use crate::harness::{self, StepIo, Team};
 use crate::laydown::Laydown;
 use crate::radio::{Radio, RadioConfig, RadioError};
 use crate::world::terrain::MAP_SIZE_F;
@@ -372,154 +373,50 @@ impl<'m, 'a> Swarm<'m, 'a> {
         &self,
         w: &mut Worker,
         k: u64,
-        mut observe: Option<&mut dyn FnMut(&StepView<'_, 'm, 'a>)>,
+        observe: Option<&mut dyn FnMut(&StepView<'_, 'm, 'a>)>,
     ) -> Result<EpisodeRun, SwarmError> {
         let t_start = Instant::now();
-        let model = self.model;
-        let spec = model.spec();
-        let n = spec.n_agents as usize;
-        let n_units = spec.n_units();
-        let ego_dim = spec.ego_dim as usize;
+        let spec = self.model.spec();
         let seed = self.episode_seed(k);
-        let env = &mut w.env;
-        let radio = &mut w.radio;
-        let mut timing = Timing::default();
-        let t0 = Instant::now();
-        env.reset(seed)?;
-        timing.world_ns += t0.elapsed().as_nanos() as u64;
-        radio.reset(splitmix64(seed ^ RADIO_SALT));
-        let agent_err = |agent| move |error| SwarmError::Agent { agent, error };
-        let mut agents = (0..n)
-            .map(|i| Agent::new(model, i, env.world().ego_s0(i)).map_err(agent_err(i)))
-            .collect::<Result<Vec<_>, _>>()?;
-        let mut obs = vec![0.0f32; env.obs_dim()];
-        let mut avail = vec![false; env.n_actions()];
-        let mut truth = vec![0.0f32; ego_dim];
-        let mut inbox: Vec<Received> = Vec::with_capacity(MAX_AGENTS);
-        let mut payloads: Vec<Option<Payload>> = vec![None; n];
-        let mut actions = vec![0usize; n];
-        let mut positions = vec![(0.0f32, 0.0f32); n];
-        let mut alive = vec![false; n];
-        let mut unit_alive = vec![false; n_units];
-        let sight = self.cfg.world.sight;
-        let thr = self.cfg.health_threshold;
-        let mut st = EpisodeStats {
-            episode: k,
-            seed,
-            ..EpisodeStats::default()
+        let mut team = SwarmTeam {
+            swarm: self,
+            agents: Vec::with_capacity(spec.n_agents as usize),
+            obs: vec![0.0f32; w.env.obs_dim()],
+            avail: vec![false; w.env.n_actions()],
+            truth: vec![0.0f32; spec.ego_dim as usize],
+            inbox: Vec::with_capacity(MAX_AGENTS),
+            unit_alive: vec![false; spec.n_units()],
+            st: EpisodeStats {
+                episode: k,
+                seed,
+                ..EpisodeStats::default()
+            },
+            timing: Timing::default(),
+            observe,
         };
-        let mut t: u32 = 0;
-        loop {
-            let t0 = Instant::now();
-            for (u, v) in env.units().enumerate() {
-                if u < n {
-                    positions[u] = (v.x, v.y);
-                    alive[u] = v.alive;
-                }
-                unit_alive[u] = v.alive;
-            }
-            timing.world_ns += t0.elapsed().as_nanos() as u64;
-            for i in 0..n {
-                payloads[i] = None;
-                actions[i] = 0;
-                if !alive[i] {
-                    continue;
-                }
-                let t0 = Instant::now();
-                env.obs_into(i, &mut obs);
-                env.avail_actions_into(i, &mut avail);
-                let t1 = Instant::now();
-                timing.world_ns += (t1 - t0).as_nanos() as u64;
-                inbox.clear();
-                let mut senders = 0u32;
-                if !self.cfg.no_messages {
-                    for d in radio.inbox(i) {
-                        let bit = 1u32 << (d.sender % 32);
-                        if d.sender >= MAX_AGENTS || senders & bit != 0 {
-                            st.messages.inbox.harness_dropped += 1;
-                            continue;
-                        }
-                        let Ok(payload) = Payload::from_slice(d.payload) else {
-                            st.messages.inbox.harness_dropped += 1;
-                            continue;
-                        };
-                        senders |= bit;
-                        inbox.push(Received {
-                            sender: d.sender as u8,
-                            age: d.age_steps.min(255) as u8,
-                            payload,
-                        });
-                    }
-                }
-                let t2 = Instant::now();
-                timing.radio_ns += (t2 - t1).as_nanos() as u64;
-                let out = agents[i].step(&obs, &avail, &inbox).map_err(agent_err(i))?;
-                timing
-                    .agent_step
-                    .record((Instant::now() - t2).as_nanos() as u64);
-                st.agent_steps += 1;
-                st.action_checksum = st
-                    .action_checksum
-                    .wrapping_mul(31)
-                    .wrapping_add(u64::from(out.action) + 1);
-                actions[i] = out.action as usize;
-                let ib = &mut st.messages.inbox;
-                ib.received += inbox.len() as u64;
-                ib.empty += u64::from(inbox.is_empty());
-                ib.accepted += u64::from(out.inbox.accepted);
-                ib.wrong_len += u64::from(out.inbox.wrong_len);
-                ib.bad_sender += u64::from(out.inbox.bad_sender);
-                ib.duplicate += u64::from(out.inbox.duplicate);
-                payloads[i] = Some(out.payload);
-                // Score the COP against the truth.
-                let t3 = Instant::now();
-                env.ego_state_into(i, &mut truth);
-                timing.world_ns += t3.elapsed().as_nanos() as u64;
-                self.score(agents[i].cop(), i, &truth, &unit_alive, sight, thr, &mut st);
-            }
-            if let Some(f) = observe.as_mut() {
-                f(&StepView {
-                    step: t,
-                    env,
-                    agents: &agents,
-                    alive: &alive,
-                    actions: &actions,
-                });
-            }
-            let t4 = Instant::now();
-            let mut outgoing: [Option<&[u8]>; MAX_AGENTS] = [None; MAX_AGENTS];
-            for (o, p) in outgoing.iter_mut().zip(&payloads) {
-                if let Some(p) = p {
-                    if self.cfg.no_messages {
-                        st.messages.suppressed += 1;
-                    } else {
-                        *o = Some(p.as_slice());
-                    }
-                }
-            }
-            radio.step(t, &positions, &alive, &outgoing[..n])?;
-            let t5 = Instant::now();
-            timing.radio_ns += (t5 - t4).as_nanos() as u64;
-            let outcome = env.step(&actions);
-            timing.world_ns += t5.elapsed().as_nanos() as u64;
-            st.ret += f64::from(outcome.reward);
-            t += 1;
-            if outcome.terminated {
-                st.won = outcome.info.won;
-                st.timeout = outcome.info.timeout;
-                st.dead_allies = outcome.info.dead_allies;
-                st.dead_enemies = outcome.info.dead_enemies;
-                for v in env.units().filter(|v| v.side == Side::Enemy) {
-                    st.enemy_hp_max += v.hp_max + v.shield_max;
-                    if v.alive {
-                        st.enemy_hp_left += v.hp + v.shield;
-                    }
-                }
-                break;
+        let end = harness::run_episode(
+            &mut w.env,
+            &mut w.radio,
+            &mut team,
+            seed,
+            splitmix64(seed ^ RADIO_SALT),
+        )?;
+        let (mut st, mut timing) = (team.st, team.timing);
+        st.won = end.info.won;
+        st.timeout = end.info.timeout;
+        st.dead_allies = end.info.dead_allies;
+        st.dead_enemies = end.info.dead_enemies;
+        st.ret = end.ret;
+        for v in w.env.units().filter(|v| v.side == Side::Enemy) {
+            st.enemy_hp_max += v.hp_max + v.shield_max;
+            if v.alive {
+                st.enemy_hp_left += v.hp + v.shield;
             }
         }
-        st.steps = t;
-        st.messages.add_radio(radio.stats());
+        st.steps = end.steps;
+        st.messages.add_radio(w.radio.stats());
+        timing.world_ns += end.world_ns;
+        timing.radio_ns += end.radio_ns;
         timing.total_ns = t_start.elapsed().as_nanos() as u64;
         Ok(EpisodeRun { stats: st, timing })
     }
@@ -570,5 +467,133 @@ impl<'m, 'a> Swarm<'m, 'a> {
                 h.missed += 1;
             }
         }
+    }
+}
+
+/// The deployed runtime agents of one swarm episode as a [`harness::Team`]: they act through
+/// [`Agent::step`], and the team scores their COPs and counts their messages as they go.
+struct SwarmTeam<'s, 'm, 'a, 'o> {
+    swarm: &'s Swarm<'m, 'a>,
+    agents: Vec<Agent<'m, 'a>>,
+    obs: Vec<f32>,
+    avail: Vec<bool>,
+    truth: Vec<f32>,
+    inbox: Vec<Received>,
+    unit_alive: Vec<bool>,
+    st: EpisodeStats,
+    timing: Timing,
+    observe: Option<&'o mut dyn FnMut(&StepView<'_, 'm, 'a>)>,
+}
+
+impl<'m, 'a> Team for SwarmTeam<'_, 'm, 'a, '_> {
+    type Error = SwarmError;
+
+    fn reset(&mut self, env: &Env) -> Result<(), SwarmError> {
+        let model = self.swarm.model;
+        let n = model.spec().n_agents as usize;
+        self.agents.clear();
+        for i in 0..n {
+            let a = Agent::new(model, i, env.world().ego_s0(i))
+                .map_err(|error| SwarmError::Agent { agent: i, error })?;
+            self.agents.push(a);
+        }
+        Ok(())
+    }
+
+    fn act(
+        &mut self,
+        io: &StepIo<'_>,
+        actions: &mut [usize],
+        payloads: &mut [Vec<u8>],
+    ) -> Result<(), SwarmError> {
+        let (env, radio) = (io.env, io.radio);
+        let cfg = &self.swarm.cfg;
+        let (sight, thr) = (cfg.world.sight, cfg.health_threshold);
+        let t0 = Instant::now();
+        for (u, v) in env.units().enumerate() {
+            self.unit_alive[u] = v.alive;
+        }
+        self.timing.world_ns += t0.elapsed().as_nanos() as u64;
+        let st = &mut self.st;
+        for i in 0..self.agents.len() {
+            if !io.alive[i] {
+                continue;
+            }
+            let t0 = Instant::now();
+            env.obs_into(i, &mut self.obs);
+            env.avail_actions_into(i, &mut self.avail);
+            let t1 = Instant::now();
+            self.timing.world_ns += (t1 - t0).as_nanos() as u64;
+            self.inbox.clear();
+            let mut senders = 0u32;
+            if !cfg.no_messages {
+                for d in radio.inbox(i) {
+                    let bit = 1u32 << (d.sender % 32);
+                    if d.sender >= MAX_AGENTS || senders & bit != 0 {
+                        st.messages.inbox.harness_dropped += 1;
+                        continue;
+                    }
+                    let Ok(payload) = Payload::from_slice(d.payload) else {
+                        st.messages.inbox.harness_dropped += 1;
+                        continue;
+                    };
+                    senders |= bit;
+                    self.inbox.push(Received {
+                        sender: d.sender as u8,
+                        age: d.age_steps.min(255) as u8,
+                        payload,
+                    });
+                }
+            }
+            let t2 = Instant::now();
+            self.timing.radio_ns += (t2 - t1).as_nanos() as u64;
+            let out = self.agents[i]
+                .step(&self.obs, &self.avail, &self.inbox)
+                .map_err(|error| SwarmError::Agent { agent: i, error })?;
+            self.timing
+                .agent_step
+                .record((Instant::now() - t2).as_nanos() as u64);
+            st.agent_steps += 1;
+            st.action_checksum = st
+                .action_checksum
+                .wrapping_mul(31)
+                .wrapping_add(u64::from(out.action) + 1);
+            actions[i] = out.action as usize;
+            let ib = &mut st.messages.inbox;
+            ib.received += self.inbox.len() as u64;
+            ib.empty += u64::from(self.inbox.is_empty());
+            ib.accepted += u64::from(out.inbox.accepted);
+            ib.wrong_len += u64::from(out.inbox.wrong_len);
+            ib.bad_sender += u64::from(out.inbox.bad_sender);
+            ib.duplicate += u64::from(out.inbox.duplicate);
+            if cfg.no_messages {
+                st.messages.suppressed += 1;
+            } else {
+                payloads[i].extend_from_slice(&out.payload);
+            }
+            // Score the COP against the truth.
+            let t3 = Instant::now();
+            env.ego_state_into(i, &mut self.truth);
+            self.timing.world_ns += t3.elapsed().as_nanos() as u64;
+            self.swarm.score(
+                self.agents[i].cop(),
+                i,
+                &self.truth,
+                &self.unit_alive,
+                sight,
+                thr,
+                st,
+            );
+        }
+        if let Some(f) = self.observe.as_mut() {
+            f(&StepView {
+                step: io.t,
+                env,
+                agents: &self.agents,
+                alive: io.alive,
+                actions,
+            });
+        }
+        Ok(())
     }
 }

@@ -666,8 +666,8 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
             for &sd in &s {
                 let mut team = TchTeam::new(method);
                 let e = trainer::export::run_episode(&mut h, &mut team as &mut dyn Team, sd)?;
-                wins += usize::from(e.won);
-                ret += f64::from(e.ret);
+                wins += usize::from(e.info.won);
+                ret += e.ret;
             }
             Ok::<_, anyhow::Error>((wins as f64 / s.len() as f64, ret / s.len() as f64))
         })()?;
