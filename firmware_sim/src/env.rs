@@ -78,7 +78,7 @@ pub enum EnvError {
         world_map: &'static str,
     },
     /// The world rejected the sampled scenario (a laydown bug: validation should prevent it).
-    #[error("world reset failed: {0}")]
+    #[error("world reset failed")]
     World(#[from] WorldError),
     /// `WorldConfig::start_jitter` is negative or not finite.
     #[error("start_jitter {0} must be a finite radius >= 0 (0 turns the start jitter off)")]

@@ -12,7 +12,7 @@ use std::path::Path;
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The file could not be read or written.
-    #[error("config file {path}: {source}")]
+    #[error("config file {path}")]
     Io {
         /// The file.
         path: String,
@@ -715,6 +715,25 @@ impl Default for MasiaConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_missing_config_file_names_its_cause_once() {
+        let e = TrainConfig::load(Path::new("/nonexistent/cop/config.toml")).unwrap_err();
+        let mut chain = e.to_string();
+        let mut src = std::error::Error::source(&e);
+        while let Some(s) = src {
+            chain += &format!(": {s}");
+            src = s.source();
+        }
+        let io = std::error::Error::source(&e)
+            .expect("the io error is the source")
+            .to_string();
+        assert_eq!(
+            chain,
+            format!("config file /nonexistent/cop/config.toml: {io}")
+        );
+        assert_eq!(chain.matches(&io).count(), 1, "{chain}");
+    }
 
     #[test]
     fn defaults_match_the_spec() {

@@ -43,8 +43,7 @@ pub fn evaluate(
     n_envs: usize,
     seed: u64,
 ) -> Result<Vec<LaydownEval>, TrainError> {
-    let cfg = TrainConfig::load(&run_dir.join("config.toml"))
-        .map_err(|e| TrainError::Run(e.to_string()))?;
+    let cfg = TrainConfig::load(&run_dir.join("config.toml"))?;
     let ck = find_checkpoint(run_dir).ok_or_else(|| {
         TrainError::Run(format!(
             "{}: no checkpoint (not a finished run?)",

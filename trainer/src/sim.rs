@@ -57,9 +57,13 @@ impl MarlEnv for SimEnv {
     }
 
     fn reset(&mut self, seed: u64) -> Result<(), EnvError> {
-        self.env
-            .reset(seed)
-            .map_err(|e| EnvError::Reset(e.to_string()))?;
+        self.env.reset(seed).map_err(|e| {
+            // The world's reason is the source of `e`: keep it in the message.
+            let cause = std::error::Error::source(&e)
+                .map(|s| format!(": {s}"))
+                .unwrap_or_default();
+            EnvError::Reset(format!("{e}{cause}"))
+        })?;
         self.env.world().visibility_into(&mut self.vis);
         self.done = false;
         Ok(())

@@ -35,14 +35,17 @@ pub enum TrainError {
     /// Replay file failure.
     #[error(transparent)]
     Replay(#[from] ReplayError),
-    /// Run directory I/O.
-    #[error("{path}: {source}")]
+    /// Run directory I/O (the cause is the source).
+    #[error("{path}")]
     Io {
         /// The path.
         path: PathBuf,
         /// The cause.
         source: std::io::Error,
     },
+    /// A run's config could not be read.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
     /// The run directory or checkpoint is not usable.
     #[error("{0}")]
     Run(String),
@@ -386,8 +389,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         let ck = find_checkpoint(out).ok_or_else(|| {
             TrainError::Run(format!("--resume: no checkpoint in {}", out.display()))
         })?;
-        let saved = TrainConfig::load(&out.join("config.toml"))
-            .map_err(|e| TrainError::Run(e.to_string()))?;
+        let saved = TrainConfig::load(&out.join("config.toml"))?;
         if saved.method != cfg.method || saved.map != cfg.map {
             return Err(TrainError::Run(
                 "--resume: the run's saved config differs in map or method".into(),
@@ -416,8 +418,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
                 out.display()
             )));
         }
-        cfg.save(&out.join("config.toml"))
-            .map_err(|e| TrainError::Run(e.to_string()))?;
+        cfg.save(&out.join("config.toml"))?;
         let rj = out.join("run.json");
         fs::write(
             &rj,

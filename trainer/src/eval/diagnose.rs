@@ -638,8 +638,7 @@ pub struct LoadedCop {
 
 /// Loads the COP network of the run in `run_dir`.
 pub fn load_cop(run_dir: &Path) -> Result<LoadedCop, TrainError> {
-    let cfg = TrainConfig::load(&run_dir.join("config.toml"))
-        .map_err(|e| TrainError::Run(e.to_string()))?;
+    let cfg = TrainConfig::load(&run_dir.join("config.toml"))?;
     if cfg.method != "cop" {
         return Err(TrainError::Run(format!(
             "{}: method is '{}', diagnose-s0 needs a cop run",
