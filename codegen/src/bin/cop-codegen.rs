@@ -146,60 +146,6 @@ fn main() -> ExitCode {
     cli_error::exit(run(cli))
 }
 
-/// The error line and exit statuses of docs/CLI.md (the same in `cop-sim` and `cop-train`).
-mod cli_error {
-    use std::process::ExitCode;
-
-    const BIN: &str = "cop-codegen";
-    /// A runtime failure: a file that cannot be read, written or parsed.
-    const FAILURE: u8 = 1;
-    /// A command line that is wrong in itself (clap's status for its own errors).
-    const USAGE: u8 = 2;
-
-    /// `e` and its causes on one line, joined by `: `. A cause whose text is already on
-    /// the line (an error that also prints its source in its own message) is left out, so
-    /// each cause shows once.
-    pub fn error_line(e: &anyhow::Error) -> String {
-        let mut line = String::new();
-        for cause in e.chain() {
-            let text = cause.to_string();
-            let text = text.trim_end();
-            if text.is_empty() || line.contains(text) {
-                continue;
-            }
-            if !line.is_empty() {
-                line.push_str(": ");
-            }
-            line.push_str(text);
-        }
-        line
-    }
-
-    /// Prints `cop-codegen: error: ...` for a failed command: status 1.
-    pub fn exit(result: anyhow::Result<()>) -> ExitCode {
-        match result {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("{BIN}: error: {}", error_line(&e));
-                ExitCode::from(FAILURE)
-            }
-        }
-    }
-
-    /// `--help` and `--version` on stdout with status 0; clap's usage errors on stderr as
-    /// `cop-codegen: error: ...` (with clap's tip and usage lines) and status 2; the help
-    /// that stands in for a missing subcommand on stderr, also with status 2.
-    pub fn clap_exit(e: clap::Error) -> ExitCode {
-        if !e.use_stderr() {
-            // Help or version: nothing useful to do if stdout is closed.
-            let _ = e.print();
-            return ExitCode::SUCCESS;
-        }
-        let text = e.render().to_string();
-        match text.strip_prefix("error: ") {
-            Some(rest) => eprint!("{BIN}: error: {rest}"),
-            None => eprint!("{text}"),
-        }
-        ExitCode::from(USAGE)
-    }
-}
+/// The error line and exit statuses of docs/CLI.md (one file for the three binaries).
+#[path = "../../../cli/error.rs"]
+mod cli_error;
