@@ -1,7 +1,8 @@
 //! The one episode harness: a team of agents in the world, their messages delivered by the
-//! radio between steps. The swarm (`crate::swarm`, deployed runtime agents), the trainer's export
-//! calibration and parity checks, and its float/tch comparison teams all run through
-//! [`run_episode`], so every one of them sees the same step order:
+//! radio between steps. The swarm (`crate::swarm`, deployed runtime agents), the scripted
+//! baselines (`crate::scripted`), the trainer's export calibration and parity checks, and its
+//! float/tch comparison teams all run through [`run_episode`], so every one of them sees the
+//! same step order:
 //!
 //! 1. the agents' positions and alive flags are read from the world;
 //! 2. the team acts ([`Team::act`]): every agent reads its observation from the world and its
@@ -11,6 +12,11 @@
 //! 4. the world advances with everyone's action.
 //!
 //! The episode ends when the world says so (win, loss or the step limit).
+//!
+//! The trainer's learning loop (`trainer::runner`: rollouts, greedy tests, `cop-train eval`)
+//! is the one other episode loop, by design: it batches many worlds through the learner's
+//! network with messages passed inside the network as in training (docs/ARCHITECTURE.md,
+//! "Where episodes are played").
 
 use crate::env::{Env, EnvError};
 use crate::radio::{Radio, RadioError};
@@ -81,6 +87,8 @@ pub fn run_episode<T: Team>(
     let mut alive = vec![false; n];
     let mut actions = vec![0usize; n];
     let mut payloads: Vec<Vec<u8>> = vec![Vec::new(); n];
+    // The outgoing list's allocation, reused every step (`relend` detaches its lifetime).
+    let mut spare: Vec<Option<&[u8]>> = Vec::with_capacity(n);
     let mut t: u32 = 0;
     loop {
         let t0 = Instant::now();
@@ -99,12 +107,15 @@ pub fn run_episode<T: Team>(
         };
         team.act(&io, &mut actions, &mut payloads)?;
         let t1 = Instant::now();
-        let outgoing: Vec<Option<&[u8]>> = payloads
-            .iter()
-            .zip(&alive)
-            .map(|(p, &a)| (a && !p.is_empty()).then_some(p.as_slice()))
-            .collect();
+        let mut outgoing = relend(std::mem::take(&mut spare));
+        outgoing.extend(
+            payloads
+                .iter()
+                .zip(&alive)
+                .map(|(p, &a)| (a && !p.is_empty()).then_some(p.as_slice())),
+        );
         radio.step(t, &positions, &alive, &outgoing)?;
+        spare = relend(outgoing);
         let t2 = Instant::now();
         end.radio_ns += (t2 - t1).as_nanos() as u64;
         let o = env.step(&actions);
@@ -118,4 +129,11 @@ pub fn run_episode<T: Team>(
     }
     end.steps = t;
     Ok(end)
+}
+
+/// Empties `v` and gives its allocation back with a fresh borrow lifetime (the in-place
+/// `collect` reuses the buffer: both element types have the same layout).
+fn relend<'b>(mut v: Vec<Option<&[u8]>>) -> Vec<Option<&'b [u8]>> {
+    v.clear();
+    v.into_iter().map(|_| None).collect()
 }

@@ -10,8 +10,10 @@
 //! within 1.5 cells of it.
 
 use crate::env::{episode_seed, splitmix64, Env, EnvError};
+use crate::harness::{self, StepIo, Team};
 use crate::laydown::Laydown;
 use crate::outcome::{EpisodeEnd, Outcome};
+use crate::radio::{Radio, RadioConfig, RadioError};
 use crate::world::units::LOOPS_PER_STEP;
 use crate::world::{BaneDamage, UnitView, WorldConfig};
 use rand::{Rng, SeedableRng};
@@ -305,30 +307,90 @@ impl Controller {
     }
 }
 
-/// Play one episode of `policy` from `seed` in `env`.
-pub fn run_episode(env: &mut Env, policy: Policy, seed: u64) -> Result<EpisodeResult, EnvError> {
-    env.reset(seed)?;
-    let mut ctl = Controller::new(policy, env, seed);
-    let mut actions = vec![0usize; env.n_agents()];
-    let mut ret = 0.0f64;
-    let mut steps = 0u32;
-    loop {
-        ctl.act(env, &mut actions);
-        let out = env.step(&actions);
-        ret += out.reward as f64;
-        steps += 1;
-        if out.terminated {
-            return Ok(EpisodeResult {
-                seed,
-                won: out.info.won,
-                timeout: out.info.timeout,
-                ret,
-                steps,
-                dead_allies: out.info.dead_allies,
-                dead_enemies: out.info.dead_enemies,
-            });
+/// A scripted team on the episode harness ([`crate::harness`]). It sends no messages: what
+/// the team shares (the memory above) is read from the world, as the module docs say.
+pub struct ScriptedTeam {
+    policy: Policy,
+    seed: u64,
+    ctl: Option<Controller>,
+}
+
+impl ScriptedTeam {
+    /// A team playing `policy`; [`ScriptedTeam::set_seed`] before each episode.
+    pub fn new(policy: Policy) -> ScriptedTeam {
+        ScriptedTeam {
+            policy,
+            seed: 0,
+            ctl: None,
         }
     }
+
+    /// The seed of the next episode (the policy's own RNG draws from it).
+    pub fn set_seed(&mut self, seed: u64) {
+        self.seed = seed;
+    }
+}
+
+/// Why a scripted episode failed: the world (a bad map or laydown) or the radio.
+#[derive(Debug, thiserror::Error)]
+pub enum ScriptedError {
+    /// The world refused the episode.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// The radio refused its config or a step.
+    #[error(transparent)]
+    Radio(#[from] RadioError),
+}
+
+impl Team for ScriptedTeam {
+    type Error = ScriptedError;
+
+    fn reset(&mut self, env: &Env) -> Result<(), ScriptedError> {
+        self.ctl = Some(Controller::new(self.policy, env, self.seed));
+        Ok(())
+    }
+
+    fn act(
+        &mut self,
+        io: &StepIo<'_>,
+        actions: &mut [usize],
+        _payloads: &mut [Vec<u8>],
+    ) -> Result<(), ScriptedError> {
+        let (policy, seed) = (self.policy, self.seed);
+        let ctl = self
+            .ctl
+            .get_or_insert_with(|| Controller::new(policy, io.env, seed));
+        ctl.act(io.env, actions);
+        Ok(())
+    }
+}
+
+/// The silent radio a scripted team runs beside: default config, one-byte payloads, never
+/// used (scripted teams send nothing).
+pub fn silent_radio(n_agents: usize) -> Result<Radio, RadioError> {
+    Radio::new(RadioConfig::default(), 1, n_agents, 0)
+}
+
+/// Play one episode of `policy` from `seed` in `env` through the harness (`radio`: see
+/// [`silent_radio`]).
+pub fn run_episode(
+    env: &mut Env,
+    radio: &mut Radio,
+    policy: Policy,
+    seed: u64,
+) -> Result<EpisodeResult, ScriptedError> {
+    let mut team = ScriptedTeam::new(policy);
+    team.set_seed(seed);
+    let end = harness::run_episode(env, radio, &mut team, seed, 0)?;
+    Ok(EpisodeResult {
+        seed,
+        won: end.info.won,
+        timeout: end.info.timeout,
+        ret: end.ret,
+        steps: end.steps,
+        dead_allies: end.info.dead_allies,
+        dead_enemies: end.info.dead_enemies,
+    })
 }
 
 /// Play `episodes` episodes of `policy` on `laydown` (episode `k` from
@@ -341,9 +403,9 @@ pub fn evaluate(
     master_seed: u64,
     episodes: usize,
     threads: usize,
-) -> Result<Vec<EpisodeResult>, EnvError> {
-    // Check the map once up front so workers cannot fail on it.
-    Env::new(cfg.clone(), laydown.clone())?;
+) -> Result<Vec<EpisodeResult>, ScriptedError> {
+    // Check the map and the radio once up front so workers cannot fail on them.
+    silent_radio(Env::new(cfg.clone(), laydown.clone())?.n_agents())?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -352,9 +414,66 @@ pub fn evaluate(
         (0..episodes as u64)
             .into_par_iter()
             .map_init(
-                || Env::new(cfg.clone(), laydown.clone()).expect("map checked above"),
-                |env, k| run_episode(env, policy, episode_seed(master_seed, laydown.name(), 0, k)),
+                || {
+                    let env = Env::new(cfg.clone(), laydown.clone()).expect("map checked above");
+                    let radio = silent_radio(env.n_agents()).expect("radio checked above");
+                    (env, radio)
+                },
+                |(env, radio), k| {
+                    let seed = episode_seed(master_seed, laydown.name(), 0, k);
+                    run_episode(env, radio, policy, seed)
+                },
             )
             .collect()
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::MapId;
+
+    /// The scripted team on the harness plays the same episodes as the policy stepped by hand
+    /// (the harness changes nothing in the world), and puts nothing on air.
+    #[test]
+    fn a_scripted_team_on_the_harness_plays_the_hand_stepped_episode_and_sends_nothing() {
+        for (map, policy) in [
+            (MapId::O1B10VsR1, Policy::AttackNearest),
+            (MapId::S3VsZ5, Policy::Kite),
+            (MapId::O1R2VsR4, Policy::Random),
+        ] {
+            let cfg = WorldConfig::new(map);
+            let laydown = Laydown::builtin(map, "train").unwrap();
+            let mut env = Env::new(cfg, laydown).unwrap();
+            let mut radio = silent_radio(env.n_agents()).unwrap();
+            for seed in 0..4u64 {
+                let got = run_episode(&mut env, &mut radio, policy, seed).unwrap();
+                env.reset(seed).unwrap();
+                let mut ctl = Controller::new(policy, &env, seed);
+                let mut actions = vec![0usize; env.n_agents()];
+                let (mut ret, mut steps) = (0.0f64, 0u32);
+                let info = loop {
+                    ctl.act(&env, &mut actions);
+                    let o = env.step(&actions);
+                    ret += f64::from(o.reward);
+                    steps += 1;
+                    if o.terminated {
+                        break o.info;
+                    }
+                };
+                let want = EpisodeResult {
+                    seed,
+                    won: info.won,
+                    timeout: info.timeout,
+                    ret,
+                    steps,
+                    dead_allies: info.dead_allies,
+                    dead_enemies: info.dead_enemies,
+                };
+                assert_eq!(got, want, "{map:?} {policy:?} seed {seed}");
+                assert_eq!(radio.stats().frames_on_air, 0);
+                assert!(radio.stats().steps >= u64::from(steps));
+            }
+        }
+    }
 }
