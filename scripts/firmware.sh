@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Firmware images under QEMU: generate data on the host, build the Cortex-M4F and RISC-V
-# images, run both (with a timeout), fail loudly on any mismatch, and print `bench` JSON lines
+# Firmware images under QEMU: generate data on the host, build the Cortex-M4F, Cortex-M0 and
+# RISC-V images, run both (with a timeout), fail loudly on any mismatch, and print `bench` JSON lines
 # with exact instruction counts (QEMU TCG plugin, firmware/plugin/icount.c) and sizes.
 # See docs/EMBEDDED.md. Usage: scripts/firmware.sh [SEED]
 set -euo pipefail
@@ -12,6 +12,7 @@ QEMU_TIMEOUT=${QEMU_TIMEOUT:-300}
 DATA=$ROOT/firmware/data
 CM4=thumbv7em-none-eabihf
 RV=riscv32imac-unknown-none-elf
+M0=thumbv6m-none-eabi
 
 die() { echo "firmware.sh: FAIL: $*" >&2; exit 1; }
 
@@ -21,7 +22,7 @@ if ! command -v qemu-system-arm >/dev/null || ! command -v qemu-system-riscv32 >
   apt-get update -qq
   apt-get install -y --no-install-recommends qemu-system-arm qemu-system-misc
 fi
-rustup target add "$CM4" "$RV" >/dev/null
+rustup target add "$CM4" "$RV" "$M0" >/dev/null
 rustup component add llvm-tools >/dev/null 2>&1 || true
 LLVM_BIN="$(rustc --print sysroot)/lib/rustlib/$(rustc -vV | awk '/^host:/{print $2}')/bin"
 SIZE=$LLVM_BIN/llvm-size
@@ -127,6 +128,12 @@ RV_GEN_ELF=$CARGO_TARGET_DIR/$RV/release/fw-rv32-generated
 cp "$RV_ELF" "$RV_GEN_ELF"
 run rv32-generated "$RV_GEN_ELF" qemu-system-riscv32 -machine virt -bios none
 cargo build --quiet --release --manifest-path firmware/Cargo.toml -p fw-rv32 --target "$RV"
+# The Cortex-M0 image (nRF51822 of the BBC micro:bit: no DSP instructions, no FPU, 16 KB RAM)
+# has only the generated-source model path (the parser's transient stack does not fit 16 KB,
+# docs/EMBEDDED.md); it must match the same golden outputs.
+echo "== firmware: Cortex-M0 (microbit), model from generated source"
+cargo build --quiet --release --manifest-path firmware/Cargo.toml -p fw-m0 --target "$M0"
+run m0 "$CARGO_TARGET_DIR/$M0/release/fw-m0" qemu-system-arm -machine microbit
 echo "== firmware: codegen report of the model"
 cargo run --quiet --manifest-path codegen/Cargo.toml --bin cop-codegen -- report --model "$DATA/model.cop" --json \
   | sed 's/^{/{"bench":"codegen_report",/'

@@ -88,6 +88,13 @@ impl Cop {
             n_units: n_units.min(MAX_UNITS),
         }
     }
+    /// Empties it in place (what [`Cop::empty`] builds, without a temporary).
+    fn clear(&mut self, len: usize, n_units: usize) {
+        self.values = [0.0; MAX_EGO];
+        self.len = len.min(MAX_EGO);
+        self.units = [Provenance::Tracked; MAX_UNITS];
+        self.n_units = n_units.min(MAX_UNITS);
+    }
     /// The egocentric state estimate (length `ego_dim`).
     pub fn values(&self) -> &[f32] {
         &self.values[..self.len]
@@ -280,47 +287,67 @@ fn requant(view: &DenseView<'_>, x: &[i8], out_zp: i32, relu: bool, out: &mut [i
 
 impl<'m, 'a> Agent<'m, 'a> {
     /// A fresh agent for episode start: `h_0 = tanh(W_init s0 + b_init)` from the egocentric
-    /// initial state `ego_s0` (length `ego_dim`), no previous action.
+    /// initial state `ego_s0` (length `ego_dim`), no previous action. Same as
+    /// [`Agent::blank`] followed by [`Agent::start`].
     pub fn new(
         model: &'m Model<'a>,
         agent_index: usize,
         ego_s0: &[f32],
     ) -> Result<Self, AgentError> {
+        let mut agent = Agent::blank(model);
+        agent.start(agent_index, ego_s0)?;
+        Ok(agent)
+    }
+
+    /// An agent of `model` with an all-zero state (index 0, `h = 0`, no previous action),
+    /// which cannot fail: it is built directly where the caller puts it (a `static`, or a
+    /// frame), never as a `Result` temporary that is then copied. Call [`Agent::start`]
+    /// before the first step. On a part with a few KB of RAM this keeps one `Agent` in
+    /// memory instead of up to three during construction (docs/EMBEDDED.md).
+    pub fn blank(model: &'m Model<'a>) -> Self {
         let spec = model.spec();
-        if agent_index >= spec.n_agents as usize {
-            return Err(AgentError::AgentIndex {
-                index: agent_index,
-                n_agents: spec.n_agents as usize,
-            });
-        }
-        if ego_s0.len() != spec.ego_dim as usize {
-            return Err(AgentError::EgoLen {
-                got: ego_s0.len(),
-                want: spec.ego_dim as usize,
-            });
-        }
-        let mut agent = Agent {
+        Agent {
             model,
-            index: agent_index as u8,
+            index: 0,
             h: SVector::zeros(),
             last_action: None,
             cop: Cop::empty(spec.ego_dim as usize, spec.n_units()),
             q: [0.0; MAX_ACTIONS],
             scratch: Scratch::new(),
-        };
-        agent.reset(ego_s0)?;
-        Ok(agent)
+        }
+    }
+
+    /// Starts an episode in place as agent `agent_index` of the model from the egocentric
+    /// initial state `ego_s0`: what [`Agent::new`] computes, without building a new value.
+    /// On an error the agent is left unchanged.
+    pub fn start(&mut self, agent_index: usize, ego_s0: &[f32]) -> Result<(), AgentError> {
+        let n_agents = self.model.spec().n_agents as usize;
+        if agent_index >= n_agents {
+            return Err(AgentError::AgentIndex {
+                index: agent_index,
+                n_agents,
+            });
+        }
+        self.check_ego(ego_s0)?;
+        self.index = agent_index as u8;
+        self.reset(ego_s0)
+    }
+
+    fn check_ego(&self, ego_s0: &[f32]) -> Result<(), AgentError> {
+        let want = self.model.spec().ego_dim as usize;
+        if ego_s0.len() != want {
+            return Err(AgentError::EgoLen {
+                got: ego_s0.len(),
+                want,
+            });
+        }
+        Ok(())
     }
 
     /// Restarts the episode from a new initial state (same as [`Agent::new`], in place).
     pub fn reset(&mut self, ego_s0: &[f32]) -> Result<(), AgentError> {
+        self.check_ego(ego_s0)?;
         let spec = self.model.spec();
-        if ego_s0.len() != spec.ego_dim as usize {
-            return Err(AgentError::EgoLen {
-                got: ego_s0.len(),
-                want: spec.ego_dim as usize,
-            });
-        }
         let hn = spec.hidden as usize;
         self.h = SVector::zeros();
         let h = &mut self.h.as_mut_slice()[..hn];
@@ -333,7 +360,7 @@ impl<'m, 'a> Agent<'m, 'a> {
         );
         h.iter_mut().for_each(|v| *v = tanh(*v));
         self.last_action = None;
-        self.cop = Cop::empty(spec.ego_dim as usize, spec.n_units());
+        self.cop.clear(spec.ego_dim as usize, spec.n_units());
         self.q = [0.0; MAX_ACTIONS];
         Ok(())
     }

@@ -59,3 +59,39 @@ proptest! {
         prop_assert_eq!(out.payload.len(), 8);
     }
 }
+
+proptest! {
+    /// One agent slot reused in place (`Agent::blank`, then `start` per episode, any agent
+    /// index) runs exactly like a fresh `Agent::new` for that index and initial state; a
+    /// refused `start` leaves the agent as it was.
+    #[test]
+    fn a_blank_agent_started_in_place_steps_like_a_new_one(
+        first in 0usize..11, second in 0usize..11, s0_seed in any::<u64>(), bad in 11usize..64,
+    ) {
+        let model = Model::new_checked(model_bytes()).unwrap();
+        let spec = model.spec().clone();
+        let e = spec.ego_dim as usize;
+        let s0 = |k: u64| -> Vec<f32> {
+            (0..e as u64).map(|i| ((s0_seed ^ k).wrapping_mul(i + 7) % 100) as f32 / 50.0 - 1.0).collect()
+        };
+        let obs: Vec<f32> = (0..spec.obs_dim as u64).map(|i| (i % 5) as f32 / 4.0).collect();
+        let avail = [true; 7];
+        let mut slot = Agent::blank(&model);
+        for (index, k) in [(first, 1u64), (second, 2u64)] {
+            slot.start(index, &s0(k)).unwrap();
+            let mut fresh = Agent::new(&model, index, &s0(k)).unwrap();
+            prop_assert_eq!(slot.hidden(), fresh.hidden());
+            for _ in 0..3 {
+                let a = slot.step(&obs, &avail, &[]).unwrap();
+                let b = fresh.step(&obs, &avail, &[]).unwrap();
+                prop_assert_eq!(a.action, b.action);
+                prop_assert_eq!(a.payload, b.payload);
+                prop_assert_eq!(slot.cop().values(), fresh.cop().values());
+            }
+        }
+        let before = (slot.index(), slot.hidden().to_vec(), slot.last_action());
+        prop_assert!(slot.start(bad, &s0(3)).is_err());
+        prop_assert!(slot.start(0, &s0(3)[..e - 1]).is_err());
+        prop_assert_eq!(before, (slot.index(), slot.hidden().to_vec(), slot.last_action()));
+    }
+}

@@ -133,16 +133,21 @@ pub fn run_model<C: Counter>(
     let mut avail = [false; MAX_ACTIONS];
     let mut s0 = [0.0f32; MAX_EGO];
     let mut inbox = Inbox::new();
+    let mut agent = Agent::blank(model);
     for _ in 0..h.records {
         let Some(index) = r.u8() else { return out };
         for v in s0.iter_mut().take(s) {
             let Some(x) = r.f32() else { return out };
             *v = x;
         }
-        let (agent, init) = meter.measure(|| Agent::new(model, index as usize, &s0[..s]));
+        // One agent slot for all records, built in place ([`Agent::blank`]); each record
+        // starts it as its agent (`Agent::start`: what `Agent::new` computes).
+        let (started, init) = meter.measure(|| agent.start(index as usize, &s0[..s]));
         out.init_instr = init;
         out.records += 1;
-        let Ok(mut agent) = agent else { return out };
+        if started.is_err() {
+            return out;
+        }
         for _ in 0..h.steps {
             let Some((action, golden)) = read_step(&mut r, &h, &mut obs, &mut avail, &mut inbox)
             else {
