@@ -41,6 +41,19 @@ pub struct LoadedModel<'m, 'a> {
     pub load_instr: u64,
 }
 
+/// Bytes of the per-agent buffers beside the agent itself (see [`ImageRun::io_bytes`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct IoBytes {
+    /// `size_of::<Inbox>()`: up to `MAX_AGENTS` messages of up to `MAX_MSG_BYTES`.
+    pub inbox: usize,
+    /// `size_of::<Payload>()`: the outgoing message.
+    pub payload: usize,
+    /// The observation, `obs_dim` f32.
+    pub obs: usize,
+    /// The action mask, `n_actions` bools.
+    pub avail: usize,
+}
+
 /// Everything an image measured, ready for [`ImageRun::ok`] and [`ImageRun::write`].
 #[derive(Clone, Copy, Debug, Default)]
 pub struct ImageRun {
@@ -58,6 +71,10 @@ pub struct ImageRun {
     pub agent_bytes: usize,
     /// See `agent_bytes`.
     pub model_view_bytes: usize,
+    /// `size_of` of the buffers a device holds beside the agent: the inbox (`Inbox`, full
+    /// capacity), one outgoing `Payload`, and the model's observation (`obs_dim` f32) and
+    /// action mask (`n_actions` bools) at their used length.
+    pub io_bytes: IoBytes,
     /// int8 weight bytes, tensor bytes and MACs per step with a full inbox (0 without a model).
     pub weight_bytes: usize,
     /// See `weight_bytes`.
@@ -79,6 +96,14 @@ pub fn run_episodes<C: Counter>(
         None => EpisodeRun::default(),
     };
     let (agent_bytes, model_view_bytes) = episode::sizes();
+    let io_bytes = IoBytes {
+        inbox: core::mem::size_of::<runtime::agent::Inbox>(),
+        payload: core::mem::size_of::<runtime::agent::Payload>(),
+        obs: loaded.model.map_or(0, |m| {
+            m.spec().obs_dim as usize * core::mem::size_of::<f32>()
+        }),
+        avail: loaded.model.map_or(0, |m| m.spec().n_actions as usize),
+    };
     let (weight_bytes, tensor_bytes, macs_full) = loaded
         .model
         .map(|m| {
@@ -97,6 +122,7 @@ pub fn run_episodes<C: Counter>(
         model_load_instr: loaded.load_instr,
         agent_bytes,
         model_view_bytes,
+        io_bytes,
         weight_bytes,
         tensor_bytes,
         macs_full,
@@ -174,6 +200,10 @@ impl ImageRun {
             .int("agent_ram_bytes", self.agent_bytes as i64)?
             .int("model_view_ram_bytes", self.model_view_bytes as i64)?
             .int("step_stack_bytes", ep.step_stack_bytes as i64)?
+            .int("inbox_ram_bytes", self.io_bytes.inbox as i64)?
+            .int("payload_ram_bytes", self.io_bytes.payload as i64)?
+            .int("obs_ram_bytes", self.io_bytes.obs as i64)?
+            .int("avail_ram_bytes", self.io_bytes.avail as i64)?
             .int("stack_peak_bytes", stack_peak_bytes as i64)?
             .bool("ok", self.ok())?;
         r.finish()
