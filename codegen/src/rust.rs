@@ -10,7 +10,9 @@
 //!   (written as typed literals and converted by `runtime::model_static::{le_i32, le_f32}`),
 //!   and the activation table as `ACT: [ActQuant; 7]`;
 //! - `static MODEL: Model<'static>` from `Model::from_static_parts`: no parsing at boot, and
-//!   the view itself is in flash.
+//!   the view itself is in flash;
+//! - `SCRATCH_F32`, `SCRATCH_I8` and `type CopAgent<'m>`: the agent sized to this model
+//!   (`runtime::agent::ScratchSizes`), smaller than the default `Agent`.
 //!
 //! Floats are printed with Rust's shortest round-trip formatting, so every value is
 //! bit-exact (tested: the static tensors equal the file's bytes). Big arrays carry
@@ -203,6 +205,7 @@ fn module_open(o: &mut String, l: &Loaded<'_>, opts: &Options) {
     );
     let _ = writeln!(o, "#[allow(dead_code)]");
     let _ = writeln!(o, "pub mod {} {{", opts.module);
+    let _ = writeln!(o, "    use {rt}::agent::Agent;");
     let _ = writeln!(o, "    use {rt}::model::{{ActQuant, DenseView, Model}};");
     let _ = writeln!(
         o,
@@ -491,4 +494,30 @@ fn model_static(o: &mut String, spec: &Spec, tensors: &[TensorInfo<'_>]) {
         );
     }
     let _ = writeln!(o, "    ], ACT);");
+    agent_type(o, spec);
+}
+
+/// `SCRATCH_F32`, `SCRATCH_I8` and `CopAgent`: the agent type sized to this model.
+fn agent_type(o: &mut String, spec: &Spec) {
+    let need = runtime::agent::ScratchSizes::of(spec);
+    o.push('\n');
+    let _ = writeln!(
+        o,
+        "    /// f32 scratch this model's agent needs (`runtime::agent::ScratchSizes::of(&SPEC)`)."
+    );
+    let _ = writeln!(o, "    pub const SCRATCH_F32: usize = {};", need.f32s);
+    let _ = writeln!(o, "    /// i8 scratch this model's agent needs.");
+    let _ = writeln!(o, "    pub const SCRATCH_I8: usize = {};", need.i8s);
+    let _ = writeln!(
+        o,
+        "    /// An agent sized to this model (smaller than the default `Agent`, which holds any"
+    );
+    let _ = writeln!(
+        o,
+        "    /// model): `CopAgent::new_sized(&MODEL, index, ego_s0)` or `CopAgent::blank_sized(&MODEL)`."
+    );
+    let _ = writeln!(
+        o,
+        "    pub type CopAgent<'m> = Agent<'m, 'static, SCRATCH_F32, SCRATCH_I8>;"
+    );
 }

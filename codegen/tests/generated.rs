@@ -47,7 +47,23 @@ fn static_agents_match_parsed_agents() {
         let b = common::swarm(&cop_model::MODEL, seed, 25);
         assert_eq!(a.len(), 3 * 25);
         assert_eq!(a, b, "seed {seed}");
+        // The agent type sized to the model runs the same steps.
+        let c = common::swarm_sized::<{ cop_model::SCRATCH_F32 }, { cop_model::SCRATCH_I8 }>(
+            &cop_model::MODEL,
+            seed,
+            25,
+        );
+        assert_eq!(a, c, "seed {seed}, CopAgent");
     }
+    let need = runtime::agent::ScratchSizes::of(parsed.spec());
+    assert_eq!(
+        (cop_model::SCRATCH_F32, cop_model::SCRATCH_I8),
+        (need.f32s, need.i8s)
+    );
+    assert!(
+        core::mem::size_of::<cop_model::CopAgent<'static>>()
+            < core::mem::size_of::<runtime::agent::Agent<'static, 'static>>()
+    );
 }
 
 #[test]

@@ -27,7 +27,7 @@ for line in open(sys.argv[2]):
         k = bisect.bisect_right(addrs, a) - 1
         per[syms[k][1] if k >= 0 else "?"] += n
         total += n
-for name, n in per.most_common(25):
+for name, n in per.most_common(int(__import__("os").environ.get("TOP", "25"))):
     print(f"{n:12d} {100 * n / total:5.1f}% {name}")
 PY
 rm -f "$log" "$log.sym"

@@ -173,6 +173,19 @@ pub enum AgentError {
     /// Frame: the buffer is too small for the COP frame.
     #[error("COP frame buffer too small")]
     FrameBuffer,
+    /// Creation or step: the agent type's scratch arenas are smaller than the model needs
+    /// (an `Agent<F, B>` sized for another model; [`ScratchSizes::of`] gives what it needs).
+    #[error("agent scratch holds {have_f32} f32 and {have_i8} i8, the model needs {need_f32} and {need_i8}")]
+    Scratch {
+        /// The agent type's f32 arena (`F`).
+        have_f32: usize,
+        /// The agent type's i8 arena (`B`).
+        have_i8: usize,
+        /// What the model needs ([`ScratchSizes::of`]).
+        need_f32: usize,
+        /// What the model needs.
+        need_i8: usize,
+    },
 }
 
 /// The result of one step.
@@ -186,61 +199,179 @@ pub struct StepOutput {
     pub inbox: InboxStats,
 }
 
-#[derive(Clone, Debug)]
-struct Scratch {
-    xq: [i8; MAX_LAYER_IN],
-    obs_q: [i8; MAX_OBS],
-    e1: [i8; MAX_LOP_HIDDEN],
-    z_q: [i8; MAX_Z_LOP],
-    d1: [i8; MAX_LOP_HIDDEN],
-    ohat_q: [i8; MAX_OBS],
-    qin_q: [i8; MAX_Q_IN],
-    q1: [i8; MAX_Q_HIDDEN],
-    feat: [f32; MAX_Z_LOP + MAX_HIDDEN],
-    query: [f32; MAX_COP_DIM],
-    k: [f32; MAX_COP_DIM],
-    v: [f32; MAX_COP_DIM],
-    msg: [f32; MAX_MSG_ELEMS],
-    x: [f32; MAX_GRU_IN],
-    gi: [f32; 3 * MAX_HIDDEN],
-    gh: [f32; 3 * MAX_HIDDEN],
+/// Length of the f32 scratch arena at the runtime's maximum capacities (the default `F` of
+/// [`Agent`]): the attention and message features, query, key, value, decoded message, GRU
+/// input and the two GRU gate pre-activations.
+pub const MAX_F32_SCRATCH: usize =
+    (MAX_Z_LOP + MAX_HIDDEN) + 3 * MAX_COP_DIM + MAX_MSG_ELEMS + MAX_GRU_IN + 6 * MAX_HIDDEN;
+
+/// Length of the i8 scratch arena at the maximum capacities (the default `B` of [`Agent`]):
+/// the hybrid layers' quantized input and the integer path's activations.
+pub const MAX_I8_SCRATCH: usize =
+    MAX_LAYER_IN + 2 * MAX_OBS + 2 * MAX_LOP_HIDDEN + MAX_Z_LOP + MAX_Q_IN + MAX_Q_HIDDEN;
+
+/// The scratch one model needs: its buffers' used lengths, laid end to end in two arenas.
+/// An `Agent<'m, 'a, F, B>` with `F >= f32s` and `B >= i8s` runs the model; `cop-codegen`
+/// emits the exact type for a generated model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ScratchSizes {
+    /// f32 arena length.
+    pub f32s: usize,
+    /// i8 arena length.
+    pub i8s: usize,
 }
 
-impl Scratch {
-    const fn new() -> Self {
-        Scratch {
-            xq: [0; MAX_LAYER_IN],
-            obs_q: [0; MAX_OBS],
-            e1: [0; MAX_LOP_HIDDEN],
-            z_q: [0; MAX_Z_LOP],
-            d1: [0; MAX_LOP_HIDDEN],
-            ohat_q: [0; MAX_OBS],
-            qin_q: [0; MAX_Q_IN],
-            q1: [0; MAX_Q_HIDDEN],
-            feat: [0.0; MAX_Z_LOP + MAX_HIDDEN],
-            query: [0.0; MAX_COP_DIM],
-            k: [0.0; MAX_COP_DIM],
-            v: [0.0; MAX_COP_DIM],
-            msg: [0.0; MAX_MSG_ELEMS],
-            x: [0.0; MAX_GRU_IN],
-            gi: [0.0; 3 * MAX_HIDDEN],
-            gh: [0.0; 3 * MAX_HIDDEN],
+/// Buffer lengths of one model, in arena order (u16: every capacity is below 2^16; 22 bytes
+/// of the agent).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct Lens {
+    // f32 arena.
+    feat: u16,
+    cop: u16,
+    msg: u16,
+    x: u16,
+    gates: u16,
+    // i8 arena.
+    xq: u16,
+    obs: u16,
+    lop: u16,
+    z: u16,
+    qin: u16,
+    q1: u16,
+}
+
+impl Lens {
+    fn of(spec: &crate::spec::Spec) -> Lens {
+        let (o, s_dim, hn) = (
+            spec.obs_dim as usize,
+            spec.ego_dim as usize,
+            spec.hidden as usize,
+        );
+        let (l, d, m) = (spec.z_lop as usize, spec.cop_dim(), spec.msg_elems());
+        let gin = spec.gru_in();
+        let n = |v: usize| v.min(usize::from(u16::MAX)) as u16;
+        Lens {
+            feat: n(l + hn),
+            cop: n(d),
+            msg: n(m),
+            x: n(gin),
+            gates: n(3 * hn),
+            // The widest hybrid-layer input: Init (ego), AttQ and MsgEnc ([z, h]), AttK/AttV
+            // (the message), GruIh, GruHh and StateDec (h).
+            xq: n((l + hn).max(gin).max(hn).max(s_dim).max(m)),
+            obs: n(o),
+            lop: spec.lop_hidden,
+            z: n(l),
+            qin: n(s_dim + hn),
+            q1: spec.q_hidden,
+        }
+    }
+
+    fn sizes(&self) -> ScratchSizes {
+        let u = usize::from;
+        ScratchSizes {
+            f32s: u(self.feat) + 3 * u(self.cop) + u(self.msg) + u(self.x) + 2 * u(self.gates),
+            i8s: u(self.xq)
+                + 2 * u(self.obs)
+                + 2 * u(self.lop)
+                + u(self.z)
+                + u(self.qin)
+                + u(self.q1),
+        }
+    }
+}
+
+impl ScratchSizes {
+    /// What `spec` needs.
+    pub fn of(spec: &crate::spec::Spec) -> ScratchSizes {
+        Lens::of(spec).sizes()
+    }
+}
+
+/// Cuts the next `n` entries off the front of `rest` (all of it if shorter: an agent whose
+/// arenas are too small never gets here, `Agent::check_scratch` refuses it first).
+#[inline(always)]
+fn take<'x, T>(rest: &mut &'x mut [T], n: usize) -> &'x mut [T] {
+    let all = core::mem::take(rest);
+    let (head, tail) = if n <= all.len() {
+        all.split_at_mut(n)
+    } else {
+        (all, &mut [][..])
+    };
+    *rest = tail;
+    head
+}
+
+/// A step's f32 buffers, cut from the arena.
+struct FloatScratch<'x> {
+    feat: &'x mut [f32],
+    query: &'x mut [f32],
+    k: &'x mut [f32],
+    v: &'x mut [f32],
+    msg: &'x mut [f32],
+    x: &'x mut [f32],
+    gi: &'x mut [f32],
+    gh: &'x mut [f32],
+}
+
+/// A step's i8 buffers, cut from the arena.
+struct ByteScratch<'x> {
+    xq: &'x mut [i8],
+    obs_q: &'x mut [i8],
+    e1: &'x mut [i8],
+    z_q: &'x mut [i8],
+    d1: &'x mut [i8],
+    ohat_q: &'x mut [i8],
+    qin_q: &'x mut [i8],
+    q1: &'x mut [i8],
+}
+
+impl Lens {
+    fn floats<'x>(&self, mut f: &'x mut [f32]) -> FloatScratch<'x> {
+        FloatScratch {
+            feat: take(&mut f, usize::from(self.feat)),
+            query: take(&mut f, usize::from(self.cop)),
+            k: take(&mut f, usize::from(self.cop)),
+            v: take(&mut f, usize::from(self.cop)),
+            msg: take(&mut f, usize::from(self.msg)),
+            x: take(&mut f, usize::from(self.x)),
+            gi: take(&mut f, usize::from(self.gates)),
+            gh: take(&mut f, usize::from(self.gates)),
+        }
+    }
+
+    fn bytes<'x>(&self, mut b: &'x mut [i8]) -> ByteScratch<'x> {
+        ByteScratch {
+            xq: take(&mut b, usize::from(self.xq)),
+            obs_q: take(&mut b, usize::from(self.obs)),
+            e1: take(&mut b, usize::from(self.lop)),
+            z_q: take(&mut b, usize::from(self.z)),
+            d1: take(&mut b, usize::from(self.lop)),
+            ohat_q: take(&mut b, usize::from(self.obs)),
+            qin_q: take(&mut b, usize::from(self.qin)),
+            q1: take(&mut b, usize::from(self.q1)),
         }
     }
 }
 
 /// One agent's whole state: GRU hidden state, last action, COP, last Q-values and the scratch
-/// buffers of a step. Borrows the model; never allocates. `size_of::<Agent>()` is pinned by a
-/// test (see `docs/RUNTIME.md`).
+/// buffers of a step, in two arenas of `F` f32 and `B` i8. Borrows the model; never
+/// allocates. The default arenas hold any model within the runtime's capacities
+/// (`size_of::<Agent>()` is pinned by a test, see `docs/RUNTIME.md`); an agent sized to one
+/// model (`F`, `B` = [`ScratchSizes::of`] its spec, what `cop-codegen` emits as `CopAgent`) is
+/// smaller. A model that needs more than `F` or `B` is refused ([`AgentError::Scratch`]).
 #[derive(Clone, Debug)]
-pub struct Agent<'m, 'a> {
+pub struct Agent<'m, 'a, const F: usize = MAX_F32_SCRATCH, const B: usize = MAX_I8_SCRATCH> {
     model: &'m Model<'a>,
     index: u8,
     h: SVector<f32, MAX_HIDDEN>,
     last_action: Option<u8>,
     cop: Cop,
     q: [f32; MAX_ACTIONS],
-    scratch: Scratch,
+    lens: Lens,
+    fits: bool,
+    f: [f32; F],
+    b: [i8; B],
 }
 
 fn hybrid(view: &DenseView<'_>, x: &[f32], with_bias: bool, xq: &mut [i8], out: &mut [f32]) {
@@ -256,6 +387,7 @@ fn hybrid(view: &DenseView<'_>, x: &[f32], with_bias: bool, xq: &mut [i8], out: 
 
 /// A bias-free hybrid layer on an input already quantized by `quantize_dynamic` (the
 /// attention key and value layers share one quantized message).
+#[inline(always)]
 fn hybrid_quantized(view: &DenseView<'_>, xq: &[i8], s_x: f32, out: &mut [f32]) {
     let rows = view.rows.min(out.len());
     let n = view.cols.min(xq.len());
@@ -288,24 +420,46 @@ fn requant(view: &DenseView<'_>, x: &[i8], out_zp: i32, relu: bool, out: &mut [i
 impl<'m, 'a> Agent<'m, 'a> {
     /// A fresh agent for episode start: `h_0 = tanh(W_init s0 + b_init)` from the egocentric
     /// initial state `ego_s0` (length `ego_dim`), no previous action. Same as
-    /// [`Agent::blank`] followed by [`Agent::start`].
+    /// [`Agent::blank`] followed by [`Agent::start`]. Arenas at the maximum capacities; see
+    /// [`Agent::new_sized`] for an agent sized to the model.
     pub fn new(
         model: &'m Model<'a>,
         agent_index: usize,
         ego_s0: &[f32],
     ) -> Result<Self, AgentError> {
-        let mut agent = Agent::blank(model);
-        agent.start(agent_index, ego_s0)?;
-        Ok(agent)
+        Self::new_sized(model, agent_index, ego_s0)
     }
 
     /// An agent of `model` with an all-zero state (index 0, `h = 0`, no previous action),
     /// which cannot fail: it is built directly where the caller puts it (a `static`, or a
     /// frame), never as a `Result` temporary that is then copied. Call [`Agent::start`]
     /// before the first step. On a part with a few KB of RAM this keeps one `Agent` in
-    /// memory instead of up to three during construction (docs/EMBEDDED.md).
+    /// memory instead of up to three during construction (docs/EMBEDDED.md). Arenas at the
+    /// maximum capacities; see [`Agent::blank_sized`].
     pub fn blank(model: &'m Model<'a>) -> Self {
+        Self::blank_sized(model)
+    }
+}
+
+impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
+    /// [`Agent::new`] for an agent type with arenas of `F` f32 and `B` i8 (e.g. codegen's
+    /// `CopAgent`); fails with [`AgentError::Scratch`] if the model needs more.
+    pub fn new_sized(
+        model: &'m Model<'a>,
+        agent_index: usize,
+        ego_s0: &[f32],
+    ) -> Result<Self, AgentError> {
+        let mut agent = Self::blank_sized(model);
+        agent.start(agent_index, ego_s0)?;
+        Ok(agent)
+    }
+
+    /// [`Agent::blank`] for an agent type with arenas of `F` f32 and `B` i8. If the model needs
+    /// more, [`Agent::start`] and [`Agent::step`] refuse with [`AgentError::Scratch`].
+    pub fn blank_sized(model: &'m Model<'a>) -> Self {
         let spec = model.spec();
+        let lens = Lens::of(spec);
+        let need = lens.sizes();
         Agent {
             model,
             index: 0,
@@ -313,8 +467,24 @@ impl<'m, 'a> Agent<'m, 'a> {
             last_action: None,
             cop: Cop::empty(spec.ego_dim as usize, spec.n_units()),
             q: [0.0; MAX_ACTIONS],
-            scratch: Scratch::new(),
+            lens,
+            fits: need.f32s <= F && need.i8s <= B,
+            f: [0.0; F],
+            b: [0; B],
         }
+    }
+
+    fn check_scratch(&self) -> Result<(), AgentError> {
+        if self.fits {
+            return Ok(());
+        }
+        let need = self.lens.sizes();
+        Err(AgentError::Scratch {
+            have_f32: F,
+            have_i8: B,
+            need_f32: need.f32s,
+            need_i8: need.i8s,
+        })
     }
 
     /// Starts an episode in place as agent `agent_index` of the model from the egocentric
@@ -329,6 +499,7 @@ impl<'m, 'a> Agent<'m, 'a> {
             });
         }
         self.check_ego(ego_s0)?;
+        self.check_scratch()?;
         self.index = agent_index as u8;
         self.reset(ego_s0)
     }
@@ -347,17 +518,13 @@ impl<'m, 'a> Agent<'m, 'a> {
     /// Restarts the episode from a new initial state (same as [`Agent::new`], in place).
     pub fn reset(&mut self, ego_s0: &[f32]) -> Result<(), AgentError> {
         self.check_ego(ego_s0)?;
+        self.check_scratch()?;
         let spec = self.model.spec();
         let hn = spec.hidden as usize;
         self.h = SVector::zeros();
         let h = &mut self.h.as_mut_slice()[..hn];
-        hybrid(
-            self.model.layer(Layer::Init),
-            ego_s0,
-            true,
-            &mut self.scratch.xq,
-            h,
-        );
+        let xq = self.lens.bytes(&mut self.b).xq;
+        hybrid(self.model.layer(Layer::Init), ego_s0, true, xq, h);
         h.iter_mut().for_each(|v| *v = tanh(*v));
         self.last_action = None;
         self.cop.clear(spec.ego_dim as usize, spec.n_units());
@@ -398,56 +565,58 @@ impl<'m, 'a> Agent<'m, 'a> {
         if !avail.iter().any(|&x| x) {
             return Err(AgentError::NoAvailableAction);
         }
-        let sc = &mut self.scratch;
+        self.check_scratch()?;
+        let sf = self.lens.floats(&mut self.f);
+        let sb = self.lens.bytes(&mut self.b);
 
         // 1. LOP autoencoder (integer path).
         let aq = model.act(ActPoint::Obs);
-        for (q, &x) in sc.obs_q.iter_mut().zip(obs) {
+        for (q, &x) in sb.obs_q.iter_mut().zip(obs) {
             *q = quantize_act(x, aq.scale, aq.zero_point);
         }
         let zp = |p| model.act(p).zero_point;
         requant(
             model.layer(Layer::LopEnc1),
-            &sc.obs_q[..o],
+            &sb.obs_q[..o],
             zp(ActPoint::LopEnc1),
             true,
-            &mut sc.e1,
+            sb.e1,
         );
         let le = spec.lop_hidden as usize;
         requant(
             model.layer(Layer::LopEnc2),
-            &sc.e1[..le],
+            &sb.e1[..le],
             zp(ActPoint::ZLop),
             false,
-            &mut sc.z_q,
+            sb.z_q,
         );
         requant(
             model.layer(Layer::LopDec1),
-            &sc.z_q[..l],
+            &sb.z_q[..l],
             zp(ActPoint::LopDec1),
             true,
-            &mut sc.d1,
+            sb.d1,
         );
         requant(
             model.layer(Layer::LopDec2),
-            &sc.d1[..le],
+            &sb.d1[..le],
             zp(ActPoint::ObsHat),
             false,
-            &mut sc.ohat_q,
+            sb.ohat_q,
         );
         let zq = model.act(ActPoint::ZLop);
-        for (f, &q) in sc.feat.iter_mut().zip(&sc.z_q[..l]) {
+        for (f, &q) in sf.feat.iter_mut().zip(&sb.z_q[..l]) {
             *f = dequantize_i8(q, zq.scale, zq.zero_point);
         }
 
         // 2. Attention over the inbox, query from [z_lop, h_{t-1}].
-        sc.feat[l..l + hn].copy_from_slice(&self.h.as_slice()[..hn]);
+        sf.feat[l..l + hn].copy_from_slice(&self.h.as_slice()[..hn]);
         hybrid(
             model.layer(Layer::AttQ),
-            &sc.feat[..l + hn],
+            &sf.feat[..l + hn],
             false,
-            &mut sc.xq,
-            &mut sc.query,
+            sb.xq,
+            sf.query,
         );
         let mut att = OnlineAttention::new(spec.heads as usize, spec.head_dim as usize);
         let mut stats = InboxStats::default();
@@ -466,7 +635,7 @@ impl<'m, 'a> Agent<'m, 'a> {
                 &msg.payload,
                 &spec.msg_clip,
                 spec.msg_bits,
-                &mut sc.msg[..m],
+                &mut sf.msg[..m],
             )
             .is_err()
             {
@@ -476,32 +645,26 @@ impl<'m, 'a> Agent<'m, 'a> {
             senders |= 1 << s;
             stats.accepted = stats.accepted.saturating_add(1);
             // K and V read the same message: quantize it once (what each layer would do).
-            let mq = m.min(sc.xq.len());
-            let s_m = quantize_dynamic(&sc.msg[..mq], &mut sc.xq[..mq]);
-            hybrid_quantized(model.layer(Layer::AttK), &sc.xq[..mq], s_m, &mut sc.k);
-            hybrid_quantized(model.layer(Layer::AttV), &sc.xq[..mq], s_m, &mut sc.v);
-            att.push(&sc.query[..d], &sc.k[..d], &sc.v[..d]);
+            let mq = m.min(sb.xq.len());
+            let s_m = quantize_dynamic(&sf.msg[..mq], &mut sb.xq[..mq]);
+            hybrid_quantized(model.layer(Layer::AttK), &sb.xq[..mq], s_m, sf.k);
+            hybrid_quantized(model.layer(Layer::AttV), &sb.xq[..mq], s_m, sf.v);
+            att.push(&sf.query[..d], &sf.k[..d], &sf.v[..d]);
         }
 
         // 3. GRU on [z_lop, z_cop, onehot(a_{t-1})].
-        sc.x[..l].copy_from_slice(&sc.feat[..l]);
-        att.finish(&mut sc.x[l..l + d]);
-        let onehot = &mut sc.x[l + d..l + d + a];
+        sf.x[..l].copy_from_slice(&sf.feat[..l]);
+        att.finish(&mut sf.x[l..l + d]);
+        let onehot = &mut sf.x[l + d..l + d + a];
         onehot.iter_mut().for_each(|v| *v = 0.0);
         if let Some(prev) = self.last_action.and_then(|p| onehot.get_mut(p as usize)) {
             *prev = 1.0;
         }
         let gin = spec.gru_in();
-        hybrid(
-            model.layer(Layer::GruIh),
-            &sc.x[..gin],
-            true,
-            &mut sc.xq,
-            &mut sc.gi,
-        );
+        hybrid(model.layer(Layer::GruIh), &sf.x[..gin], true, sb.xq, sf.gi);
         let h = &mut self.h.as_mut_slice()[..hn];
-        hybrid(model.layer(Layer::GruHh), h, true, &mut sc.xq, &mut sc.gh);
-        gru_update(&sc.gi[..3 * hn], &sc.gh[..3 * hn], h);
+        hybrid(model.layer(Layer::GruHh), h, true, sb.xq, sf.gh);
+        gru_update(&sf.gi[..3 * hn], &sf.gh[..3 * hn], h);
 
         // 4. State decoder into the COP, 5. merge with the decoded observation where visible.
         let cop = &mut self.cop;
@@ -509,7 +672,7 @@ impl<'m, 'a> Agent<'m, 'a> {
             model.layer(Layer::StateDec),
             h,
             true,
-            &mut sc.xq,
+            sb.xq,
             &mut cop.values[..s_dim],
         );
         let lay = &spec.obs_layout;
@@ -541,7 +704,7 @@ impl<'m, 'a> Agent<'m, 'a> {
                 continue;
             }
             if let (Some(&q), Some(c)) =
-                (sc.ohat_q.get(start + off as usize), cop.values.get_mut(k))
+                (sb.ohat_q.get(start + off as usize), cop.values.get_mut(k))
             {
                 *c = e.scale * dequantize_i8(q, oq.scale, oq.zero_point);
             }
@@ -550,22 +713,22 @@ impl<'m, 'a> Agent<'m, 'a> {
         // 6. Q head on [cop, h_t] (integer path, f32 Q-values).
         let qi = model.act(ActPoint::QIn);
         let qin = cop.values[..s_dim].iter().chain(&h[..]);
-        for (q, &x) in sc.qin_q.iter_mut().zip(qin) {
+        for (q, &x) in sb.qin_q.iter_mut().zip(qin) {
             *q = quantize_act(x, qi.scale, qi.zero_point);
         }
         requant(
             model.layer(Layer::Q1),
-            &sc.qin_q[..s_dim + hn],
+            &sb.qin_q[..s_dim + hn],
             zp(ActPoint::Q1),
             true,
-            &mut sc.q1,
+            sb.q1,
         );
         let q2 = model.layer(Layer::Q2);
         let qh = spec.q_hidden as usize;
         dense_dequant(
             q2.weight,
             q2.cols,
-            &sc.q1[..qh],
+            &sb.q1[..qh],
             q2.bias_i32(),
             q2.scale(),
             &mut self.q[..a],
@@ -573,18 +736,18 @@ impl<'m, 'a> Agent<'m, 'a> {
         let action = argmax_available(&self.q[..a], avail).ok_or(AgentError::NoAvailableAction)?;
 
         // 7. Outgoing message from [z_lop, h_t].
-        sc.feat[l..l + hn].copy_from_slice(h);
+        sf.feat[l..l + hn].copy_from_slice(h);
         hybrid(
             model.layer(Layer::MsgEnc),
-            &sc.feat[..l + hn],
+            &sf.feat[..l + hn],
             true,
-            &mut sc.xq,
-            &mut sc.msg,
+            sb.xq,
+            sf.msg,
         );
         let mut payload = Payload::new();
         let _ = payload.resize(spec.msg_bytes as usize, 0);
         // Lengths come from the validated spec, so encoding cannot fail; keep zeros if it did.
-        let _ = codec::encode(&sc.msg[..m], &spec.msg_clip, spec.msg_bits, &mut payload);
+        let _ = codec::encode(&sf.msg[..m], &spec.msg_clip, spec.msg_bits, &mut payload);
 
         self.last_action = Some(action as u8);
         Ok(StepOutput {

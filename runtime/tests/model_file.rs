@@ -266,6 +266,66 @@ fn sizes_of_the_1o_10b_model() {
 }
 
 #[cfg(target_pointer_width = "64")]
-const AGENT_SIZE_64BIT: usize = 6304;
+const AGENT_SIZE_64BIT: usize = 6328;
 #[cfg(not(target_pointer_width = "64"))]
 const AGENT_SIZE_64BIT: usize = core::mem::size_of::<Agent>();
+
+/// An agent sized to the 1o_10b model (`ScratchSizes::of` its spec, what codegen emits as
+/// `CopAgent`) steps exactly like the maximum-capacity one and is smaller; one arena entry
+/// short is refused with the sizes named.
+#[test]
+fn an_agent_sized_to_the_model_steps_like_the_full_one() {
+    use runtime::agent::{AgentError, ScratchSizes};
+    let spec = spec_1o_10b(8, MsgBits::Eight, 2.0);
+    let (bytes, _) = build_random_model(&spec, 4);
+    let model = Model::new_checked(&bytes).unwrap();
+    let need = ScratchSizes::of(model.spec());
+    assert_eq!(
+        need,
+        ScratchSizes {
+            f32s: 655,
+            i8s: 623
+        }
+    );
+    let s0: Vec<f32> = (0..spec.ego_dim).map(|i| (i % 7) as f32 / 7.0).collect();
+    let obs: Vec<f32> = (0..spec.obs_dim)
+        .map(|i| (i % 5) as f32 / 5.0 - 0.4)
+        .collect();
+    let avail = [true; 7];
+    let mut full = Agent::new(&model, 2, &s0).unwrap();
+    let mut sized = Agent::<655, 623>::new_sized(&model, 2, &s0).unwrap();
+    let mut inbox: Vec<runtime::agent::Received> = Vec::new();
+    for t in 0..6 {
+        let a = full.step(&obs, &avail, &inbox).unwrap();
+        let b = sized.step(&obs, &avail, &inbox).unwrap();
+        assert_eq!((a.action, &a.payload), (b.action, &b.payload), "step {t}");
+        assert_eq!(full.q_values(), sized.q_values());
+        assert_eq!(full.cop().values(), sized.cop().values());
+        inbox = vec![runtime::agent::Received {
+            sender: 5,
+            age: 1,
+            payload: a.payload.clone(),
+        }];
+    }
+    let small = core::mem::size_of::<Agent<'static, 'static, 655, 623>>();
+    assert!(small + 1800 < core::mem::size_of::<Agent>(), "{small}");
+    let want = AgentError::Scratch {
+        have_f32: 654,
+        have_i8: 623,
+        need_f32: 655,
+        need_i8: 623,
+    };
+    assert_eq!(
+        Agent::<654, 623>::new_sized(&model, 2, &s0).err(),
+        Some(want)
+    );
+    let mut blank = Agent::<655, 622>::blank_sized(&model);
+    assert!(matches!(
+        blank.start(0, &s0),
+        Err(AgentError::Scratch { .. })
+    ));
+    assert!(matches!(
+        blank.step(&obs, &avail, &[]),
+        Err(AgentError::Scratch { .. })
+    ));
+}

@@ -71,11 +71,22 @@ pub struct StepRecord {
 /// Runs all agents of `model` for `steps` steps on random inputs from `seed`, every payload
 /// delivered to every teammate the next step, and records everything.
 pub fn swarm(model: &Model<'_>, seed: u64, steps: usize) -> Vec<StepRecord> {
+    swarm_sized::<{ runtime::agent::MAX_F32_SCRATCH }, { runtime::agent::MAX_I8_SCRATCH }>(
+        model, seed, steps,
+    )
+}
+
+/// [`swarm`] with agents of arenas `F` (f32) and `B` (i8), e.g. codegen's `CopAgent`.
+pub fn swarm_sized<const F: usize, const B: usize>(
+    model: &Model<'_>,
+    seed: u64,
+    steps: usize,
+) -> Vec<StepRecord> {
     let spec = model.spec().clone();
     let n = spec.n_agents as usize;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut agents: Vec<Agent<'_, '_>> = (0..n)
-        .map(|i| Agent::new(model, i, &random_ego(&spec, &mut rng)).unwrap())
+    let mut agents: Vec<Agent<'_, '_, F, B>> = (0..n)
+        .map(|i| Agent::new_sized(model, i, &random_ego(&spec, &mut rng)).unwrap())
         .collect();
     let mut last: Vec<Option<Payload>> = vec![None; n];
     let mut out = Vec::new();

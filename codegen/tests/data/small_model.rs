@@ -13,6 +13,7 @@
 /// with no parsing at boot. Every dimension is a `const`; unused ones are allowed.
 #[allow(dead_code)]
 pub mod cop_model {
+    use ::runtime::agent::Agent;
     use ::runtime::model::{ActQuant, DenseView, Model};
     use ::runtime::model_static::{clip_table, le_f32, le_i32, map_name, merge_table};
     use ::runtime::spec::{MergeEntry, MsgBits, ObsLayout, QuantScheme, Spec, NO_OBS};
@@ -527,4 +528,12 @@ pub mod cop_model {
         DenseView { rows: STATE_DEC_ROWS, cols: STATE_DEC_COLS, weight: &STATE_DEC_WEIGHT, bias: &STATE_DEC_BIAS, multiplier: &[], shift: &[], scale: &STATE_DEC_SCALE },
         DenseView { rows: MSG_ENC_ROWS, cols: MSG_ENC_COLS, weight: &MSG_ENC_WEIGHT, bias: &MSG_ENC_BIAS, multiplier: &[], shift: &[], scale: &MSG_ENC_SCALE },
     ], ACT);
+
+    /// f32 scratch this model's agent needs (`runtime::agent::ScratchSizes::of(&SPEC)`).
+    pub const SCRATCH_F32: usize = 96;
+    /// i8 scratch this model's agent needs.
+    pub const SCRATCH_I8: usize = 88;
+    /// An agent sized to this model (smaller than the default `Agent`, which holds any
+    /// model): `CopAgent::new_sized(&MODEL, index, ego_s0)` or `CopAgent::blank_sized(&MODEL)`.
+    pub type CopAgent<'m> = Agent<'m, 'static, SCRATCH_F32, SCRATCH_I8>;
 }

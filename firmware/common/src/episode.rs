@@ -108,6 +108,19 @@ pub fn run_model<C: Counter>(
     model: &Model<'_>,
     episode: &[u8],
 ) -> EpisodeRun {
+    run_model_sized::<C, { runtime::agent::MAX_F32_SCRATCH }, { runtime::agent::MAX_I8_SCRATCH }>(
+        meter, probe, model, episode,
+    )
+}
+
+/// [`run_model`] with an agent of scratch arenas `F` (f32) and `B` (i8): a generated model's
+/// `CopAgent` (`SCRATCH_F32`, `SCRATCH_I8`).
+pub fn run_model_sized<C: Counter, const F: usize, const B: usize>(
+    meter: &Meter<'_, C>,
+    probe: &impl StackProbe,
+    model: &Model<'_>,
+    episode: &[u8],
+) -> EpisodeRun {
     let mut out = EpisodeRun {
         step_instr_min: u64::MAX,
         ..EpisodeRun::default()
@@ -133,7 +146,7 @@ pub fn run_model<C: Counter>(
     let mut avail = [false; MAX_ACTIONS];
     let mut s0 = [0.0f32; MAX_EGO];
     let mut inbox = Inbox::new();
-    let mut agent = Agent::blank(model);
+    let mut agent = Agent::<F, B>::blank_sized(model);
     for _ in 0..h.records {
         let Some(index) = r.u8() else { return out };
         for v in s0.iter_mut().take(s) {
@@ -183,10 +196,11 @@ pub fn run_model<C: Counter>(
     out
 }
 
-/// `size_of` of one agent (its whole state, scratch included) and of the parsed model view.
-pub fn sizes() -> (usize, usize) {
+/// `size_of` of one agent with arenas `F`, `B` (its whole state, scratch included) and of the
+/// parsed model view.
+pub fn sizes<const F: usize, const B: usize>() -> (usize, usize) {
     (
-        core::mem::size_of::<Agent<'static, 'static>>(),
+        core::mem::size_of::<Agent<'static, 'static, F, B>>(),
         core::mem::size_of::<Model<'static>>(),
     )
 }

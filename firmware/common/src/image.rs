@@ -83,7 +83,8 @@ pub struct ImageRun {
     pub macs_full: usize,
 }
 
-/// Runs the recorded episodes of `episode_bin` on `loaded` and gathers the sizes.
+/// Runs the recorded episodes of `episode_bin` on `loaded` and gathers the sizes, with the
+/// default (maximum-capacity) agent.
 pub fn run_episodes<C: Counter>(
     meter: &Meter<'_, C>,
     probe: &impl StackProbe,
@@ -91,11 +92,29 @@ pub fn run_episodes<C: Counter>(
     loaded: LoadedModel<'_, '_>,
     episode_bin: &[u8],
 ) -> ImageRun {
+    run_episodes_sized::<C, { runtime::agent::MAX_F32_SCRATCH }, { runtime::agent::MAX_I8_SCRATCH }>(
+        meter,
+        probe,
+        kernels,
+        loaded,
+        episode_bin,
+    )
+}
+
+/// [`run_episodes`] with an agent of scratch arenas `F` (f32) and `B` (i8): the generated
+/// model's `CopAgent` (`SCRATCH_F32`, `SCRATCH_I8`).
+pub fn run_episodes_sized<C: Counter, const F: usize, const B: usize>(
+    meter: &Meter<'_, C>,
+    probe: &impl StackProbe,
+    kernels: Kernels,
+    loaded: LoadedModel<'_, '_>,
+    episode_bin: &[u8],
+) -> ImageRun {
     let ep = match loaded.model {
-        Some(m) => episode::run_model(meter, probe, m, episode_bin),
+        Some(m) => episode::run_model_sized::<C, F, B>(meter, probe, m, episode_bin),
         None => EpisodeRun::default(),
     };
-    let (agent_bytes, model_view_bytes) = episode::sizes();
+    let (agent_bytes, model_view_bytes) = episode::sizes::<F, B>();
     let io_bytes = IoBytes {
         inbox: core::mem::size_of::<runtime::agent::Inbox>(),
         payload: core::mem::size_of::<runtime::agent::Payload>(),

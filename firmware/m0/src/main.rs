@@ -121,7 +121,17 @@ fn main() -> ! {
         file_bytes: model_file_bytes,
         load_instr,
     };
-    let run = fw_common::image::run_episodes(&meter, &probe, kernels, loaded, EPISODE_BIN);
+    // The agent sized to the model (`CopAgent`).
+    let run = {
+        use generated::cop_model::{SCRATCH_F32, SCRATCH_I8};
+        fw_common::image::run_episodes_sized::<_, SCRATCH_F32, SCRATCH_I8>(
+            &meter,
+            &probe,
+            kernels,
+            loaded,
+            EPISODE_BIN,
+        )
+    };
     // SAFETY: the painted range, read after the run.
     let touched = unsafe { fw_common::stack::lowest_touched(stack_lo, stack_top) }
         .min(probe.lowest_touched());
