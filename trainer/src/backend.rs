@@ -1,38 +1,120 @@
 //! The learner backend of a run: the fused learner or the tch one, behind one interface for
 //! the training loop (acting, updates, target updates, learning rate, checkpoints).
+//!
+//! The tch learner is built with the cargo feature `torch`; without it [`Backend::check`] (and
+//! [`Backend::new`]) turn every request for it (`learner.backend = "tch"`, a method only tch
+//! implements, `learner.device = "cuda"`) into [`LearnerError::NeedsTorch`], which names the fix.
 
-use crate::config::{BackendChoice, TrainConfig};
+use crate::config::{BackendChoice, DeviceChoice, TrainConfig};
 use crate::env::EnvDims;
 use crate::fused::{FusedActor, FusedLearner};
-use crate::learner::{Learner, LearnerError, TrainStats};
-use crate::replay::{Episode, EpisodeBatch};
-use crate::runner::{Actor, MethodActor};
+use crate::learner::{LearnerError, TrainStats};
+use crate::replay::Episode;
+use crate::runner::Actor;
 use std::path::Path;
-use tch::Device;
+#[cfg(feature = "torch")]
+use {
+    crate::learner::Learner, crate::replay::EpisodeBatch, crate::runner::MethodActor,
+    tch::Device,
+};
 
 /// A run's learner.
 #[allow(clippy::large_enum_variant)]
 pub enum Backend {
     /// The fused (plain Rust) learner.
     Fused(Box<FusedLearner>),
-    /// The tch (libtorch) learner.
+    /// The tch (libtorch) learner (feature `torch`), on its device.
+    #[cfg(feature = "torch")]
     Tch(Box<Learner>),
 }
 
+/// Why `cfg` needs the tch learner, if it does (the subject of [`LearnerError::NeedsTorch`]).
+pub fn why_tch(cfg: &TrainConfig) -> Option<String> {
+    if cfg.learner.backend.resolve(cfg) != BackendChoice::Tch {
+        return None;
+    }
+    Some(if cfg.learner.backend == BackendChoice::Tch {
+        "learner.backend = \"tch\" (--backend tch)".to_string()
+    } else if cfg.learner.device == DeviceChoice::Cuda {
+        "learner.device = \"cuda\" (--device cuda)".to_string()
+    } else {
+        crate::fused::unsupported(cfg).unwrap_or_else(|| format!("method '{}'", cfg.method))
+    })
+}
+
+/// The tch device of `d`: `cuda` only where libtorch finds a CUDA device
+/// (`tch::Cuda::is_available()`), else an error saying why not and what to do.
+#[cfg(feature = "torch")]
+pub fn tch_device(d: DeviceChoice) -> Result<Device, LearnerError> {
+    match d {
+        DeviceChoice::Cpu => Ok(Device::Cpu),
+        DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
+        DeviceChoice::Cuda => Err(LearnerError::Device(if cfg!(feature = "cuda") {
+            "--device cuda: libtorch finds no CUDA device (tch::Cuda::is_available() is false: \
+             no GPU or no NVIDIA driver here); use --device cpu"
+                .into()
+        } else {
+            "--device cuda: this build does not link libtorch_cuda, so libtorch finds no CUDA \
+             device (tch::Cuda::is_available() is false): rebuild with `--features cuda` \
+             (docs/TRAINER.md) on a machine with a GPU, or use --device cpu"
+                .into()
+        })),
+    }
+}
+
+/// Checks that `device` can be used by an evaluation or export, without building anything:
+/// `cpu` always, `cuda` per [`tch_device`] (an error without the feature `torch`).
+pub fn check_device(device: DeviceChoice) -> Result<(), LearnerError> {
+    match device {
+        DeviceChoice::Cpu => Ok(()),
+        #[cfg(feature = "torch")]
+        DeviceChoice::Cuda => tch_device(device).map(|_| ()),
+        #[cfg(not(feature = "torch"))]
+        DeviceChoice::Cuda => Err(LearnerError::NeedsTorch("--device cuda".into())),
+    }
+}
+
 impl Backend {
+    /// Fails where `cfg` asks for the tch learner and this build lacks it, or for a device that
+    /// cannot be used; `Backend::new` would fail the same way (this builds nothing).
+    pub fn check(cfg: &TrainConfig) -> Result<(), LearnerError> {
+        match cfg.learner.backend.resolve(cfg) {
+            BackendChoice::Fused => {
+                if cfg.learner.device == DeviceChoice::Cuda {
+                    return Err(LearnerError::Device(
+                        "learner.device = \"cuda\" (--device cuda) needs the tch learner: the \
+                         fused learner runs on the CPU"
+                            .into(),
+                    ));
+                }
+                Ok(())
+            }
+            #[cfg(feature = "torch")]
+            _ => tch_device(cfg.learner.device).map(|_| ()),
+            #[cfg(not(feature = "torch"))]
+            _ => Err(LearnerError::NeedsTorch(
+                why_tch(cfg).unwrap_or_else(|| "this config".into()),
+            )),
+        }
+    }
+
     /// The backend `cfg.learner.backend` resolves to for `cfg.method`, with fresh networks.
     /// The tch learner draws its initial parameters from torch's generator (seed it first);
     /// the fused one from the `fused-init` stream of `cfg.seed`.
     pub fn new(dims: EnvDims, cfg: &TrainConfig) -> Result<Self, LearnerError> {
+        Self::check(cfg)?;
         match cfg.learner.backend.resolve(cfg) {
             BackendChoice::Fused => Ok(Backend::Fused(Box::new(
                 FusedLearner::new(dims, cfg).map_err(|e| LearnerError::Params(e.to_string()))?,
             ))),
+            #[cfg(feature = "torch")]
             _ => Ok(Backend::Tch(Box::new(Learner::new(
                 &dims,
                 cfg,
-                Device::Cpu,
+                tch_device(cfg.learner.device)?,
             )?))),
+            #[cfg(not(feature = "torch"))]
+            _ => unreachable!("Backend::check refuses the tch learner without the feature"),
         }
     }
 
@@ -40,6 +122,7 @@ impl Backend {
     pub fn name(&self) -> &'static str {
         match self {
             Backend::Fused(_) => "fused",
+            #[cfg(feature = "torch")]
             Backend::Tch(_) => "tch",
         }
     }
@@ -48,19 +131,36 @@ impl Backend {
     pub fn actor(&self) -> Box<dyn Actor + '_> {
         match self {
             Backend::Fused(l) => Box::new(FusedActor::new(&l.nets, &l.params)),
+            #[cfg(feature = "torch")]
             Backend::Tch(l) => Box::new(MethodActor::new(
                 l.online.method.as_ref(),
                 l.dims(),
-                Device::Cpu,
+                l.online.vs.device(),
             )),
         }
     }
 
     /// One gradient step on `eps`.
     pub fn train_step(&mut self, dims: EnvDims, eps: &[&Episode]) -> TrainStats {
+        #[cfg(not(feature = "torch"))]
+        let _ = dims;
         match self {
             Backend::Fused(l) => l.train_step(eps),
-            Backend::Tch(l) => l.train_step(&EpisodeBatch::from_episodes(dims, eps, Device::Cpu)),
+            #[cfg(feature = "torch")]
+            Backend::Tch(l) => {
+                let device = l.online.vs.device();
+                l.train_step(&EpisodeBatch::from_episodes(dims, eps, device))
+            }
+        }
+    }
+
+    /// Threads of the fused learner's updates ([`FusedLearner::set_threads`]; the tch learner
+    /// takes torch's thread count, `tch::set_num_threads`).
+    pub fn set_threads(&mut self, threads: usize) {
+        match self {
+            Backend::Fused(l) => l.set_threads(threads),
+            #[cfg(feature = "torch")]
+            Backend::Tch(_) => {}
         }
     }
 
@@ -68,6 +168,7 @@ impl Backend {
     pub fn set_lr(&mut self, lr: f64) {
         match self {
             Backend::Fused(l) => l.set_lr(lr),
+            #[cfg(feature = "torch")]
             Backend::Tch(l) => l.opt.set_lr(lr),
         }
     }
@@ -79,6 +180,7 @@ impl Backend {
                 l.update_target();
                 Ok(())
             }
+            #[cfg(feature = "torch")]
             Backend::Tch(l) => l.update_target(),
         }
     }
@@ -87,6 +189,7 @@ impl Backend {
     pub fn train_steps(&self) -> u64 {
         match self {
             Backend::Fused(l) => l.train_steps,
+            #[cfg(feature = "torch")]
             Backend::Tch(l) => l.train_steps,
         }
     }
@@ -97,6 +200,7 @@ impl Backend {
             Backend::Fused(l) => l
                 .save_params(path)
                 .map_err(|e| LearnerError::Params(e.to_string())),
+            #[cfg(feature = "torch")]
             Backend::Tch(l) => l.save_params(path),
         }
     }
@@ -107,7 +211,66 @@ impl Backend {
             Backend::Fused(l) => l
                 .load_params(path)
                 .map_err(|e| LearnerError::Params(e.to_string())),
+            #[cfg(feature = "torch")]
             Backend::Tch(l) => l.load_params(path),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg(method: &str, backend: BackendChoice, device: DeviceChoice) -> TrainConfig {
+        let mut c = TrainConfig {
+            method: method.into(),
+            ..TrainConfig::default()
+        };
+        c.learner.backend = backend;
+        c.learner.device = device;
+        c
+    }
+
+    #[test]
+    fn the_fused_learner_needs_no_torch_and_only_tch_does() {
+        use BackendChoice::*;
+        use DeviceChoice::*;
+        for m in crate::fused::FUSED_METHODS {
+            assert!(why_tch(&cfg(m, Auto, Cpu)).is_none(), "{m}");
+            assert!(Backend::check(&cfg(m, Fused, Cpu)).is_ok(), "{m}");
+        }
+        let e = Backend::check(&cfg("cop", Fused, Cuda)).unwrap_err();
+        assert!(e.to_string().contains("fused learner runs on the CPU"), "{e}");
+        let w = why_tch(&cfg("tarmac", Auto, Cpu)).unwrap();
+        assert!(w.contains("method 'tarmac'"), "{w}");
+        assert!(why_tch(&cfg("qmix", Tch, Cpu)).unwrap().contains("--backend tch"));
+        assert!(why_tch(&cfg("qmix", Auto, Cuda)).unwrap().contains("--device cuda"));
+        #[cfg(not(feature = "torch"))]
+        for c in [
+            cfg("tarmac", Auto, Cpu),
+            cfg("qmix", Tch, Cpu),
+            cfg("qmix", Auto, Cuda),
+        ] {
+            let e = Backend::check(&c).unwrap_err();
+            assert!(matches!(e, LearnerError::NeedsTorch(_)), "{e:?}");
+            assert!(e.to_string().contains("--features torch"), "{e}");
+        }
+        #[cfg(feature = "torch")]
+        assert!(Backend::check(&cfg("tarmac", Auto, Cpu)).is_ok());
+    }
+
+    #[cfg(feature = "torch")]
+    #[test]
+    fn cuda_is_refused_with_the_reason_where_libtorch_finds_none() {
+        if tch::Cuda::is_available() {
+            assert_eq!(tch_device(DeviceChoice::Cuda).unwrap(), Device::Cuda(0));
+            return;
+        }
+        let e = tch_device(DeviceChoice::Cuda).unwrap_err();
+        assert!(matches!(e, LearnerError::Device(_)), "{e:?}");
+        assert!(e.to_string().contains("is_available() is false"), "{e}");
+        assert_eq!(tch_device(DeviceChoice::Cpu).unwrap(), Device::Cpu);
+        assert!(Backend::check(&cfg("cop", BackendChoice::Tch, DeviceChoice::Cuda)).is_err());
+        assert!(check_device(DeviceChoice::Cuda).is_err());
     }
 }

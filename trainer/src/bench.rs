@@ -12,8 +12,7 @@
 use crate::config::TrainConfig;
 use crate::env::EnvError;
 use crate::fused::{FusedActor, FusedLearner};
-use crate::learner::Learner;
-use crate::replay::{Episode, EpisodeBatch};
+use crate::replay::Episode;
 use crate::runner::{Policy, Runner};
 use crate::seeds::stream_seed;
 use crate::train::EnvFactory;
@@ -21,6 +20,14 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::time::Instant;
+
+/// The backends `bench learner` runs by default: every one this build has (`tch` with the
+/// feature `torch`).
+pub const DEFAULT_BACKENDS: &str = if cfg!(feature = "torch") {
+    "fused,tch"
+} else {
+    "fused"
+};
 
 /// One backend's numbers.
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -75,7 +82,7 @@ pub fn random_episodes(
     batch: usize,
 ) -> Result<Vec<Episode>, EnvError> {
     let envs = (0..batch).map(make_env).collect::<Result<Vec<_>, _>>()?;
-    let mut runner = Runner::new(envs, tch::Device::Cpu)?;
+    let mut runner = Runner::new(envs)?;
     let dims = runner.dims();
     let learner = FusedLearner::new(dims, cfg).map_err(|e| EnvError::Setup(e.to_string()))?;
     let mut actor = FusedActor::new(&learner.nets, &learner.params);
@@ -120,6 +127,18 @@ pub fn bench_learner(
     o: &BenchOptions,
     make_env: &EnvFactory<'_>,
 ) -> Result<Vec<LearnerBench>, Box<dyn std::error::Error + Send + Sync>> {
+    for b in &o.backends {
+        match b.as_str() {
+            "fused" => {}
+            "tch" if cfg!(feature = "torch") => {}
+            "tch" => {
+                return Err(Box::new(crate::learner::LearnerError::NeedsTorch(
+                    "bench learner --backend tch".into(),
+                )))
+            }
+            other => return Err(format!("unknown backend '{other}' (fused, tch)").into()),
+        }
+    }
     let eps = random_episodes(&o.cfg, make_env, o.batch)?;
     let refs: Vec<&Episode> = eps.iter().collect();
     let dims = make_env(0)?.dims();
@@ -145,7 +164,9 @@ pub fn bench_learner(
                 let wall = t0.elapsed().as_secs_f64();
                 out.push(summarize(o, "fused", &secs, wall, gflop));
             }
+            #[cfg(feature = "torch")]
             "tch" => {
+                use crate::{learner::Learner, replay::EpisodeBatch};
                 tch::set_num_threads(o.threads as i32);
                 tch::manual_seed(stream_seed(o.cfg.seed, "torch") as i64 & i64::MAX);
                 let mut l = Learner::new(&dims, &o.cfg, tch::Device::Cpu)?;

@@ -126,7 +126,42 @@ pub struct LearnerConfig {
     /// Which learner trains: `fused` (plain Rust, hand-written backward; COP, QMIX and
     /// QMIX_wState), `tch` (libtorch; every method), or `auto` (default: fused where it
     /// implements the method, tch otherwise). The resolved choice is logged in `run.json`.
+    /// `tch` needs a build with the cargo feature `torch`.
     pub backend: BackendChoice,
+    /// Where the tch learner computes: `cpu` (default) or `cuda` (the first GPU, where
+    /// libtorch finds one: a build with the feature `cuda`). The fused learner runs on the CPU;
+    /// `auto` resolves to tch for `cuda`.
+    pub device: DeviceChoice,
+}
+
+/// [`LearnerConfig::device`] (and `--device` of `train`, `eval`, `export`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DeviceChoice {
+    /// The CPU.
+    #[default]
+    Cpu,
+    /// The first CUDA device (tch learner only).
+    Cuda,
+}
+
+impl DeviceChoice {
+    /// The config and flag spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            DeviceChoice::Cpu => "cpu",
+            DeviceChoice::Cuda => "cuda",
+        }
+    }
+
+    /// `cpu` or `cuda`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "cpu" => Some(DeviceChoice::Cpu),
+            "cuda" => Some(DeviceChoice::Cuda),
+            _ => None,
+        }
+    }
 }
 
 /// [`LearnerConfig::backend`].
@@ -144,10 +179,15 @@ pub enum BackendChoice {
 
 impl BackendChoice {
     /// `fused` or `tch` for `cfg` (auto: fused unless [`crate::fused::unsupported`] says why
-    /// not).
+    /// not, or the device is `cuda`).
     pub fn resolve(self, cfg: &TrainConfig) -> BackendChoice {
         match self {
-            BackendChoice::Auto if crate::fused::unsupported(cfg).is_none() => BackendChoice::Fused,
+            BackendChoice::Auto
+                if cfg.learner.device == DeviceChoice::Cpu
+                    && crate::fused::unsupported(cfg).is_none() =>
+            {
+                BackendChoice::Fused
+            }
             BackendChoice::Auto => BackendChoice::Tch,
             other => other,
         }
@@ -294,6 +334,7 @@ impl Default for LearnerConfig {
             td_lambda: 0.0,
             bootstrap_timeouts: true,
             backend: BackendChoice::Auto,
+            device: DeviceChoice::Cpu,
         }
     }
 }
@@ -495,9 +536,19 @@ impl TrainConfig {
         }
         if self.learner.backend == BackendChoice::Fused {
             if let Some(why) = crate::fused::unsupported(self) {
+                let note = if cfg!(feature = "torch") {
+                    ""
+                } else {
+                    " (the tch learner needs a build with `--features torch`, docs/TRAINER.md)"
+                };
                 return Err(ConfigError::Invalid(format!(
-                    "learner.backend = \"fused\" does not implement {why}; use \"tch\" or \"auto\""
+                    "learner.backend = \"fused\" does not implement {why}; use \"tch\" or \"auto\"{note}"
                 )));
+            }
+            if self.learner.device == DeviceChoice::Cuda {
+                return bad(
+                    "learner.device = \"cuda\" needs the tch learner (learner.backend = \"tch\" or \"auto\"): the fused learner runs on the CPU",
+                );
             }
         }
         if !self.schedule.track_laydowns.is_empty() && self.schedule.track_episodes == 0 {

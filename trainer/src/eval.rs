@@ -2,19 +2,23 @@
 //! Wilson interval, return mean and std, timeout rate, the method's metric (COP MSE) and, for
 //! COP runs on a world map, hallucinations per time step ([`hallucination`]).
 //! [`diagnose`] is `cop-train diagnose-s0` (does the COP use `s0`?).
+//!
+//! With the cargo feature `torch` these run the run's tch networks (any method, `--device
+//! cpu|cuda`), as they always did; without it the fused networks, which load the same
+//! checkpoint (one format for both learners) of a COP, QMIX or QMIX_wState run trained by
+//! either learner; a run of a method only tch implements is a clear error naming the fix.
 
 pub mod diagnose;
 pub mod hallucination;
 
-use crate::config::TrainConfig;
-use crate::learner::{Learner, Nets};
+use crate::config::{DeviceChoice, TrainConfig};
+use crate::learner::LearnerError;
 use crate::runner::Runner;
 use crate::seeds::episode_seed;
 use crate::train::{find_checkpoint, greedy_test, EnvFactory, TrainError};
 use firmware_sim::outcome::Outcome;
 use serde::Serialize;
-use std::path::Path;
-use tch::Device;
+use std::path::{Path, PathBuf};
 
 /// The result on one laydown.
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -34,15 +38,37 @@ pub struct LaydownEval {
     pub hallucinations: Option<hallucination::HallucinationSteps>,
 }
 
-/// Evaluates the run in `run_dir` on each `(laydown, env factory)` with `episodes` greedy
-/// episodes from the seeds `episode_seed(seed, laydown, 0, i)`, `n_envs` worlds in parallel.
-pub fn evaluate(
-    run_dir: &Path,
-    laydowns: &[(String, &EnvFactory<'_>)],
-    episodes: usize,
-    n_envs: usize,
-    seed: u64,
-) -> Result<Vec<LaydownEval>, TrainError> {
+/// Which network an evaluation (or diagnosis, or export) runs: the fused one (COP, QMIX,
+/// QMIX_wState; always built) or the tch one (every method; feature `torch`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EvalBackend {
+    /// The fused (plain Rust) networks.
+    Fused,
+    /// The tch networks on a device (feature `torch`).
+    Tch(DeviceChoice),
+}
+
+impl EvalBackend {
+    /// The default for a run of `cfg` evaluated on `device`: with the feature `torch` the tch
+    /// networks (what `eval` always ran), without it the fused ones, which need the method to
+    /// be one the fused learner implements and the device to be the CPU.
+    pub fn for_run(cfg: &TrainConfig, device: DeviceChoice, what: &str) -> Result<Self, LearnerError> {
+        crate::backend::check_device(device)?;
+        if cfg!(feature = "torch") {
+            return Ok(EvalBackend::Tch(device));
+        }
+        if !crate::fused::FUSED_METHODS.contains(&cfg.method.as_str()) {
+            return Err(LearnerError::NeedsTorch(format!(
+                "{what} (method '{}', which only the tch learner implements)",
+                cfg.method
+            )));
+        }
+        Ok(EvalBackend::Fused)
+    }
+}
+
+/// The config and checkpoint directory of the run in `run_dir`.
+pub fn load_run_config(run_dir: &Path) -> Result<(TrainConfig, PathBuf), TrainError> {
     let cfg = TrainConfig::load(&run_dir.join("config.toml"))?;
     let ck = find_checkpoint(run_dir).ok_or_else(|| {
         TrainError::Run(format!(
@@ -50,40 +76,132 @@ pub fn evaluate(
             run_dir.display()
         ))
     })?;
+    Ok((cfg, ck))
+}
+
+/// Evaluates the run in `run_dir` on each `(laydown, env factory)` with `episodes` greedy
+/// episodes from the seeds `episode_seed(seed, laydown, 0, i)`, `n_envs` worlds in parallel,
+/// with the networks of [`EvalBackend::for_run`] on `device`.
+pub fn evaluate(
+    run_dir: &Path,
+    laydowns: &[(String, &EnvFactory<'_>)],
+    episodes: usize,
+    n_envs: usize,
+    seed: u64,
+    device: DeviceChoice,
+) -> Result<Vec<LaydownEval>, TrainError> {
+    let (cfg, _) = load_run_config(run_dir)?;
+    let what = format!("evaluating {}", run_dir.display());
+    let backend = EvalBackend::for_run(&cfg, device, &what)?;
+    evaluate_with(run_dir, laydowns, episodes, n_envs, seed, backend)
+}
+
+/// [`evaluate`] with the networks of `backend`.
+pub fn evaluate_with(
+    run_dir: &Path,
+    laydowns: &[(String, &EnvFactory<'_>)],
+    episodes: usize,
+    n_envs: usize,
+    seed: u64,
+    backend: EvalBackend,
+) -> Result<Vec<LaydownEval>, TrainError> {
+    let (cfg, ck) = load_run_config(run_dir)?;
+    let params = ck.join("params.safetensors");
+    #[cfg(feature = "torch")]
     tch::set_num_threads(cfg.torch_threads as i32);
     let mut results = Vec::new();
     for (name, make) in laydowns {
         let envs = (0..n_envs.max(1))
             .map(make)
             .collect::<Result<Vec<_>, _>>()?;
-        let mut runner = Runner::new(envs, Device::Cpu)?;
-        let nets = Nets::new(&runner.dims(), &cfg, Device::Cpu)?;
-        Learner::load_online(&nets, &ck.join("params.safetensors"))?;
+        let mut runner = Runner::new(envs)?;
         let seeds: Vec<u64> = (0..episodes as u64)
             .map(|i| episode_seed(seed, name, 0, i))
             .collect();
-        let world = firmware_sim::world::MapId::from_name(&cfg.map);
-        let probe = match world {
-            Some(map) if cfg.method == "cop" => Some(hallucination::HallucinationProbe::new(
-                nets.method.as_ref(),
-                hallucination::UnitDims::of_map(map),
-            )),
-            _ => None,
+        let (r, hallucinations) = match backend {
+            EvalBackend::Fused => eval_fused(&cfg, &params, &mut runner, &seeds)?,
+            #[cfg(feature = "torch")]
+            EvalBackend::Tch(device) => eval_tch(&cfg, &params, &mut runner, &seeds, device)?,
+            #[cfg(not(feature = "torch"))]
+            EvalBackend::Tch(_) => {
+                return Err(LearnerError::NeedsTorch("evaluating with the tch networks".into()).into())
+            }
         };
-        let method: &dyn crate::methods::Method = match &probe {
-            Some(p) => p,
-            None => nets.method.as_ref(),
-        };
-        let mut actor = crate::runner::MethodActor::new(method, runner.dims(), Device::Cpu);
-        let r = greedy_test(&mut runner, &mut actor, &seeds)?;
         results.push(LaydownEval {
             laydown: name.clone(),
             outcome: r.outcome,
             metric: r.metric,
-            hallucinations: probe.map(|p| p.summary()),
+            hallucinations,
         });
     }
     Ok(results)
+}
+
+type EvalOut = (crate::train::TestResult, Option<hallucination::HallucinationSteps>);
+
+/// One laydown's greedy episodes with the fused networks.
+fn eval_fused(
+    cfg: &TrainConfig,
+    params: &Path,
+    runner: &mut Runner,
+    seeds: &[u64],
+) -> Result<EvalOut, TrainError> {
+    use crate::fused::{FusedActor, FusedLearner, Nets};
+    if !crate::fused::FUSED_METHODS.contains(&cfg.method.as_str()) {
+        return Err(LearnerError::NeedsTorch(format!(
+            "evaluating method '{}' (only the tch learner implements it)",
+            cfg.method
+        ))
+        .into());
+    }
+    let fe = |e: crate::fused::FusedError| TrainError::Run(e.to_string());
+    let nets = Nets::new(runner.dims(), cfg).map_err(fe)?;
+    let p = FusedLearner::load_online(&nets, params).map_err(fe)?;
+    let actor = FusedActor::new(&nets, &p);
+    match firmware_sim::world::MapId::from_name(&cfg.map) {
+        Some(map) if cfg.method == "cop" => {
+            let mut probe = hallucination::HallucinationActor::new(
+                actor,
+                hallucination::UnitDims::of_map(map),
+            );
+            let r = greedy_test(runner, &mut probe, seeds)?;
+            Ok((r, Some(probe.summary())))
+        }
+        _ => {
+            let mut actor = actor;
+            Ok((greedy_test(runner, &mut actor, seeds)?, None))
+        }
+    }
+}
+
+/// One laydown's greedy episodes with the tch networks on `device`.
+#[cfg(feature = "torch")]
+fn eval_tch(
+    cfg: &TrainConfig,
+    params: &Path,
+    runner: &mut Runner,
+    seeds: &[u64],
+    device: DeviceChoice,
+) -> Result<EvalOut, TrainError> {
+    use crate::learner::{Learner, Nets};
+    let device = crate::backend::tch_device(device)?;
+    let nets = Nets::new(&runner.dims(), cfg, device)?;
+    Learner::load_online(&nets, params)?;
+    let world = firmware_sim::world::MapId::from_name(&cfg.map);
+    let probe = match world {
+        Some(map) if cfg.method == "cop" => Some(hallucination::HallucinationProbe::new(
+            nets.method.as_ref(),
+            hallucination::UnitDims::of_map(map),
+        )),
+        _ => None,
+    };
+    let method: &dyn crate::methods::Method = match &probe {
+        Some(p) => p,
+        None => nets.method.as_ref(),
+    };
+    let mut actor = crate::runner::MethodActor::new(method, runner.dims(), device);
+    let r = greedy_test(runner, &mut actor, seeds)?;
+    Ok((r, probe.map(|p| p.summary())))
 }
 
 /// A markdown table of evaluation results (`metric_name` heads the metric column if any row

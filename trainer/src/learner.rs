@@ -1,14 +1,27 @@
 //! The shared learner: online and target networks (method + QMIX mixer), double-Q targets,
 //! the masked TD loss (one-step or TD(lambda) targets) plus the method's auxiliary losses,
 //! global grad-norm clipping and Adam (implemented here so its state is checkpointed exactly).
+//!
+//! The tch learner itself is built with the cargo feature `torch`; [`TrainStats`] and
+//! [`LearnerError`] are shared with the fused learner and always built.
 
-use crate::config::TrainConfig;
-use crate::env::EnvDims;
-use crate::methods::{self, Method, MethodError, StepInputs};
-use crate::mixer::QmixMixer;
-use crate::replay::EpisodeBatch;
+use crate::methods::MethodError;
+#[cfg(feature = "torch")]
+use crate::{
+    config::TrainConfig,
+    env::EnvDims,
+    methods::{self, Method, StepInputs},
+    mixer::QmixMixer,
+    replay::EpisodeBatch,
+};
+#[cfg(feature = "torch")]
 use std::path::Path;
+#[cfg(feature = "torch")]
 use tch::{nn, Device, Kind, Tensor};
+
+/// How to get the tch learner into a build that lacks it (the end of [`LearnerError::NeedsTorch`]).
+pub const TORCH_FIX: &str = "rebuild with `--features torch` (`cargo build --release -p trainer \
+--features torch`, libtorch from scripts/setup-torch.sh; see docs/TRAINER.md)";
 
 /// Errors of the learner.
 #[derive(Debug, thiserror::Error)]
@@ -17,8 +30,17 @@ pub enum LearnerError {
     #[error(transparent)]
     Method(#[from] MethodError),
     /// A libtorch call failed (file I/O of parameters, shapes of a loaded file...).
+    #[cfg(feature = "torch")]
     #[error("torch: {0}")]
     Torch(#[from] tch::TchError),
+    /// What was asked for needs the tch learner, and this build has no `torch` feature (the
+    /// message names what and the fix, [`TORCH_FIX`]).
+    #[error("{0} needs the tch learner, which this build does not include: {fix}", fix = TORCH_FIX)]
+    NeedsTorch(String),
+    /// The requested device cannot be used (`--device cuda` without a usable GPU, or with the
+    /// fused learner).
+    #[error("{0}")]
+    Device(String),
     /// A parameter file does not match the networks.
     #[error("parameter file: {0}")]
     Params(String),
@@ -41,6 +63,7 @@ pub struct TrainStats {
     pub target_mean: f64,
 }
 
+#[cfg(feature = "torch")]
 /// One method with its mixer: the online or the target network.
 pub struct Nets {
     /// The parameters.
@@ -51,6 +74,7 @@ pub struct Nets {
     pub mixer: QmixMixer,
 }
 
+#[cfg(feature = "torch")]
 impl Nets {
     /// Builds method `cfg.method` and a mixer on `device`.
     pub fn new(dims: &EnvDims, cfg: &TrainConfig, device: Device) -> Result<Self, LearnerError> {
@@ -87,6 +111,7 @@ impl Nets {
     }
 }
 
+#[cfg(feature = "torch")]
 /// Adam with PyTorch's update rule and bias correction; state kept per parameter by name.
 #[derive(Debug)]
 pub struct Adam {
@@ -100,6 +125,7 @@ pub struct Adam {
     v: Vec<Tensor>,
 }
 
+#[cfg(feature = "torch")]
 impl Adam {
     /// Zero state for `params`.
     pub fn new(params: &[(String, Tensor)], lr: f64, beta1: f64, beta2: f64, eps: f64) -> Self {
@@ -156,6 +182,7 @@ impl Adam {
     }
 }
 
+#[cfg(feature = "torch")]
 /// Sets every gradient to zero (or leaves undefined ones).
 fn zero_grads(params: &[(String, Tensor)]) {
     for (_, p) in params {
@@ -166,6 +193,7 @@ fn zero_grads(params: &[(String, Tensor)]) {
     }
 }
 
+#[cfg(feature = "torch")]
 /// Scales all gradients so their global L2 norm is at most `max`; returns the norm before.
 pub fn clip_global_grad_norm(params: &[(String, Tensor)], max: f64) -> f64 {
     let grads: Vec<Tensor> = params
@@ -193,6 +221,7 @@ pub fn clip_global_grad_norm(params: &[(String, Tensor)], max: f64) -> f64 {
     total
 }
 
+#[cfg(feature = "torch")]
 /// TD targets over `[B, T]` tensors: `reward_t`, `not_done_t` (0 where the transition ends
 /// the episode without bootstrapping), `next_value_t` (the target network's value of the state
 /// after step t) and `next_filled_t` (1 where step t + 1 is a real step of the same episode).
@@ -226,6 +255,7 @@ pub fn lambda_targets(
     Tensor::stack(&out, 1)
 }
 
+#[cfg(feature = "torch")]
 /// The learner: online and target networks and the optimiser.
 pub struct Learner {
     /// Online networks.
@@ -241,6 +271,7 @@ pub struct Learner {
     pub train_steps: u64,
 }
 
+#[cfg(feature = "torch")]
 impl Learner {
     /// Fresh networks (target = online) for `dims` per `cfg`. Parameter initialisation draws
     /// from torch's generator: call `tch::manual_seed` first for reproducible runs.
@@ -469,7 +500,7 @@ impl Learner {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "torch"))]
 mod tests {
     use super::lambda_targets;
     use tch::Tensor;

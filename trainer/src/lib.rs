@@ -2,7 +2,10 @@
 //! parameters, a QMIX mixer, an episode replay buffer, epsilon-greedy exploration, a target
 //! network, double Q, a masked TD loss) whose agent network is chosen by a [`methods::Method`].
 //!
-//! Needs libtorch 2.13.0: run `scripts/setup-torch.sh` (see `docs/TRAINER.md`).
+//! Two learners implement it: the fused one ([`fused`], plain Rust; COP, QMIX and QMIX_wState),
+//! always built, and the tch one ([`learner`]'s `Learner`, libtorch; every method, including the
+//! baselines QMIX-Att, TarMAC, NDQ and MASIA) behind the cargo feature `torch`, which needs
+//! libtorch 2.13.0: run `scripts/setup-torch.sh` (see `docs/TRAINER.md`).
 #![deny(missing_docs)]
 
 pub mod backend;
@@ -15,6 +18,7 @@ pub mod fused;
 pub mod gptq;
 pub mod learner;
 pub mod methods;
+#[cfg(feature = "torch")]
 pub mod mixer;
 pub mod plot;
 pub mod replay;
@@ -23,7 +27,7 @@ pub mod seeds;
 pub mod sim;
 pub mod train;
 
-#[cfg(test)]
+#[cfg(all(test, feature = "torch"))]
 mod tch_smoke {
     use tch::{nn, nn::Module, Device, Kind, Tensor};
 

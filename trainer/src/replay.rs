@@ -8,6 +8,7 @@ use crate::env::EnvDims;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use std::io::{Read, Write};
+#[cfg(feature = "torch")]
 use tch::{Device, Kind, Tensor};
 
 /// Errors of reading or writing a replay buffer file.
@@ -283,7 +284,9 @@ impl ReplayBuffer {
     }
 }
 
-/// A batch of `B` padded episodes as tensors (time-major inside each episode).
+/// A batch of `B` padded episodes as tensors (time-major inside each episode), for the tch
+/// learner (feature `torch`; the fused learner's is [`crate::fused::batch::Batch`]).
+#[cfg(feature = "torch")]
 #[derive(Debug)]
 pub struct EpisodeBatch {
     /// Sizes.
@@ -316,6 +319,7 @@ pub struct EpisodeBatch {
     pub pos: Tensor,
 }
 
+#[cfg(feature = "torch")]
 fn f32s(parts: &[&Episode], f: impl Fn(&Episode) -> &[f32], shape: &[i64]) -> Tensor {
     let mut v = Vec::new();
     for e in parts {
@@ -324,6 +328,7 @@ fn f32s(parts: &[&Episode], f: impl Fn(&Episode) -> &[f32], shape: &[i64]) -> Te
     Tensor::from_slice(&v).reshape(shape)
 }
 
+#[cfg(feature = "torch")]
 fn u8s(parts: &[&Episode], f: impl Fn(&Episode) -> &[u8], shape: &[i64]) -> Tensor {
     let mut v = Vec::new();
     for e in parts {
@@ -332,6 +337,7 @@ fn u8s(parts: &[&Episode], f: impl Fn(&Episode) -> &[u8], shape: &[i64]) -> Tens
     Tensor::from_slice(&v).reshape(shape)
 }
 
+#[cfg(feature = "torch")]
 impl EpisodeBatch {
     /// Stacks episodes into tensors on `device`.
     pub fn from_episodes(dims: EnvDims, eps: &[&Episode], device: Device) -> Self {
@@ -451,6 +457,7 @@ mod tests {
         assert!(ReplayBuffer::read_from(&mut &bytes[..20]).is_err());
     }
 
+    #[cfg(feature = "torch")]
     #[test]
     fn batch_has_the_documented_shapes() {
         let (a, b) = (ep(1.0), ep(2.0));

@@ -2,11 +2,13 @@
 //! method in one batched call per step, epsilon-greedy over available actions.
 
 use crate::env::{EnvDims, EnvError, MarlEnv};
+#[cfg(feature = "torch")]
 use crate::methods::{Method, StepInputs};
 use crate::replay::Episode;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+#[cfg(feature = "torch")]
 use tch::{Device, Kind, Tensor};
 
 /// How actions are chosen.
@@ -63,7 +65,8 @@ pub trait Actor {
     fn step(&mut self, inp: &StepData<'_>, q: &mut Vec<f32>) -> Option<(f64, f64)>;
 }
 
-/// A tch [`Method`] as an [`Actor`] (no gradients recorded).
+/// A tch [`Method`] as an [`Actor`] (no gradients recorded; feature `torch`).
+#[cfg(feature = "torch")]
 pub struct MethodActor<'a> {
     method: &'a dyn Method,
     device: Device,
@@ -71,6 +74,7 @@ pub struct MethodActor<'a> {
     carry: Vec<Tensor>,
 }
 
+#[cfg(feature = "torch")]
 impl<'a> MethodActor<'a> {
     /// Wraps `method` for worlds of `dims` on `device`.
     pub fn new(method: &'a dyn Method, dims: EnvDims, device: Device) -> Self {
@@ -83,6 +87,7 @@ impl<'a> MethodActor<'a> {
     }
 }
 
+#[cfg(feature = "torch")]
 impl Actor for MethodActor<'_> {
     fn begin(&mut self, k: usize, ego_s0: &[f32]) {
         let d = self.dims;
@@ -127,7 +132,6 @@ impl Actor for MethodActor<'_> {
 pub struct Runner {
     envs: Vec<Box<dyn MarlEnv>>,
     dims: EnvDims,
-    device: Device,
 }
 
 /// Argmax over available actions (lowest index wins ties); `None` when nothing is available.
@@ -143,7 +147,7 @@ pub fn greedy_action(q: &[f32], avail: &[bool]) -> Option<usize> {
 
 impl Runner {
     /// A runner over these environments (all with the same dims).
-    pub fn new(envs: Vec<Box<dyn MarlEnv>>, device: Device) -> Result<Self, EnvError> {
+    pub fn new(envs: Vec<Box<dyn MarlEnv>>) -> Result<Self, EnvError> {
         let dims = envs
             .first()
             .ok_or_else(|| EnvError::Setup("no environments".into()))?
@@ -151,7 +155,7 @@ impl Runner {
         if envs.iter().any(|e| e.dims() != dims) {
             return Err(EnvError::Setup("environments differ in dims".into()));
         }
-        Ok(Runner { envs, dims, device })
+        Ok(Runner { envs, dims })
     }
 
     /// Sizes of the environments.
@@ -165,7 +169,9 @@ impl Runner {
     }
 
     /// Runs one episode in each of the first `seeds.len()` environments (reset with those
-    /// seeds) and returns them in seed order. `rng` draws exploration only.
+    /// seeds) with a tch method on the CPU and returns them in seed order. `rng` draws
+    /// exploration only. Feature `torch`; [`Runner::run_actor`] takes any [`Actor`].
+    #[cfg(feature = "torch")]
     pub fn run(
         &mut self,
         method: &dyn Method,
@@ -173,7 +179,7 @@ impl Runner {
         policy: Policy,
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<(Episode, RolloutExtra)>, EnvError> {
-        let mut actor = MethodActor::new(method, self.dims, self.device);
+        let mut actor = MethodActor::new(method, self.dims, Device::Cpu);
         self.run_actor(&mut actor, seeds, policy, rng)
     }
 
@@ -389,7 +395,7 @@ mod tests {
     use super::*;
     use crate::config::TrainConfig;
     use crate::env::ToyEnv;
-    use crate::learner::Nets;
+    use crate::fused::{FusedActor, FusedLearner};
     use rand::SeedableRng;
 
     #[test]
@@ -407,20 +413,15 @@ mod tests {
 
     #[test]
     fn rollouts_fill_episodes_consistently() {
-        tch::manual_seed(0);
         let envs: Vec<Box<dyn MarlEnv>> = (0..3)
             .map(|_| Box::new(ToyEnv::new(3, 4, 6)) as _)
             .collect();
-        let mut r = Runner::new(envs, Device::Cpu).unwrap();
-        let nets = Nets::new(&r.dims(), &TrainConfig::default(), Device::Cpu).unwrap();
+        let mut r = Runner::new(envs).unwrap();
+        let l = FusedLearner::new(r.dims(), &TrainConfig::default()).unwrap();
+        let mut actor = FusedActor::new(&l.nets, &l.params);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let out = r
-            .run(
-                nets.method.as_ref(),
-                &[1, 2, 3],
-                Policy::EpsGreedy(0.5),
-                &mut rng,
-            )
+            .run_actor(&mut actor, &[1, 2, 3], Policy::EpsGreedy(0.5), &mut rng)
             .unwrap();
         assert_eq!(out.len(), 3);
         for (ep, _) in &out {
@@ -443,12 +444,7 @@ mod tests {
         // Same seeds and RNG: same episodes.
         let mut rng2 = ChaCha8Rng::seed_from_u64(5);
         let again = r
-            .run(
-                nets.method.as_ref(),
-                &[1, 2, 3],
-                Policy::EpsGreedy(0.5),
-                &mut rng2,
-            )
+            .run_actor(&mut actor, &[1, 2, 3], Policy::EpsGreedy(0.5), &mut rng2)
             .unwrap();
         assert_eq!(out[0].0, again[0].0);
     }

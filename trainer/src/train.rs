@@ -21,7 +21,6 @@ use std::fs;
 use std::io::{BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use tch::Device;
 
 /// Errors of a training run.
 #[derive(Debug, thiserror::Error)]
@@ -177,11 +176,7 @@ pub const TRACK_COLUMNS: &[&str] = &[
 
 /// One greedy runner (as wide as the training runner) per tracked laydown of a world map;
 /// none for the toy game. Fails on a laydown the map does not have.
-fn tracked_runners(
-    cfg: &TrainConfig,
-    map: &str,
-    device: Device,
-) -> Result<Vec<(String, Runner)>, TrainError> {
+fn tracked_runners(cfg: &TrainConfig, map: &str) -> Result<Vec<(String, Runner)>, TrainError> {
     if firmware_sim::world::MapId::from_name(map).is_none() {
         return Ok(Vec::new());
     }
@@ -190,7 +185,7 @@ fn tracked_runners(
         let make = crate::sim::factory(map, name)
             .map_err(|e| TrainError::Run(format!("schedule.track_laydowns: {name}: {e}")))?;
         let envs = (0..cfg.n_envs).map(&make).collect::<Result<Vec<_>, _>>()?;
-        out.push((name.clone(), Runner::new(envs, device)?));
+        out.push((name.clone(), Runner::new(envs)?));
     }
     Ok(out)
 }
@@ -348,14 +343,16 @@ fn truncate_metrics(path: &Path, t_env_ckpt: u64) -> Result<(), TrainError> {
 /// Trains per `cfg` into `opts.out` (or resumes the run there).
 pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary, TrainError> {
     cfg.validate().map_err(|e| TrainError::Run(e.to_string()))?;
+    // A backend or device this build cannot run fails before the run directory is touched.
+    Backend::check(cfg)?;
+    #[cfg(feature = "torch")]
     tch::set_num_threads(cfg.torch_threads as i32);
     let out = &opts.out;
     fs::create_dir_all(out).map_err(io_err(out))?;
-    let device = Device::Cpu;
     let envs = (0..cfg.n_envs)
         .map(opts.make_env)
         .collect::<Result<Vec<_>, _>>()?;
-    let mut runner = Runner::new(envs, device)?;
+    let mut runner = Runner::new(envs)?;
     let dims = runner.dims();
     let info = RunInfo {
         dims,
@@ -363,7 +360,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
         method: cfg.method.clone(),
         laydown: cfg.laydown.clone(),
         runner: format!(
-            "parallel, {} worlds, {} training step{} per batch of {} episodes, {} learner",
+            "parallel, {} worlds, {} training step{} per batch of {} episodes, {} learner{}",
             cfg.n_envs,
             cfg.learner.updates_per_batch,
             if cfg.learner.updates_per_batch == 1 {
@@ -372,19 +369,22 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
                 "s"
             },
             cfg.n_envs,
-            cfg.learner.backend.resolve(cfg).name()
+            cfg.learner.backend.resolve(cfg).name(),
+            match cfg.learner.device {
+                crate::config::DeviceChoice::Cpu => "",
+                crate::config::DeviceChoice::Cuda => " on cuda",
+            }
         ),
         world: firmware_sim::world::MapId::from_name(&opts.map)
             .map(firmware_sim::world::WorldConfig::new),
     };
     let metrics_path = out.join("metrics.csv");
     let track_path = out.join(TRACK_FILE);
-    let mut tracked = tracked_runners(cfg, &opts.map, device)?;
+    let mut tracked = tracked_runners(cfg, &opts.map)?;
+    #[cfg(feature = "torch")]
     tch::manual_seed(stream_seed(cfg.seed, "torch") as i64 & i64::MAX);
     let mut learner = Backend::new(dims, cfg)?;
-    if let Backend::Fused(l) = &mut learner {
-        l.set_threads(cfg.torch_threads);
-    }
+    learner.set_threads(cfg.torch_threads);
     let (mut progress, mut buffer) = if opts.resume {
         let ck = find_checkpoint(out).ok_or_else(|| {
             TrainError::Run(format!("--resume: no checkpoint in {}", out.display()))

@@ -113,11 +113,13 @@ struct BenchLearnerArgs {
     /// online one; tch: torch threads); 0: all cores.
     #[arg(long, value_name = "N", default_value_t = 1)]
     threads: usize,
-    /// Backends to run, comma-separated.
+    /// Backends to run, comma-separated [default: those built in: fused, and tch with the
+    /// cargo feature `torch`].
     #[arg(
         long,
         value_name = "fused,tch",
-        default_value = "fused,tch",
+        default_value = trainer::bench::DEFAULT_BACKENDS,
+        hide_default_value = true,
         value_delimiter = ','
     )]
     backend: Vec<String>,
@@ -157,10 +159,14 @@ struct ExportArgs {
     /// Episodes of the float-vs-quantized action-agreement check.
     #[arg(long, value_name = "N", default_value_t = 50)]
     parity_episodes: usize,
-    /// Also compare greedy win rates of the float (tch) and exported models over this many
-    /// episodes on the training laydown (0: skip).
+    /// Also compare greedy win rates of the float (trainer: tch with the cargo feature `torch`,
+    /// else fused) and exported models over this many episodes on the training laydown (0: skip).
     #[arg(long, value_name = "N", default_value_t = 0)]
     compare_episodes: usize,
+    /// Where the float (tch) network of --compare-episodes runs: `cpu` or `cuda` (feature
+    /// `torch`; docs/TRAINER.md).
+    #[arg(long, value_name = "DEVICE", default_value = "cpu", value_parser = ["cpu", "cuda"])]
+    device: String,
     /// Seed of the calibration / parity / comparison episode seeds.
     #[arg(long, value_name = "SEED", default_value_t = 7)]
     seed: u64,
@@ -220,8 +226,14 @@ struct TrainArgs {
     /// Learner backend: `auto` (fused where it implements the method, else tch), `fused`, or
     /// `tch` [default: the config's `learner.backend`, auto]. Both write the same checkpoint
     /// format, so it may also be given with --resume to continue a run on the other backend.
+    /// tch needs a build with the cargo feature `torch` (docs/TRAINER.md).
     #[arg(long, value_name = "BACKEND", value_parser = ["auto", "fused", "tch"])]
     backend: Option<String>,
+    /// Where the tch learner computes: `cpu` or `cuda` (feature `torch` and a GPU libtorch
+    /// finds; `auto` then picks tch) [default: the config's `learner.device`, cpu]. May be given
+    /// with --resume.
+    #[arg(long, value_name = "DEVICE", value_parser = ["cpu", "cuda"])]
+    device: Option<String>,
     /// No progress bar (log lines only).
     #[arg(long)]
     quiet: bool,
@@ -267,6 +279,10 @@ struct EvalArgs {
     /// Worlds in parallel.
     #[arg(long, value_name = "K", default_value_t = 8)]
     envs: usize,
+    /// Where the networks run: `cpu`, or `cuda` (the tch networks: feature `torch`;
+    /// docs/TRAINER.md).
+    #[arg(long, value_name = "DEVICE", default_value = "cpu", value_parser = ["cpu", "cuda"])]
+    device: String,
     /// Print JSON instead of a markdown table.
     #[arg(long)]
     json: bool,
@@ -342,6 +358,11 @@ fn parse_method(s: &str) -> Result<String, String> {
     ))
 }
 
+/// `--device`: `cpu` or `cuda` (clap's value parser has checked it).
+fn device_arg(s: &str) -> trainer::config::DeviceChoice {
+    trainer::config::DeviceChoice::parse(s).unwrap_or_default()
+}
+
 /// A count that must be at least 1 (`--episodes`, `--batch`, `--updates`).
 fn at_least_one(s: &str) -> Result<usize, String> {
     match s.parse::<usize>().map_err(|e| e.to_string())? {
@@ -401,7 +422,7 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
             .collect();
             if !given.is_empty() {
                 return Err(cli_error::usage(format!(
-                    "--resume uses the run's saved config: only --steps, --threads, --backend and --quiet may be given (not {})",
+                    "--resume uses the run's saved config: only --steps, --threads, --backend, --device and --quiet may be given (not {})",
                     given.join(", ")
                 )));
             }
@@ -466,6 +487,9 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
             _ => trainer::config::BackendChoice::Auto,
         };
     }
+    if let Some(d) = &a.device {
+        cfg.learner.device = device_arg(d);
+    }
     cfg.validate()?;
     if !trainer::methods::METHODS.contains(&cfg.method.as_str()) {
         bail!(
@@ -508,7 +532,14 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
         .iter()
         .map(|(n, f)| (n.clone(), f.as_ref()))
         .collect();
-    let rows = evaluate(&a.run, &refs, a.episodes, a.envs, a.seed)?;
+    let rows = evaluate(
+        &a.run,
+        &refs,
+        a.episodes,
+        a.envs,
+        a.seed,
+        device_arg(&a.device),
+    )?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
@@ -527,9 +558,8 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
 }
 
 fn cmd_diagnose(a: DiagnoseArgs) -> Result<()> {
-    use trainer::eval::diagnose::{diagnose, load_cop, DiagnoseOptions};
+    use trainer::eval::diagnose::{diagnose_run, load_cop, DiagnoseOptions};
     let run = load_cop(&a.run).with_context(|| format!("--run {}", a.run.display()))?;
-    tch::set_num_threads(run.cfg.torch_threads as i32);
     let opts = DiagnoseOptions {
         episodes: a.episodes,
         n_envs: a.envs,
@@ -542,7 +572,7 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<()> {
     let mut rows = Vec::new();
     for l in &a.laydowns {
         let make = env_factory(&run.cfg.map, l)?;
-        rows.push(diagnose(&run.cop, run.map, l, make.as_ref(), &opts)?);
+        rows.push(diagnose_run(&run, l, make.as_ref(), &opts)?);
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
@@ -598,9 +628,7 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<()> {
 
 fn cmd_export(a: ExportArgs) -> Result<()> {
     use std::sync::Arc;
-    use trainer::export::{
-        export_run, load_run, seeds, win_rate, ExportOptions, QuantTeam, TchTeam, Team,
-    };
+    use trainer::export::{export_run, load_run_on, seeds, win_rate, ExportOptions, QuantTeam};
     let opts = ExportOptions {
         calib_episodes: a.calib_episodes,
         parity_episodes: a.parity_episodes,
@@ -611,6 +639,10 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
             RoundingArg::Nearest => trainer::export::Rounding::Nearest,
         },
     };
+    let device = device_arg(&a.device);
+    if a.compare_episodes > 0 {
+        trainer::backend::check_device(device)?;
+    }
     let r = export_run(&a.run, &a.out, &opts)?;
     println!(
         "wrote {} ({} bytes, int8 weights {} bytes); learned clips {:?}",
@@ -646,7 +678,7 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
         }
     }
     if a.compare_episodes > 0 {
-        let run = load_run(&a.run)?;
+        let run = load_run_on(&a.run, device)?;
         let lay = Arc::new(firmware_sim::laydown::Laydown::resolve(
             run.map,
             &run.cfg.laydown,
@@ -657,25 +689,39 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
         let s = seeds(a.seed, "export-compare", a.compare_episodes);
         let range = run.cfg.cop.comm_range;
         let pb = run.spec.msg_bytes as usize;
-        let method = run.nets.method.as_ref();
-        // The tch model is not Sync: its episodes run one after another.
-        let (wf, rf) = (|| {
-            let mut wins = 0usize;
-            let mut ret = 0.0f64;
-            let mut h = trainer::export::Harness::new(run.map, lay.clone(), range, pb)?;
-            for &sd in &s {
-                let mut team = TchTeam::new(method);
-                let e = trainer::export::run_episode(&mut h, &mut team as &mut dyn Team, sd)?;
-                wins += usize::from(e.info.won);
-                ret += e.ret;
-            }
-            Ok::<_, anyhow::Error>((wins as f64 / s.len() as f64, ret / s.len() as f64))
-        })()?;
+        #[cfg(feature = "torch")]
+        let (float, (wf, rf)) = {
+            use trainer::export::{TchTeam, Team};
+            let method = run.nets.method.as_ref();
+            let dev = trainer::backend::tch_device(device)?;
+            // The tch model is not Sync: its episodes run one after another.
+            let wr = (|| {
+                let mut wins = 0usize;
+                let mut ret = 0.0f64;
+                let mut h = trainer::export::Harness::new(run.map, lay.clone(), range, pb)?;
+                for &sd in &s {
+                    let mut team = TchTeam::on(method, dev);
+                    let e = trainer::export::run_episode(&mut h, &mut team as &mut dyn Team, sd)?;
+                    wins += usize::from(e.info.won);
+                    ret += e.ret;
+                }
+                Ok::<_, anyhow::Error>((wins as f64 / s.len() as f64, ret / s.len() as f64))
+            })()?;
+            ("tch", wr)
+        };
+        #[cfg(not(feature = "torch"))]
+        let (float, (wf, rf)) = {
+            let (nets, params) = (&run.fused, &run.params[..]);
+            let wr = win_rate(run.map, lay.clone(), range, pb, &s, || {
+                Box::new(trainer::export::FusedTeam::new(nets, params))
+            })?;
+            ("fused", wr)
+        };
         let (wq, rq) = win_rate(run.map, lay, range, pb, &s, || {
             Box::new(QuantTeam::new(&model))
         })?;
         println!(
-            "greedy win rate over {} episodes (train laydown): float (tch) {:.2}% (return {:.2}), exported int8 {:.2}% (return {:.2}), difference {:+.2} points",
+            "greedy win rate over {} episodes (train laydown): float ({float}) {:.2}% (return {:.2}), exported int8 {:.2}% (return {:.2}), difference {:+.2} points",
             s.len(),
             100.0 * wf,
             rf,

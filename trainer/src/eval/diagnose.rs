@@ -23,13 +23,20 @@
 //! - **Dead slots** ([`DeadSlots`]): the true row of a dead (or never spawned) unit is all zero,
 //!   i.e. health 0 *at the agent's own position*; what the COP decodes for such slots.
 //! - **Hallucinations** per time step ([`super::hallucination`], the swarm's definition).
+//!
+//! Two probes compute these numbers: the tch one around [`crate::methods::cop::CopAgent`]
+//! (feature `torch`; `cop-train diagnose-s0` runs it when the feature is on, as it always did)
+//! and the fused one around [`crate::fused::cop::CopNet`] ([`diagnose_fused`], the same sums
+//! on host arrays; run without the feature).
 
-use super::hallucination::{count_step, HallucinationAccum, HallucinationSteps, UnitDims};
+use super::hallucination::{count_step_host, HallucinationAccum, HallucinationSteps, UnitDims};
 use crate::config::TrainConfig;
 use crate::env::EnvDims;
-use crate::methods::cop::CopAgent;
-use crate::methods::{Method, MethodStep, StepInputs};
-use crate::runner::{Policy, Runner};
+use crate::fused::cop::CopNet;
+use crate::fused::learner::AgentNet;
+use crate::fused::params::View;
+use crate::fused::{FusedActor, FusedLearner};
+use crate::runner::{Actor, Policy, Runner, StepData};
 use crate::seeds::episode_seed;
 use crate::train::{find_checkpoint, EnvFactory, TrainError};
 use firmware_sim::outcome::{EpisodeEnd, Outcome};
@@ -37,9 +44,15 @@ use firmware_sim::world::{MapId, UnitKind};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use std::cell::RefCell;
 use std::path::Path;
-use tch::{nn, Device, Kind, Tensor};
+#[cfg(feature = "torch")]
+use {
+    super::hallucination::count_step,
+    crate::methods::cop::CopAgent,
+    crate::methods::{Method, MethodStep, StepInputs},
+    std::cell::RefCell,
+    tch::{nn, Device, Kind, Tensor},
+};
 
 /// What to run.
 #[derive(Clone, Debug, PartialEq)]
@@ -227,6 +240,7 @@ struct Sums {
     s0_present: f64,
     s0_diff: f64,
     vis0: f64,
+    #[cfg(feature = "torch")]
     s0: Option<Tensor>,
     // init decode
     n: f64,
@@ -252,6 +266,7 @@ struct Sums {
     halluc: HallucinationAccum,
 }
 
+#[cfg(feature = "torch")]
 struct Probe<'a> {
     cop: &'a CopAgent,
     ud: &'a UnitDims,
@@ -262,10 +277,12 @@ struct Probe<'a> {
     sums: RefCell<Sums>,
 }
 
+#[cfg(feature = "torch")]
 fn sum(x: &Tensor) -> f64 {
     x.sum(Kind::Float).double_value(&[])
 }
 
+#[cfg(feature = "torch")]
 impl Probe<'_> {
     fn pos(&self, x: &Tensor, u: usize) -> Tensor {
         let idx = Tensor::from_slice(&[self.ud.dx[u] as i64, self.ud.dy[u] as i64]);
@@ -478,6 +495,7 @@ impl Probe<'_> {
     }
 }
 
+#[cfg(feature = "torch")]
 impl Method for Probe<'_> {
     fn name(&self) -> &'static str {
         "cop"
@@ -503,15 +521,8 @@ impl Method for Probe<'_> {
     }
 }
 
-/// Diagnoses `cop` (a COP agent network for `map`) on the laydown `name` built by `make`.
-pub fn diagnose(
-    cop: &CopAgent,
-    map: MapId,
-    name: &str,
-    make: &EnvFactory<'_>,
-    opts: &DiagnoseOptions,
-) -> Result<S0Diagnosis, TrainError> {
-    let ud = UnitDims::of_map(map);
+/// The unit and reference slots of `opts` on `map` (defaults filled in), checked.
+fn slots(ud: &UnitDims, map: MapId, opts: &DiagnoseOptions) -> Result<(usize, Option<usize>), TrainError> {
     let unit = opts.unit.unwrap_or(ud.n_agents);
     let ref_unit = opts.ref_unit.or_else(|| default_ref_unit(map));
     if unit >= ud.n_units() || ref_unit.is_some_and(|r| r >= ud.n_units() || r == unit) {
@@ -520,10 +531,25 @@ pub fn diagnose(
             ud.n_units()
         )));
     }
+    Ok((unit, ref_unit))
+}
+
+/// Diagnoses `cop` (a tch COP agent network for `map`) on the laydown `name` built by `make`
+/// (feature `torch`; [`diagnose_fused`] is the fused network's).
+#[cfg(feature = "torch")]
+pub fn diagnose(
+    cop: &CopAgent,
+    map: MapId,
+    name: &str,
+    make: &EnvFactory<'_>,
+    opts: &DiagnoseOptions,
+) -> Result<S0Diagnosis, TrainError> {
+    let ud = UnitDims::of_map(map);
+    let (unit, ref_unit) = slots(&ud, map, opts)?;
     let envs = (0..opts.n_envs.max(1))
         .map(make)
         .collect::<Result<Vec<_>, _>>()?;
-    let mut runner = Runner::new(envs, Device::Cpu)?;
+    let mut runner = Runner::new(envs)?;
     let probe = Probe {
         cop,
         ud: &ud,
@@ -551,6 +577,27 @@ pub fn diagnose(
         }
     }
     let s = probe.sums.into_inner();
+    Ok(summarize(
+        s,
+        name,
+        opts,
+        (unit, ref_unit),
+        Outcome::of(ends),
+        (ms, mc),
+        &ud,
+    ))
+}
+
+/// The diagnosis from the probe's sums.
+fn summarize(
+    s: Sums,
+    name: &str,
+    opts: &DiagnoseOptions,
+    (unit, ref_unit): (usize, Option<usize>),
+    outcome: Outcome,
+    (ms, mc): (f64, f64),
+    ud: &UnitDims,
+) -> S0Diagnosis {
     let div = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
     let (mx, my) = (div(s.sx, s.m), div(s.sy, s.m));
     let cov = div(s.sxy, s.m) - mx * my;
@@ -581,12 +628,12 @@ pub fn diagnose(
             }
         })
         .collect();
-    Ok(S0Diagnosis {
+    S0Diagnosis {
         laydown: name.to_string(),
         no_messages: opts.no_messages,
         unit,
         ref_unit,
-        outcome: Outcome::of(ends),
+        outcome,
         cop_mse: div(ms, mc),
         s0: S0Entry {
             agents: s.s0_agents as usize,
@@ -620,19 +667,366 @@ pub fn diagnose(
             cop_dist_cells_mean: div(s.dead[4], s.dead[0]),
         },
         hallucinations: s.halluc.summary(ud.sight),
-    })
+    }
+}
+
+/// The fused probe: a [`FusedActor`] whose steps feed the same sums as the tch [`Probe`],
+/// computed on host arrays in `f32` per element and `f64` sums.
+struct FusedProbe<'a> {
+    net: &'a CopNet,
+    view: View<'a>,
+    inner: FusedActor<'a>,
+    /// Acts on the first step from an `s0` with one slot's row zeroed.
+    ablated: FusedActor<'a>,
+    e: usize,
+    n_units: usize,
+    ud: &'a UnitDims,
+    unit: usize,
+    ref_unit: Option<usize>,
+    at_steps: &'a [usize],
+    silence: bool,
+    sums: Sums,
+    s0: Vec<f32>,
+    s0_pending: bool,
+    s_hat: Vec<f32>,
+    cop: Vec<f32>,
+    alive: Vec<f32>,
+    h: Vec<f32>,
+    q: Vec<f32>,
+}
+
+/// Position of slot `u` in row `r` of `x` (`[R, E]`), cells.
+fn pos_of(x: &[f32], e: usize, r: usize, ud: &UnitDims, u: usize) -> [f32; 2] {
+    let sc = ud.pos_scale as f32;
+    [x[r * e + ud.dx[u]] * sc, x[r * e + ud.dy[u]] * sc]
+}
+
+fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+impl FusedProbe<'_> {
+    fn not_self(&self, r: usize) -> f64 {
+        let i = r % self.ud.n_agents;
+        if self.unit < self.ud.n_agents && i == self.unit {
+            0.0
+        } else {
+            1.0
+        }
+    }
+
+    /// `s0` with slot `u`'s row zeroed.
+    fn ablate(&self, s0: &[f32], u: usize) -> Vec<f32> {
+        let mut x = s0.to_vec();
+        for r in 0..x.len() / self.e {
+            for &k in &self.ud.row[u] {
+                x[r * self.e + k] = 0.0;
+            }
+        }
+        x
+    }
+
+    /// `s'_init = state_dec(tanh(W_init s0 + b))`.
+    fn decode_init(&mut self, s0: &[f32]) -> Vec<f32> {
+        let rows = s0.len() / self.e;
+        self.net.initial_hidden(self.view, s0, rows, &mut self.h);
+        let mut out = Vec::new();
+        self.net.decode_state(self.view, &self.h, rows, &mut out);
+        out
+    }
+
+    fn record_init(&mut self, s0: &[f32]) {
+        let (e, u) = (self.e, self.unit);
+        let s_init = self.decode_init(s0);
+        let s_abl = self.decode_init(&self.ablate(s0, u));
+        let s_abl_ref = self.ref_unit.map(|r| self.decode_init(&self.ablate(s0, r)));
+        let ud = self.ud;
+        let sc2 = ud.pos_scale * ud.pos_scale;
+        for r in 0..s0.len() / e {
+            let w = self.not_self(r);
+            let (pt, pd, pa) = (
+                pos_of(s0, e, r, ud, u),
+                pos_of(&s_init, e, r, ud, u),
+                pos_of(&s_abl, e, r, ud, u),
+            );
+            let s = &mut self.sums;
+            s.n += w;
+            s.se += w * f64::from((pd[0] - pt[0]).powi(2) + (pd[1] - pt[1]).powi(2)) / sc2;
+            s.err += w * f64::from(dist2(pd, pt));
+            for c in 0..2 {
+                let (x, y) = (f64::from(pt[c]), f64::from(pd[c]));
+                s.sx += w * x;
+                s.sy += w * y;
+                s.sxx += w * x * x;
+                s.syy += w * y * y;
+                s.sxy += w * x * y;
+            }
+            s.m += 2.0 * w;
+            s.shift += w * f64::from(dist2(pd, pa));
+            s.health += w * f64::from(s_init[r * e + ud.health[u]]);
+            if let (Some(ru), Some(sar)) = (self.ref_unit, &s_abl_ref) {
+                let pr = pos_of(s0, e, r, ud, ru);
+                s.to_ref += w * f64::from(dist2(pd, pr));
+                s.true_to_ref += w * f64::from(dist2(pt, pr));
+                s.ref_shift += w * f64::from(dist2(pd, pos_of(sar, e, r, ud, u)));
+            }
+            s.s0_agents += w;
+            s.s0_present += w * f64::from(u8::from(s0[r * e + ud.health[u]] > 0.0));
+        }
+    }
+
+    /// `s'` of the first step with `h_0` from `s0` with slot `u`'s row zeroed.
+    fn first_step_ablated(&mut self, x: &StepData<'_>, u: usize) -> Vec<f32> {
+        let s0 = self.ablate(&self.s0, u);
+        self.ablated.begin(x.k, &s0);
+        self.ablated.step(x, &mut self.q);
+        self.ablated.last_s_hat().expect("a COP step").to_vec()
+    }
+
+    fn record_first(&mut self, x: &StepData<'_>) {
+        if !self.s0_pending {
+            return;
+        }
+        let (e, u, nu) = (self.e, self.unit, self.n_units);
+        let pa_all = self.first_step_ablated(x, u);
+        let pr_all = self.ref_unit.map(|r| self.first_step_ablated(x, r));
+        let ud = self.ud;
+        for r in 0..self.alive.len() {
+            let alive = f64::from(self.alive[r]) * self.not_self(r);
+            let hidden = f64::from(u8::from(x.ego[r * e + ud.health[u]] > 0.0))
+                * (1.0 - f64::from(x.vis[r * nu + u]))
+                * alive;
+            let p = pos_of(&self.s_hat, e, r, ud, u);
+            let pa = pos_of(&pa_all, e, r, ud, u);
+            let s = &mut self.sums;
+            s.first[0] += hidden;
+            s.first[1] += f64::from(dist2(p, pa)) * hidden;
+            if let Some(pr) = &pr_all {
+                s.first[2] += f64::from(dist2(p, pos_of(pr, e, r, ud, u))) * hidden;
+            }
+        }
+    }
+
+    fn record_step(&mut self, x: &StepData<'_>) {
+        let (e, u, nu, n) = (self.e, self.unit, self.n_units, self.ud.n_agents);
+        let ud = self.ud;
+        let t = x.t;
+        let rows = self.alive.len();
+        if t == 0 {
+            if self.s0_pending {
+                self.s0_pending = false;
+                for r in 0..rows {
+                    let w = self.alive[r] * self.not_self(r) as f32;
+                    for &k in &ud.row[u] {
+                        let d = (self.s0[r * e + k] - x.ego[r * e + k]).abs() * w;
+                        self.sums.s0_diff = self.sums.s0_diff.max(f64::from(d));
+                    }
+                }
+            }
+            for r in 0..rows {
+                self.sums.vis0 +=
+                    f64::from(x.vis[r * nu + u]) * f64::from(self.alive[r]) * self.not_self(r);
+            }
+        }
+        // Hallucinations and dead slots: every step.
+        let c = count_step_host(&self.cop, x.ego, &self.alive, ud);
+        self.sums.halluc.add(t, &c);
+        let (sc, thr) = (ud.pos_scale as f32, super::hallucination::HEALTH_THRESHOLD as f32);
+        for r in 0..rows {
+            let i = r % n;
+            for uu in 0..ud.n_units() {
+                if uu == i || x.ego[r * e + ud.health[uu]] > 0.0 || self.alive[r] == 0.0 {
+                    continue;
+                }
+                let dead = f64::from(self.alive[r]);
+                let ch = self.cop[r * e + ud.health[uu]];
+                let (cx, cy) = (self.cop[r * e + ud.dx[uu]], self.cop[r * e + ud.dy[uu]]);
+                let cd = (cx * cx + cy * cy).sqrt() * sc;
+                let s = &mut self.sums;
+                s.dead[0] += dead;
+                for &k in &ud.row[uu] {
+                    s.dead[1] = s.dead[1].max(f64::from(x.ego[r * e + k].abs()) * dead);
+                }
+                s.dead[2] += f64::from(ch) * dead;
+                s.dead[3] += f64::from(u8::from(ch > thr)) * dead;
+                s.dead[4] += f64::from(cd) * dead;
+            }
+        }
+        let Some(k) = self.at_steps.iter().position(|&s| s == t) else {
+            return;
+        };
+        let f = ud.row[u].len() as f64;
+        let sc2 = ud.pos_scale * ud.pos_scale;
+        let mut acc = [0f64; 17];
+        for r in 0..rows {
+            let alive = f64::from(self.alive[r]) * self.not_self(r);
+            let ualive = f64::from(u8::from(x.ego[r * e + ud.health[u]] > 0.0)) * alive;
+            let seen = f64::from(x.vis[r * nu + u]);
+            let hidden = ualive * (1.0 - seen);
+            let (pt, pc, ps) = (
+                pos_of(x.ego, e, r, ud, u),
+                pos_of(&self.cop, e, r, ud, u),
+                pos_of(&self.s_hat, e, r, ud, u),
+            );
+            let err = dist2(pc, pt);
+            let sq = |a: [f32; 2], b: [f32; 2]| f64::from((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2));
+            acc[0] += alive;
+            acc[1] += ualive;
+            acc[2] += seen * alive;
+            let row_se: f32 = ud.row[u]
+                .iter()
+                .map(|&kk| (self.cop[r * e + kk] - x.ego[r * e + kk]).powi(2))
+                .sum();
+            acc[3] += f64::from(row_se) * alive / f;
+            acc[4] += sq(pc, pt) * alive / (2.0 * sc2);
+            acc[5] += sq(ps, pt) * alive / (2.0 * sc2);
+            acc[6] += f64::from(err) * ualive;
+            acc[7] += ualive;
+            acc[8] += hidden;
+            acc[9] += f64::from(err) * hidden;
+            if let Some(ru) = self.ref_unit {
+                let pr = pos_of(x.ego, e, r, ud, ru);
+                acc[10] += f64::from(u8::from(dist2(pc, pr) < err)) * hidden;
+            }
+            for c in 0..2 {
+                let (a, b) = (f64::from(pt[c]), f64::from(pc[c]));
+                acc[11] += a * hidden;
+                acc[12] += b * hidden;
+                acc[13] += a * a * hidden;
+                acc[14] += b * b * hidden;
+                acc[15] += a * b * hidden;
+            }
+            acc[16] += 2.0 * hidden;
+        }
+        let s = &mut self.sums;
+        if s.steps.len() < self.at_steps.len() {
+            s.steps.resize(self.at_steps.len(), [0.0; 17]);
+        }
+        for (a, b) in s.steps[k].iter_mut().zip(acc) {
+            *a += b;
+        }
+    }
+}
+
+impl Actor for FusedProbe<'_> {
+    fn begin(&mut self, k: usize, ego_s0: &[f32]) {
+        self.record_init(ego_s0);
+        self.s0.clear();
+        self.s0.extend_from_slice(ego_s0);
+        self.s0_pending = true;
+        self.inner.begin(k, ego_s0);
+    }
+
+    fn step(&mut self, x: &StepData<'_>, q: &mut Vec<f32>) -> Option<(f64, f64)> {
+        let metric = self.inner.step(x, q);
+        self.s_hat.clear();
+        self.s_hat
+            .extend_from_slice(self.inner.last_s_hat().expect("a COP step"));
+        self.cop.clear();
+        self.cop
+            .extend_from_slice(self.inner.last_cop().expect("a COP step"));
+        self.alive.clear();
+        self.alive.extend(x.alive.iter().map(|&v| f32::from(v)));
+        if x.t == 0 {
+            self.record_first(x);
+        }
+        self.record_step(x);
+        if self.silence {
+            self.inner.silence();
+        }
+        metric
+    }
+}
+
+/// Diagnoses the fused COP network `nets` with parameters `params` (a buffer of
+/// `nets.layout`) for `map` on the laydown `name` built by `make`: the numbers of the tch
+/// [`Probe`], the same episodes.
+pub fn diagnose_fused(
+    nets: &crate::fused::Nets,
+    params: &[f32],
+    map: MapId,
+    name: &str,
+    make: &EnvFactory<'_>,
+    opts: &DiagnoseOptions,
+) -> Result<S0Diagnosis, TrainError> {
+    let AgentNet::Cop(net) = &nets.agent else {
+        return Err(TrainError::Run("diagnose-s0 needs a COP network".into()));
+    };
+    let ud = UnitDims::of_map(map);
+    let (unit, ref_unit) = slots(&ud, map, opts)?;
+    let envs = (0..opts.n_envs.max(1))
+        .map(make)
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut runner = Runner::new(envs)?;
+    let mut probe = FusedProbe {
+        net,
+        view: View {
+            layout: &nets.layout,
+            data: params,
+        },
+        inner: FusedActor::new(nets, params),
+        ablated: FusedActor::new(nets, params),
+        e: nets.dims.ego_dim,
+        n_units: nets.dims.n_units,
+        ud: &ud,
+        unit,
+        ref_unit,
+        at_steps: &opts.at_steps,
+        silence: opts.no_messages,
+        sums: Sums::default(),
+        s0: Vec::new(),
+        s0_pending: false,
+        s_hat: Vec::new(),
+        cop: Vec::new(),
+        alive: Vec::new(),
+        h: Vec::new(),
+        q: Vec::new(),
+    };
+    let seeds: Vec<u64> = (0..opts.episodes as u64)
+        .map(|i| episode_seed(opts.seed, name, 0, i))
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let (mut ends, mut ms, mut mc) = (Vec::new(), 0.0f64, 0.0f64);
+    for chunk in seeds.chunks(runner.n_envs()) {
+        for (ep, x) in runner.run_actor(&mut probe, chunk, Policy::Greedy, &mut rng)? {
+            ends.push(EpisodeEnd {
+                won: ep.won,
+                timeout: ep.timeout,
+                ret: f64::from(ep.ret()),
+                steps: ep.len as u64,
+            });
+            ms += x.metric_sum;
+            mc += x.metric_count;
+        }
+    }
+    Ok(summarize(
+        probe.sums,
+        name,
+        opts,
+        (unit, ref_unit),
+        Outcome::of(ends),
+        (ms, mc),
+        &ud,
+    ))
 }
 
 /// A run's online COP network, loaded from its checkpoint (`online.agent.*` of
-/// `params.safetensors`, as `Learner::load_online` reads them).
+/// `params.safetensors`, as `Learner::load_online` reads them): the fused network always, the
+/// tch one with the feature `torch`.
 pub struct LoadedCop {
     /// The run's config.
     pub cfg: TrainConfig,
     /// The map.
     pub map: MapId,
-    /// Its parameters.
+    /// The fused networks.
+    pub nets: crate::fused::Nets,
+    /// Their online parameters.
+    pub params: Vec<f32>,
+    /// The tch parameters.
+    #[cfg(feature = "torch")]
     pub vs: nn::VarStore,
-    /// The network.
+    /// The tch network.
+    #[cfg(feature = "torch")]
     pub cop: CopAgent,
 }
 
@@ -651,58 +1045,82 @@ pub fn load_cop(run_dir: &Path) -> Result<LoadedCop, TrainError> {
     let ck = find_checkpoint(run_dir)
         .ok_or_else(|| TrainError::Run(format!("{}: no checkpoint", run_dir.display())))?;
     let dims: EnvDims = crate::export::world_dims(map);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let cop = CopAgent::new(&(vs.root() / "agent"), &dims, &cfg)
-        .map_err(|e| TrainError::Run(e.to_string()))?;
     let path = ck.join("params.safetensors");
-    let saved: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&path)
-        .map_err(|e| TrainError::Run(format!("{}: {e}", path.display())))?
-        .into_iter()
-        .collect();
-    for (n, p) in vs.variables() {
-        let src = saved
-            .get(&format!("online.{n}"))
-            .ok_or_else(|| TrainError::Run(format!("missing tensor online.{n}")))?;
-        if src.size() != p.size() {
-            return Err(TrainError::Run(format!("online.{n}: shape mismatch")));
+    let fe = |e: crate::fused::FusedError| TrainError::Run(e.to_string());
+    let nets = crate::fused::Nets::new(dims, &cfg).map_err(fe)?;
+    let params = FusedLearner::load_online(&nets, &path).map_err(fe)?;
+    #[cfg(feature = "torch")]
+    let (vs, cop) = {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cop = CopAgent::new(&(vs.root() / "agent"), &dims, &cfg)
+            .map_err(|e| TrainError::Run(e.to_string()))?;
+        let saved: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&path)
+            .map_err(|e| TrainError::Run(format!("{}: {e}", path.display())))?
+            .into_iter()
+            .collect();
+        for (n, p) in vs.variables() {
+            let src = saved
+                .get(&format!("online.{n}"))
+                .ok_or_else(|| TrainError::Run(format!("missing tensor online.{n}")))?;
+            if src.size() != p.size() {
+                return Err(TrainError::Run(format!("online.{n}: shape mismatch")));
+            }
+            tch::no_grad(|| p.shallow_clone().copy_(src));
         }
-        tch::no_grad(|| p.shallow_clone().copy_(src));
+        (vs, cop)
+    };
+    Ok(LoadedCop {
+        cfg,
+        map,
+        nets,
+        params,
+        #[cfg(feature = "torch")]
+        vs,
+        #[cfg(feature = "torch")]
+        cop,
+    })
+}
+
+/// Diagnoses a loaded run on the laydown `name`: with the feature `torch` the tch network (as
+/// `diagnose-s0` always did), without it the fused one.
+pub fn diagnose_run(
+    run: &LoadedCop,
+    name: &str,
+    make: &EnvFactory<'_>,
+    opts: &DiagnoseOptions,
+) -> Result<S0Diagnosis, TrainError> {
+    #[cfg(feature = "torch")]
+    {
+        tch::set_num_threads(run.cfg.torch_threads as i32);
+        diagnose(&run.cop, run.map, name, make, opts)
     }
-    Ok(LoadedCop { cfg, map, vs, cop })
+    #[cfg(not(feature = "torch"))]
+    diagnose_fused(&run.nets, &run.params, run.map, name, make, opts)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn fresh() -> (nn::VarStore, CopAgent, MapId) {
-        tch::manual_seed(3);
-        let map = MapId::O1B10VsR1;
-        let cfg = TrainConfig {
+    fn cfg() -> TrainConfig {
+        TrainConfig {
             method: "cop".into(),
             ..TrainConfig::default()
-        };
-        let vs = nn::VarStore::new(Device::Cpu);
-        let cop = CopAgent::new(
-            &(vs.root() / "agent"),
-            &crate::export::world_dims(map),
-            &cfg,
-        )
-        .unwrap();
-        (vs, cop, map)
+        }
     }
 
-    #[test]
-    fn diagnose_reports_consistent_numbers() {
-        let (vs, cop, map) = fresh();
-        let make = crate::sim::factory("1o_10b_vs_1r", "train").unwrap();
-        let opts = DiagnoseOptions {
+    fn opts() -> DiagnoseOptions {
+        DiagnoseOptions {
             episodes: 2,
             n_envs: 2,
             at_steps: vec![0, 3],
             ..DiagnoseOptions::default()
-        };
-        let d = diagnose(&cop, map, "train", make.as_ref(), &opts).unwrap();
+        }
+    }
+
+    /// The invariants of a fresh network's diagnosis `d`, `d2` after zeroing `W_init`'s columns
+    /// of the Roach's row, `d3` of `d2`'s network without messages.
+    fn check(d: &S0Diagnosis, d2: &S0Diagnosis, d3: &S0Diagnosis) {
         assert_eq!((d.unit, d.ref_unit), (11, Some(10)));
         // Every agent's s0 holds the Roach (alive at reset), exactly the ego state at t = 0.
         assert_eq!(d.s0.agents, 22);
@@ -714,15 +1132,7 @@ mod tests {
         // A dead slot is the all-zero row.
         assert_eq!(d.dead_slots.true_row_max_abs, 0.0);
         assert_eq!(d.hallucinations.per_step[0].t, 0);
-        // Zeroing W_init's columns of the Roach's row: s0's Roach entry can no longer matter.
-        let row = UnitDims::of_map(map).row[11].clone();
-        tch::no_grad(|| {
-            let w = vs.variables()["agent.init.weight"].shallow_clone();
-            for k in row {
-                let _ = w.narrow(1, k as i64, 1).fill_(0.0);
-            }
-        });
-        let d2 = diagnose(&cop, map, "train", make.as_ref(), &opts).unwrap();
+        // With W_init's Roach columns zeroed, s0's Roach entry can no longer matter.
         assert!(d2.init.ablate_shift_cells < 1e-6, "{:?}", d2.init);
         assert!(
             d2.first_step.unit_row_shift_cells < 1e-6,
@@ -731,6 +1141,64 @@ mod tests {
         );
         assert!(d.first_step.hidden_agents > 0.0);
         // No messages: the same initial decode, episodes still run.
+        assert_eq!(d3.init, d2.init);
+        assert!(d3.no_messages);
+    }
+
+    #[test]
+    fn fused_diagnose_reports_consistent_numbers() {
+        let map = MapId::O1B10VsR1;
+        let mut l = FusedLearner::new(crate::export::world_dims(map), &cfg()).unwrap();
+        let make = crate::sim::factory("1o_10b_vs_1r", "train").unwrap();
+        let run = |l: &FusedLearner, o: &DiagnoseOptions| {
+            diagnose_fused(&l.nets, &l.params, map, "train", make.as_ref(), o).unwrap()
+        };
+        let d = run(&l, &opts());
+        let e = l.nets.layout.find("agent.init.weight").unwrap().clone();
+        for r in 0..e.shape[0] {
+            for &k in &UnitDims::of_map(map).row[11] {
+                l.params[e.offset + r * e.shape[1] + k] = 0.0;
+            }
+        }
+        let d2 = run(&l, &opts());
+        let d3 = run(
+            &l,
+            &DiagnoseOptions {
+                no_messages: true,
+                ..opts()
+            },
+        );
+        check(&d, &d2, &d3);
+    }
+
+    #[cfg(feature = "torch")]
+    fn fresh() -> (nn::VarStore, CopAgent, MapId) {
+        tch::manual_seed(3);
+        let map = MapId::O1B10VsR1;
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cop = CopAgent::new(
+            &(vs.root() / "agent"),
+            &crate::export::world_dims(map),
+            &cfg(),
+        )
+        .unwrap();
+        (vs, cop, map)
+    }
+
+    #[cfg(feature = "torch")]
+    #[test]
+    fn diagnose_reports_consistent_numbers() {
+        let (vs, cop, map) = fresh();
+        let make = crate::sim::factory("1o_10b_vs_1r", "train").unwrap();
+        let d = diagnose(&cop, map, "train", make.as_ref(), &opts()).unwrap();
+        let row = UnitDims::of_map(map).row[11].clone();
+        tch::no_grad(|| {
+            let w = vs.variables()["agent.init.weight"].shallow_clone();
+            for k in row {
+                let _ = w.narrow(1, k as i64, 1).fill_(0.0);
+            }
+        });
+        let d2 = diagnose(&cop, map, "train", make.as_ref(), &opts()).unwrap();
         let d3 = diagnose(
             &cop,
             map,
@@ -738,12 +1206,65 @@ mod tests {
             make.as_ref(),
             &DiagnoseOptions {
                 no_messages: true,
-                ..opts.clone()
+                ..opts()
             },
         )
         .unwrap();
-        assert_eq!(d3.init, d2.init);
-        assert!(d3.no_messages);
+        check(&d, &d2, &d3);
+    }
+
+    /// The fused probe against the tch one on the same parameters: the same episodes, and every
+    /// number equal to float rounding.
+    #[cfg(feature = "torch")]
+    #[test]
+    fn fused_and_tch_diagnoses_agree() {
+        let (vs, cop, map) = fresh();
+        let nets = crate::fused::Nets::new(crate::export::world_dims(map), &cfg()).unwrap();
+        let mut p = vec![0f32; nets.layout.total()];
+        for (name, t) in vs.variables() {
+            let e = nets.layout.find(&name).unwrap();
+            let v = Vec::<f32>::try_from(t.flatten(0, -1)).unwrap();
+            p[e.offset..e.offset + e.len].copy_from_slice(&v);
+        }
+        let make = crate::sim::factory("1o_10b_vs_1r", "train").unwrap();
+        for o in [
+            opts(),
+            DiagnoseOptions {
+                no_messages: true,
+                ..opts()
+            },
+        ] {
+            let t = diagnose(&cop, map, "train", make.as_ref(), &o).unwrap();
+            let f = diagnose_fused(&nets, &p, map, "train", make.as_ref(), &o).unwrap();
+            assert_eq!(t.outcome, f.outcome);
+            let (tj, fj) = (serde_json::to_value(&t).unwrap(), serde_json::to_value(&f).unwrap());
+            fn walk(a: &serde_json::Value, b: &serde_json::Value, at: &str) {
+                use serde_json::Value::*;
+                match (a, b) {
+                    (Number(x), Number(y)) => {
+                        let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+                        assert!(
+                            (x - y).abs() <= 1e-4 * (1.0 + x.abs().max(y.abs())),
+                            "{at}: tch {x} vs fused {y}"
+                        );
+                    }
+                    (Array(x), Array(y)) => {
+                        assert_eq!(x.len(), y.len(), "{at}");
+                        for (i, (x, y)) in x.iter().zip(y).enumerate() {
+                            walk(x, y, &format!("{at}[{i}]"));
+                        }
+                    }
+                    (Object(x), Object(y)) => {
+                        assert_eq!(x.len(), y.len(), "{at}");
+                        for (k, v) in x {
+                            walk(v, &y[k], &format!("{at}.{k}"));
+                        }
+                    }
+                    _ => assert_eq!(a, b, "{at}"),
+                }
+            }
+            walk(&tj, &fj, "diagnosis");
+        }
     }
 
     #[test]

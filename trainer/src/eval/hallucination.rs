@@ -10,11 +10,16 @@
 //! are divided by the alive agent steps (of step `t`, or of all steps for the totals), so the
 //! numbers mean what `cop-sim run`'s `hallucinations` block means.
 
-use crate::methods::{Method, MethodStep, StepInputs};
+use crate::fused::FusedActor;
+use crate::runner::{Actor, StepData};
 use firmware_sim::world::{EgoField, EgoUnit, MapId, World, WorldConfig};
 use serde::Serialize;
-use std::cell::RefCell;
-use tch::{Kind, Tensor};
+#[cfg(feature = "torch")]
+use {
+    crate::methods::{Method, MethodStep, StepInputs},
+    std::cell::RefCell,
+    tch::{Kind, Tensor},
+};
 
 /// Predicted health above which a unit slot counts as present (the swarm's default
 /// `SwarmConfig::health_threshold`).
@@ -78,10 +83,6 @@ impl UnitDims {
     pub fn n_units(&self) -> usize {
         self.health.len()
     }
-
-    fn index(v: &[usize], dev: tch::Device) -> Tensor {
-        Tensor::from_slice(&v.iter().map(|&x| x as i64).collect::<Vec<_>>()).to_device(dev)
-    }
 }
 
 /// Hallucination counts of one step (or summed).
@@ -106,36 +107,72 @@ impl HallucinationCounts {
     }
 }
 
-/// Counts of one step's merged COPs `cop` (`[B, N, E]`) against the true ego states `ego`
-/// (`[B, N, E]`) over the alive agents `alive` (`[B, N]`, 0/1).
+/// Counts of one step's merged COPs `cop` (`[B, N, E]`, flat) against the true ego states
+/// `ego` (`[B, N, E]`) over the alive agents `alive` (`[B, N]`, 0/1), in `f32` as the float
+/// network computes (a slot is present when its health is above `0.1f32`, near when
+/// `32 |(dx, dy)| < sight`).
+pub fn count_step_host(
+    cop: &[f32],
+    ego: &[f32],
+    alive: &[f32],
+    ud: &UnitDims,
+) -> HallucinationCounts {
+    let (n, nu) = (ud.n_agents, ud.n_units());
+    let rows = alive.len();
+    let e = if rows == 0 { 0 } else { cop.len() / rows };
+    debug_assert_eq!(rows % n.max(1), 0);
+    let (scale, sight, thr) = (ud.pos_scale as f32, ud.sight as f32, HEALTH_THRESHOLD as f32);
+    let mut c = HallucinationCounts::default();
+    for (row, &al) in alive.iter().enumerate() {
+        c.agent_steps += f64::from(al);
+        if al == 0.0 {
+            continue;
+        }
+        let i = row % n;
+        let (cr, er) = (&cop[row * e..(row + 1) * e], &ego[row * e..(row + 1) * e]);
+        for u in 0..nu {
+            // Slot u == agent i is the agent itself: never counted.
+            if u == i {
+                continue;
+            }
+            let present = cr[ud.health[u]] > thr;
+            let dead = er[ud.health[u]] <= 0.0;
+            let (dx, dy) = (cr[ud.dx[u]] * scale, cr[ud.dy[u]] * scale);
+            let near = (dx * dx + dy * dy).sqrt() < sight;
+            let w = f64::from(al);
+            if present && dead {
+                if near {
+                    c.within_sight += w;
+                } else {
+                    c.beyond_sight += w;
+                }
+            }
+            if !present && !dead {
+                c.missed += w;
+            }
+        }
+    }
+    c
+}
+
+/// [`count_step_host`] of tensors (feature `torch`).
+#[cfg(feature = "torch")]
 pub fn count_step(
     cop: &Tensor,
     ego: &Tensor,
     alive: &Tensor,
     ud: &UnitDims,
 ) -> HallucinationCounts {
-    let dev = cop.device();
-    let (n, nu) = (ud.n_agents as i64, ud.n_units() as i64);
-    let h_idx = UnitDims::index(&ud.health, dev);
-    let health = cop.index_select(2, &h_idx); // [B, N, U]
-    let true_health = ego.index_select(2, &h_idx);
-    let dx = cop.index_select(2, &UnitDims::index(&ud.dx, dev)) * ud.pos_scale;
-    let dy = cop.index_select(2, &UnitDims::index(&ud.dy, dev)) * ud.pos_scale;
-    let dist = (dx.square() + dy.square()).sqrt();
-    // Slot u == agent i is the agent itself: never counted.
-    let not_self = 1.0 - Tensor::eye_m(n, nu, (Kind::Float, dev)).unsqueeze(0);
-    let w = alive.to_kind(Kind::Float).unsqueeze(2) * not_self; // [B, N, U]
-    let present = health.gt(HEALTH_THRESHOLD).to_kind(Kind::Float);
-    let dead = true_health.le(0.0).to_kind(Kind::Float);
-    let near = dist.lt(ud.sight).to_kind(Kind::Float);
-    let halluc = &present * &dead * &w;
-    let sum = |x: Tensor| x.sum(Kind::Float).double_value(&[]);
-    HallucinationCounts {
-        agent_steps: sum(alive.to_kind(Kind::Float)),
-        within_sight: sum(&halluc * &near),
-        beyond_sight: sum(&halluc * (1.0 - &near)),
-        missed: sum((1.0 - &present) * (1.0 - &dead) * &w),
-    }
+    let host = |t: &Tensor| {
+        Vec::<f32>::try_from(
+            t.detach()
+                .to_kind(Kind::Float)
+                .to_device(tch::Device::Cpu)
+                .flatten(0, -1),
+        )
+        .expect("f32 tensor to host")
+    };
+    count_step_host(&host(cop), &host(ego), &host(alive), ud)
 }
 
 /// Hallucinations of one evaluation: rates per alive agent step overall and per time step.
@@ -217,13 +254,16 @@ impl HallucinationAccum {
 }
 
 /// A [`Method`] that runs `inner` (a COP method: its `aux[2]` is the merged COP) and counts
-/// hallucinations of every step it is called on; rollouts through it are those of `inner`.
+/// hallucinations of every step it is called on; rollouts through it are those of `inner`
+/// (feature `torch`; [`HallucinationActor`] is the fused network's).
+#[cfg(feature = "torch")]
 pub struct HallucinationProbe<'a> {
     inner: &'a dyn Method,
     dims: UnitDims,
     acc: RefCell<HallucinationAccum>,
 }
 
+#[cfg(feature = "torch")]
 impl<'a> HallucinationProbe<'a> {
     /// A probe around `inner` with the slot indices `dims`.
     pub fn new(inner: &'a dyn Method, dims: UnitDims) -> Self {
@@ -240,6 +280,7 @@ impl<'a> HallucinationProbe<'a> {
     }
 }
 
+#[cfg(feature = "torch")]
 impl Method for HallucinationProbe<'_> {
     fn name(&self) -> &'static str {
         self.inner.name()
@@ -257,6 +298,49 @@ impl Method for HallucinationProbe<'_> {
     }
     fn step_metric(&self, out: &MethodStep, inp: &StepInputs) -> Option<(f64, f64)> {
         self.inner.step_metric(out, inp)
+    }
+}
+
+/// A fused COP [`FusedActor`] that counts hallucinations of every step it takes; rollouts
+/// through it are those of the actor.
+pub struct HallucinationActor<'a> {
+    inner: FusedActor<'a>,
+    dims: UnitDims,
+    acc: HallucinationAccum,
+    alive: Vec<f32>,
+}
+
+impl<'a> HallucinationActor<'a> {
+    /// A probe around `inner` (a COP network) with the slot indices `dims`.
+    pub fn new(inner: FusedActor<'a>, dims: UnitDims) -> Self {
+        HallucinationActor {
+            inner,
+            dims,
+            acc: HallucinationAccum::default(),
+            alive: Vec::new(),
+        }
+    }
+
+    /// The rates so far.
+    pub fn summary(&self) -> HallucinationSteps {
+        self.acc.summary(self.dims.sight)
+    }
+}
+
+impl Actor for HallucinationActor<'_> {
+    fn begin(&mut self, k: usize, ego_s0: &[f32]) {
+        self.inner.begin(k, ego_s0);
+    }
+
+    fn step(&mut self, x: &StepData<'_>, q: &mut Vec<f32>) -> Option<(f64, f64)> {
+        let metric = self.inner.step(x, q);
+        if let Some(cop) = self.inner.last_cop() {
+            self.alive.clear();
+            self.alive.extend(x.alive.iter().map(|&v| f32::from(v)));
+            let c = count_step_host(cop, x.ego, &self.alive, &self.dims);
+            self.acc.add(x.t, &c);
+        }
+        metric
     }
 }
 
@@ -289,11 +373,9 @@ mod tests {
         cop[r(0, ud.health[3])] = 0.05;
         // Agent 1 is dead: its hallucinations are not counted.
         cop[r(1, ud.health[2])] = 1.0;
-        let t = |v: &[f32]| Tensor::from_slice(v).reshape([1, n as i64, e]);
         let mut alive = vec![0f32; n];
         alive[0] = 1.0;
-        let alive = Tensor::from_slice(&alive).reshape([1, n as i64]);
-        let c = count_step(&t(&cop), &t(&ego), &alive, &ud);
+        let c = count_step_host(&cop, &ego, &alive, &ud);
         assert_eq!(
             c,
             HallucinationCounts {
@@ -303,6 +385,12 @@ mod tests {
                 missed: 1.0
             }
         );
+        #[cfg(feature = "torch")]
+        {
+            let t = |v: &[f32]| Tensor::from_slice(v).reshape([1, n as i64, e]);
+            let alive = Tensor::from_slice(&alive).reshape([1, n as i64]);
+            assert_eq!(count_step(&t(&cop), &t(&ego), &alive, &ud), c);
+        }
         let mut acc = HallucinationAccum::default();
         acc.add(3, &c);
         acc.add(3, &c);

@@ -25,8 +25,10 @@
 
 use crate::config::{ConfigError, TrainConfig};
 use crate::env::EnvDims;
+use crate::fused::params::Layout;
+use crate::fused::FusedLearner;
 use crate::gptq::Grams;
-use crate::learner::{Learner, LearnerError, Nets};
+use crate::learner::LearnerError;
 use crate::methods::cop::cop_spec;
 use crate::methods::MethodError;
 use firmware_sim::env::EnvError;
@@ -38,10 +40,14 @@ use runtime::codec::CodecError;
 use runtime::host::{export_model, export_model_with, Calibration, FloatLayer, FloatWeights};
 use runtime::model::{Model, ModelError, WriteError};
 use runtime::spec::{Layer, Spec, SpecError};
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use tch::{Device, Kind, Tensor};
+#[cfg(feature = "torch")]
+use {
+    crate::learner::{Learner, Nets},
+    std::collections::HashMap,
+    tch::{Device, Kind, Tensor},
+};
 
 mod parity;
 mod teams;
@@ -113,6 +119,7 @@ pub enum ExportError {
     },
 }
 
+#[cfg(feature = "torch")]
 pub(super) fn tensor_f32(t: &Tensor) -> Vec<f32> {
     Vec::<f32>::try_from(
         t.detach()
@@ -123,8 +130,54 @@ pub(super) fn tensor_f32(t: &Tensor) -> Vec<f32> {
     .expect("f32 tensor to host")
 }
 
+/// Named parameters to export from: the shape and values of each full name.
+pub trait ParamSource {
+    /// The shape and values of the parameter `name`, if there is one.
+    fn param(&self, name: &str) -> Option<(Vec<usize>, Vec<f32>)>;
+}
+
+#[cfg(feature = "torch")]
+impl ParamSource for HashMap<String, Tensor> {
+    fn param(&self, name: &str) -> Option<(Vec<usize>, Vec<f32>)> {
+        self.get(name)
+            .map(|t| (t.size().iter().map(|&d| d as usize).collect(), tensor_f32(t)))
+    }
+}
+
+/// A fused parameter buffer with its layout (the tch learner's names, [`crate::fused::params`]).
+#[derive(Clone, Copy, Debug)]
+pub struct FusedParams<'a> {
+    /// Names, shapes, offsets.
+    pub layout: &'a Layout,
+    /// The flat buffer.
+    pub data: &'a [f32],
+}
+
+impl ParamSource for FusedParams<'_> {
+    fn param(&self, name: &str) -> Option<(Vec<usize>, Vec<f32>)> {
+        self.layout
+            .find(name)
+            .map(|e| (e.shape.clone(), self.data[e.offset..e.offset + e.len].to_vec()))
+    }
+}
+
+/// The message clips `c_k = softplus(raw_k)` of a fused COP parameter set, with the fused
+/// forward pass's `softplus` (the exact f32 values its training used).
+pub fn learned_clips_fused(params: &FusedParams<'_>, prefix: &str) -> Result<Vec<f32>, ExportError> {
+    let name = format!("{prefix}msg_clip_raw");
+    let (_, raw) = params.param(&name).ok_or(ExportError::Param {
+        name,
+        why: "missing".into(),
+    })?;
+    Ok(raw
+        .iter()
+        .map(|&r| crate::fused::cop::softplus(r).0)
+        .collect())
+}
+
 /// The message clips `c_k = softplus(raw_k)` of a COP parameter set (the exact f32 values the
-/// training forward pass used).
+/// tch training forward pass used; feature `torch`).
+#[cfg(feature = "torch")]
 pub fn learned_clips(
     params: &HashMap<String, Tensor>,
     prefix: &str,
@@ -137,30 +190,31 @@ pub fn learned_clips(
     Ok(tensor_f32(&tch::no_grad(|| raw.softplus())))
 }
 
-/// Maps COP parameters (names as in [`crate::methods::cop::CopAgent`], under `prefix`, e.g.
-/// `"agent."`) to the runtime's float weights for `spec`, checking every shape.
-pub fn float_weights(
-    params: &HashMap<String, Tensor>,
+/// Maps COP parameters (names as in [`crate::fused::cop::CopNet`] and the tch `CopAgent`,
+/// under `prefix`, e.g. `"agent."`) to the runtime's float weights for `spec`, checking every
+/// shape.
+pub fn float_weights<P: ParamSource + ?Sized>(
+    params: &P,
     prefix: &str,
     spec: &Spec,
 ) -> Result<FloatWeights, ExportError> {
     let get = |n: &str, rows: usize, cols: Option<usize>| -> Result<Vec<f32>, ExportError> {
         let name = format!("{prefix}{n}");
-        let t = params.get(&name).ok_or_else(|| ExportError::Param {
+        let (shape, values) = params.param(&name).ok_or_else(|| ExportError::Param {
             name: name.clone(),
             why: "missing".into(),
         })?;
-        let want: Vec<i64> = match cols {
-            Some(c) => vec![rows as i64, c as i64],
-            None => vec![rows as i64],
+        let want: Vec<usize> = match cols {
+            Some(c) => vec![rows, c],
+            None => vec![rows],
         };
-        if t.size() != want {
+        if shape != want {
             return Err(ExportError::Param {
                 name,
-                why: format!("shape {:?}, spec wants {want:?}", t.size()),
+                why: format!("shape {shape:?}, spec wants {want:?}"),
             });
         }
-        Ok(tensor_f32(t))
+        Ok(values)
     };
     let mut layers = Vec::with_capacity(Layer::COUNT);
     for (layer, rows, cols) in spec.layers() {
@@ -206,7 +260,7 @@ pub fn with_clips(spec: &Spec, clips: &[f32]) -> Result<Spec, ExportError> {
 }
 
 /// A trained COP run loaded for export: config, spec (learned clips), float weights and the
-/// tch networks.
+/// networks (fused always, tch with the feature `torch`).
 pub struct LoadedRun {
     /// The run's resolved config.
     pub cfg: TrainConfig,
@@ -216,7 +270,12 @@ pub struct LoadedRun {
     pub spec: Spec,
     /// The float weights in the runtime's layout.
     pub weights: FloatWeights,
-    /// The tch networks (online parameters of the checkpoint).
+    /// The fused networks.
+    pub fused: crate::fused::Nets,
+    /// Their online parameters (of the checkpoint).
+    pub params: Vec<f32>,
+    /// The tch networks (online parameters of the checkpoint; feature `torch`).
+    #[cfg(feature = "torch")]
     pub nets: Nets,
 }
 
@@ -236,6 +295,16 @@ pub fn world_dims(map: MapId) -> EnvDims {
 
 /// Loads the online COP networks of the run in `run_dir`.
 pub fn load_run(run_dir: &Path) -> Result<LoadedRun, ExportError> {
+    load_run_on(run_dir, crate::config::DeviceChoice::Cpu)
+}
+
+/// [`load_run`] with the tch networks on `device` (`cuda`: feature `torch` and a GPU libtorch
+/// finds; the spec and weights are the same on any device).
+pub fn load_run_on(
+    run_dir: &Path,
+    device: crate::config::DeviceChoice,
+) -> Result<LoadedRun, ExportError> {
+    crate::backend::check_device(device)?;
     let cfg = TrainConfig::load(&run_dir.join("config.toml"))?;
     if cfg.method != "cop" {
         return Err(ExportError::Run(format!(
@@ -251,19 +320,52 @@ pub fn load_run(run_dir: &Path) -> Result<LoadedRun, ExportError> {
     // The training laydown must resolve (calibration runs on it).
     Laydown::resolve(map, &cfg.laydown)?;
     let dims = world_dims(map);
-    let nets = Nets::new(&dims, &cfg, Device::Cpu)?;
-    Learner::load_online(&nets, &ck.join("params.safetensors"))?;
-    let (spec, weights) = spec_and_weights(&nets, map, &cfg)?;
+    let path = ck.join("params.safetensors");
+    let fe = |e: crate::fused::FusedError| ExportError::Run(e.to_string());
+    let fused = crate::fused::Nets::new(dims, &cfg).map_err(fe)?;
+    let params = FusedLearner::load_online(&fused, &path).map_err(fe)?;
+    // With the feature `torch` the tch networks give the spec and weights, as they always did
+    // (the clips by libtorch's softplus); without it the fused ones (the fused softplus).
+    #[cfg(feature = "torch")]
+    let (nets, (spec, weights)) = {
+        let nets = Nets::new(&dims, &cfg, crate::backend::tch_device(device)?)?;
+        Learner::load_online(&nets, &path)?;
+        let sw = spec_and_weights(&nets, map, &cfg)?;
+        (nets, sw)
+    };
+    #[cfg(not(feature = "torch"))]
+    let (spec, weights) = spec_and_weights_fused(&fused, &params, map, &cfg)?;
     Ok(LoadedRun {
         cfg,
         map,
         spec,
         weights,
+        fused,
+        params,
+        #[cfg(feature = "torch")]
         nets,
     })
 }
 
-/// The spec (with learned clips) and float weights of COP networks.
+/// The spec (with learned clips) and float weights of fused COP networks `nets` with
+/// parameters `params`.
+pub fn spec_and_weights_fused(
+    nets: &crate::fused::Nets,
+    params: &[f32],
+    map: MapId,
+    cfg: &TrainConfig,
+) -> Result<(Spec, FloatWeights), ExportError> {
+    let p = FusedParams {
+        layout: &nets.layout,
+        data: params,
+    };
+    let spec = with_clips(&cop_spec(map, cfg)?, &learned_clips_fused(&p, "agent.")?)?;
+    let weights = float_weights(&p, "agent.", &spec)?;
+    Ok((spec, weights))
+}
+
+/// The spec (with learned clips) and float weights of tch COP networks (feature `torch`).
+#[cfg(feature = "torch")]
 pub fn spec_and_weights(
     nets: &Nets,
     map: MapId,

@@ -1,11 +1,12 @@
 //! Teams that run in the world through the one episode harness: the float reference
-//! ([`FloatTeam`]), the deployed int8 agents ([`QuantTeam`]) and the tch network ([`TchTeam`]),
-//! a [`Harness`] (world plus ideal radio) and [`run_episode`] / [`win_rate`].
+//! ([`FloatTeam`]), the deployed int8 agents ([`QuantTeam`]), the trainer's fused network
+//! ([`FusedTeam`]) and its tch network ([`TchTeam`], feature `torch`), a [`Harness`] (world plus
+//! ideal radio) and [`run_episode`] / [`win_rate`].
 
-use super::{tensor_f32, ExportError};
+use super::ExportError;
+use crate::fused::FusedActor;
 use crate::gptq::Grams;
-use crate::methods::{Method, StepInputs};
-use crate::runner::greedy_action;
+use crate::runner::{greedy_action, Actor, StepData};
 use firmware_sim::env::Env;
 use firmware_sim::harness::{self, EpisodeEnd, StepIo};
 use firmware_sim::laydown::Laydown;
@@ -18,7 +19,12 @@ use runtime::host::{Calibration, FakeQuant, FloatAgent, FloatWeights};
 use runtime::model::Model;
 use runtime::spec::{Layer, Spec};
 use std::sync::Arc;
-use tch::{Kind, Tensor};
+#[cfg(feature = "torch")]
+use {
+    super::tensor_f32,
+    crate::methods::{Method, StepInputs},
+    tch::{Kind, Tensor},
+};
 
 /// One world with its laydown (`firmware_sim::env::Env`, the trainer's episode seeding) and a
 /// radio configuration, for running teams of agents.
@@ -298,27 +304,161 @@ impl Team for QuantTeam<'_, '_> {
     }
 }
 
+/// One world's step inputs at step `t` as the trainer's runner records them (`k = 1`), owned;
+/// [`WorldStep::view`] lends them as [`StepData`].
+#[derive(Clone, Debug, Default)]
+pub struct WorldStep {
+    t: usize,
+    obs: Vec<f32>,
+    last_action: Vec<f32>,
+    avail: Vec<u8>,
+    state: Vec<f32>,
+    ego: Vec<f32>,
+    vis: Vec<u8>,
+    pos: Vec<f32>,
+    alive: Vec<u8>,
+}
+
+impl WorldStep {
+    /// The inputs of `world` at step `t` after the actions `last` (`None`: no action yet).
+    pub fn of(world: &World, t: usize, last: &[Option<usize>]) -> Self {
+        let (n, o, a, e) = (
+            world.n_agents(),
+            world.obs_dim(),
+            world.n_actions(),
+            world.ego_state_dim(),
+        );
+        let nu = n + world.n_enemies();
+        let (mut obs, mut avail, mut ego) =
+            (vec![0f32; n * o], vec![false; n * a], vec![0f32; n * e]);
+        for i in 0..n {
+            world.obs_into(i, &mut obs[i * o..(i + 1) * o]);
+            world.avail_actions_into(i, &mut avail[i * a..(i + 1) * a]);
+            world.ego_state_into(i, &mut ego[i * e..(i + 1) * e]);
+        }
+        let mut state = vec![0f32; world.state_dim()];
+        world.state_into(&mut state);
+        let mut vis = vec![false; n * nu];
+        world.visibility_into(&mut vis);
+        let mut last_action = vec![0f32; n * a];
+        for (i, l) in last.iter().enumerate() {
+            if let Some(x) = l {
+                last_action[i * a + x] = 1.0;
+            }
+        }
+        let units: Vec<_> = world.units().take(n).collect();
+        WorldStep {
+            t,
+            obs,
+            last_action,
+            avail: avail.iter().map(|&x| u8::from(x)).collect(),
+            state,
+            ego,
+            vis: vis.iter().map(|&x| u8::from(x)).collect(),
+            pos: units.iter().flat_map(|u| [u.x, u.y]).collect(),
+            alive: units.iter().map(|u| u8::from(u.alive)).collect(),
+        }
+    }
+
+    /// The inputs as the runner hands them to an [`Actor`].
+    pub fn view(&self) -> StepData<'_> {
+        StepData {
+            k: 1,
+            t: self.t,
+            obs: &self.obs,
+            last_action: &self.last_action,
+            avail: &self.avail,
+            state: &self.state,
+            ego: &self.ego,
+            vis: &self.vis,
+            pos: &self.pos,
+            alive: &self.alive,
+        }
+    }
+}
+
+/// The trainer's fused network driving the world, one world per call, greedy, exactly as a
+/// greedy rollout of the trainer runs it. It forms its inbox itself (messages in its carry,
+/// radio-range mask from positions), so the harness's inboxes are ignored; its payloads are
+/// empty.
+pub struct FusedTeam<'m> {
+    actor: FusedActor<'m>,
+    last: Vec<Option<usize>>,
+    q: Vec<f32>,
+}
+
+impl<'m> FusedTeam<'m> {
+    /// A team of the fused networks `nets` with parameters `params`.
+    pub fn new(nets: &'m crate::fused::Nets, params: &'m [f32]) -> Self {
+        FusedTeam {
+            actor: FusedActor::new(nets, params),
+            last: Vec::new(),
+            q: Vec::new(),
+        }
+    }
+}
+
+impl Team for FusedTeam<'_> {
+    fn reset(&mut self, world: &World) -> Result<(), ExportError> {
+        let n = world.n_agents();
+        let s0: Vec<f32> = (0..n).flat_map(|i| world.ego_s0(i).to_vec()).collect();
+        self.actor.begin(1, &s0);
+        self.last = vec![None; n];
+        Ok(())
+    }
+
+    fn act(
+        &mut self,
+        world: &World,
+        t: usize,
+        _inboxes: &[Msgs],
+    ) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
+        let inp = WorldStep::of(world, t, &self.last);
+        self.actor.step(&inp.view(), &mut self.q);
+        let (n, a) = (world.n_agents(), world.n_actions());
+        let mut avail = vec![false; a];
+        let mut actions = Vec::with_capacity(n);
+        for i in 0..n {
+            world.avail_actions_into(i, &mut avail);
+            let act = greedy_action(&self.q[i * a..(i + 1) * a], &avail).unwrap_or(0);
+            actions.push(act);
+            self.last[i] = Some(act);
+        }
+        Ok((actions, vec![Vec::new(); n]))
+    }
+}
+
 /// The trainer's tch network (any [`Method`]) driving the world, one world per call, greedy.
 /// It forms its inbox itself (messages in its carry, radio-range mask from positions), so the
-/// harness's inboxes are ignored; its payloads are empty.
+/// harness's inboxes are ignored; its payloads are empty (feature `torch`).
+#[cfg(feature = "torch")]
 pub struct TchTeam<'m> {
     method: &'m dyn Method,
+    device: tch::Device,
     carry: Vec<Tensor>,
     last: Vec<Option<usize>>,
 }
 
+#[cfg(feature = "torch")]
 impl<'m> TchTeam<'m> {
-    /// A team of `method`.
+    /// A team of `method` (parameters on the CPU).
     pub fn new(method: &'m dyn Method) -> Self {
+        Self::on(method, tch::Device::Cpu)
+    }
+
+    /// A team of `method` whose parameters live on `device`.
+    pub fn on(method: &'m dyn Method, device: tch::Device) -> Self {
         TchTeam {
             method,
+            device,
             carry: Vec::new(),
             last: Vec::new(),
         }
     }
 }
 
-/// The trainer's [`StepInputs`] for one world (`B = 1`) at step `t`.
+/// The trainer's [`StepInputs`] for one world (`B = 1`) at step `t` (feature `torch`).
+#[cfg(feature = "torch")]
 pub fn world_inputs(world: &World, t: usize, last: &[Option<usize>]) -> StepInputs {
     let (n, o, a, e) = (
         world.n_agents(),
@@ -361,11 +501,14 @@ pub fn world_inputs(world: &World, t: usize, last: &[Option<usize>]) -> StepInpu
     }
 }
 
+#[cfg(feature = "torch")]
 impl Team for TchTeam<'_> {
     fn reset(&mut self, world: &World) -> Result<(), ExportError> {
         let (n, e) = (world.n_agents(), world.ego_state_dim());
         let s0: Vec<f32> = (0..n).flat_map(|i| world.ego_s0(i).to_vec()).collect();
-        let s0 = Tensor::from_slice(&s0).reshape([1, n as i64, e as i64]);
+        let s0 = Tensor::from_slice(&s0)
+            .reshape([1, n as i64, e as i64])
+            .to_device(self.device);
         self.carry = tch::no_grad(|| self.method.initial_carry(&s0));
         self.last = vec![None; n];
         Ok(())
@@ -377,7 +520,10 @@ impl Team for TchTeam<'_> {
         t: usize,
         _inboxes: &[Msgs],
     ) -> Result<(Vec<usize>, Vec<Vec<u8>>), ExportError> {
-        let inp = world_inputs(world, t, &self.last);
+        let mut inp = world_inputs(world, t, &self.last);
+        if self.device != tch::Device::Cpu {
+            inp = inp.to_device(self.device);
+        }
         let out = tch::no_grad(|| self.method.step(&inp, &self.carry));
         let q = tensor_f32(&out.q);
         self.carry = out.carry;

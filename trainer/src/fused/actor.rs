@@ -38,6 +38,30 @@ impl<'a> FusedActor<'a> {
     }
 }
 
+impl FusedActor<'_> {
+    /// The merged COP `[k N, E]` of the last step (COP networks only).
+    pub fn last_cop(&self) -> Option<&[f32]> {
+        match &self.tape {
+            AgentTape::Cop(t) if !self.first => Some(t.cop()),
+            _ => None,
+        }
+    }
+
+    /// The state decoder's `s'` `[k N, E]` of the last step (COP networks only).
+    pub fn last_s_hat(&self) -> Option<&[f32]> {
+        match &self.tape {
+            AgentTape::Cop(t) if !self.first => Some(t.s_hat()),
+            _ => None,
+        }
+    }
+
+    /// Empties every inbox of the next step (COP networks: the links of the messages sent at
+    /// the last step are cleared, so `z_cop = 0`, what the runtime computes for an empty inbox).
+    pub fn silence(&mut self) {
+        self.cop.links.fill(0.0);
+    }
+}
+
 impl Actor for FusedActor<'_> {
     fn begin(&mut self, _k: usize, ego_s0: &[f32]) {
         self.ego_s0.clear();

@@ -225,8 +225,9 @@ pub struct CopTape {
     dalpha: Vec<f32>,
 }
 
-/// `softplus` with PyTorch's threshold (identity above 20) and its derivative.
-fn softplus(x: f32) -> (f32, f32) {
+/// `softplus` with PyTorch's threshold (identity above 20) and its derivative (the message
+/// clips `c = softplus(raw)`, which the export writes into the model file).
+pub fn softplus(x: f32) -> (f32, f32) {
     if x > 20.0 {
         (x, 1.0)
     } else {
@@ -277,6 +278,11 @@ impl CopTape {
     /// The merged COP `[(T+1) B N, E]` of the last forward.
     pub fn cop(&self) -> &[f32] {
         &self.cop
+    }
+
+    /// The state decoder's `s'` `[(T+1) B N, E]` of the last forward.
+    pub fn s_hat(&self) -> &[f32] {
+        &self.s_hat
     }
 }
 
@@ -385,6 +391,23 @@ impl CopNet {
             w_lop: cfg.aux.w_lop as f32,
             w_cop: cfg.aux.w_cop as f32,
         }
+    }
+
+    /// `h_0 = tanh(W_init s0 + b)` for the `rows` egocentric initial states `s0` (`[rows, E]`)
+    /// into `h` (`[rows, H]`), as the first step of [`CopNet::forward`] computes it.
+    pub fn initial_hidden(&self, p: View<'_>, s0: &[f32], rows: usize, h: &mut Vec<f32>) {
+        sized(h, rows * self.sz.h);
+        self.init.forward(p, Mat::new(s0, rows, self.sz.e), h);
+        for v in h.iter_mut() {
+            *v = v.tanh();
+        }
+    }
+
+    /// The state decoder `s' = W_s h + b` for `rows` hidden states (`[rows, H]`) into `s`
+    /// (`[rows, E]`).
+    pub fn decode_state(&self, p: View<'_>, h: &[f32], rows: usize, s: &mut Vec<f32>) {
+        sized(s, rows * self.sz.e);
+        self.state_dec.forward(p, Mat::new(h, rows, self.sz.h), s);
     }
 
     /// Unrolls the batch; Q values land in `tape.q`. `dropout_rng`: message dropout (online

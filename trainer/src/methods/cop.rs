@@ -33,19 +33,27 @@
 //! (its mean is the COP MSE `eval` prints).
 //!
 //! Training the COP formation under a fixed policy: `cop.td_gradient` (`all`, `q_head`,
-//! `none`; see [`TdGradient`]).
+//! `none`; see [`crate::config::TdGradient`]).
+//!
+//! The tch network ([`CopAgent`] and its quantizer and losses) needs the cargo feature `torch`;
+//! the runtime spec ([`cop_spec`], [`msg_bits`]) and [`pack_codes`] are always built (the fused
+//! learner's network is [`crate::fused::cop::CopNet`]).
 
-use super::{linear, GruCell, Method, MethodError, MethodStep, StepInputs};
-use crate::config::{CopConfig, TdGradient, TrainConfig};
-use crate::env::EnvDims;
-use crate::replay::EpisodeBatch;
+use super::MethodError;
+use crate::config::{CopConfig, TrainConfig};
 use firmware_sim::world::{MapId, WorldConfig};
 use runtime::spec::{MsgBits, Spec};
-use tch::{nn, nn::Module, Device, Kind, Tensor};
+#[cfg(feature = "torch")]
+use {
+    super::{linear, GruCell, Method, MethodStep, StepInputs},
+    crate::{config::TdGradient, env::EnvDims, replay::EpisodeBatch},
+    tch::{nn, nn::Module, Device, Kind, Tensor},
+};
 
 /// The message quantizer's code tensor (float-valued integer codes `0..=2^bits-1`) for `x`
 /// (`[..., M]`) with clips `clip` (`[M]`): `floor((clamp(x, -c, c) + c) / (2c) * (L-1) + 0.5)`,
 /// NaN treated as 0, op for op the runtime's `codec::quantize_elem`.
+#[cfg(feature = "torch")]
 pub fn message_codes(x: &Tensor, clip: &Tensor, bits: MsgBits) -> Tensor {
     let steps = bits.max_code() as f64;
     let xc = x
@@ -58,6 +66,7 @@ pub fn message_codes(x: &Tensor, clip: &Tensor, bits: MsgBits) -> Tensor {
 }
 
 /// The values codes decode to: `code * (2c / (L-1)) - c`, op for op `codec::dequantize_elem`.
+#[cfg(feature = "torch")]
 pub fn dequantize_codes(codes: &Tensor, clip: &Tensor, bits: MsgBits) -> Tensor {
     let step = clip * 2.0 / bits.max_code() as f64;
     codes * step - clip
@@ -66,6 +75,7 @@ pub fn dequantize_codes(codes: &Tensor, clip: &Tensor, bits: MsgBits) -> Tensor 
 /// The straight-through message quantizer: the value is exactly `dequantize(quantize(x))`
 /// (what the receiver's runtime decodes), the gradient w.r.t. `x` is 1 inside `[-c, c]` and 0
 /// outside, and `c` gets the gradient of `clamp(x, -c, c)` (PACT).
+#[cfg(feature = "torch")]
 pub fn fake_quantize_ste(x: &Tensor, clip: &Tensor, bits: MsgBits) -> Tensor {
     let deq = tch::no_grad(|| dequantize_codes(&message_codes(x, clip, bits), clip, bits));
     let xc = x.minimum(clip).maximum(&clip.neg());
@@ -86,6 +96,7 @@ pub fn pack_codes(codes: &[u8], bits: MsgBits) -> Vec<u8> {
 }
 
 /// `softplus(raw) = clip`, inverted (the raw parameter for a wanted clip).
+#[cfg(feature = "torch")]
 fn softplus_inv(c: f64) -> f64 {
     if c > 20.0 {
         c
@@ -133,6 +144,7 @@ pub fn cop_spec(map: MapId, cfg: &TrainConfig) -> Result<Spec, MethodError> {
 /// The merge table as tensors (per agent `i`: gather index, source mask; per dim: scale and
 /// unit; per agent and unit: the obs block as a 0/1 row).
 #[derive(Debug)]
+#[cfg(feature = "torch")]
 pub struct MergeTables {
     gather: Tensor,
     has_src: Tensor,
@@ -142,6 +154,7 @@ pub struct MergeTables {
     own: Tensor,
 }
 
+#[cfg(feature = "torch")]
 impl MergeTables {
     /// Tables of `spec` (the runtime's semantics, see [`Spec`] and `runtime::agent`), as
     /// tensors of the plain plan the fused learner uses ([`crate::fused::cop::MergePlan`]).
@@ -209,6 +222,7 @@ impl MergeTables {
 /// `lop_e1`, `lop_e2`, `lop_d1`, `lop_d2`, `att_q`, `att_k`, `att_v` (`.weight`), `gru`
 /// (`w_ih`, `w_hh`, `b_ih`, `b_hh`), `init`, `state_dec`, `q1`, `q2`, `msg`, `msg_clip_raw`.
 #[derive(Debug)]
+#[cfg(feature = "torch")]
 pub struct CopAgent {
     lop_e1: nn::Linear,
     lop_e2: nn::Linear,
@@ -243,11 +257,13 @@ pub struct CopAgent {
     local: Option<LocalTables>,
 }
 
+#[cfg(feature = "torch")]
 fn att_init(fan_in: i64) -> nn::Init {
     let k = 1.0 / (fan_in as f64).sqrt();
     nn::Init::Uniform { lo: -k, up: k }
 }
 
+#[cfg(feature = "torch")]
 impl CopAgent {
     /// Creates the parameters under `p`. For a world map (`cfg.map` names one) the merge
     /// table comes from [`cop_spec`] and the dims must match; for other environments (the toy
@@ -447,6 +463,7 @@ impl CopAgent {
     }
 }
 
+#[cfg(feature = "torch")]
 impl CopAgent {
     /// The counterfactual-s0 loss (`aux.w_s0_counterfactual`) of a replay batch, with enemy `e`
     /// of world `b` moved to the map point `points[b, e]` (cells, `[B, E, 2]`; training draws
@@ -506,6 +523,7 @@ impl CopAgent {
     }
 }
 
+#[cfg(feature = "torch")]
 impl Method for CopAgent {
     fn name(&self) -> &'static str {
         "cop"
@@ -588,6 +606,7 @@ impl Method for CopAgent {
 
 /// Index tables of the local-consistency loss ([`local_consistency_loss`]) for one world map.
 #[derive(Debug)]
+#[cfg(feature = "torch")]
 pub struct LocalTables {
     /// `[N, S]`: 1 where agent `i`'s observation supplies ego dim `k` (the merge table's
     /// sources: health, position and type of every unit; not cooldowns).
@@ -610,6 +629,7 @@ pub struct LocalTables {
     map_size: f64,
 }
 
+#[cfg(feature = "torch")]
 impl LocalTables {
     /// The tables of `map` (default world config: sight 9) with `spec`'s merge sources.
     pub fn new(map: MapId, spec: &Spec, device: Device) -> Self {
@@ -654,6 +674,7 @@ impl LocalTables {
 /// health down), `d/dx_u = -2 m (1 - v_u) relu(h_u) x_u (32/sight)^2 / Z` where `q_u < 1`
 /// (pushes the decoded position out of sight), `Z` the pair count; no `sqrt`, so nothing is
 /// singular at the agent's own position.
+#[cfg(feature = "torch")]
 pub fn local_consistency_loss(
     s_hat: &Tensor,
     ego: &Tensor,
@@ -680,6 +701,7 @@ pub fn local_consistency_loss(
 }
 
 /// `[B, T+1, N]`: agent alive at a real step (step t is real iff `t <= len`).
+#[cfg(feature = "torch")]
 pub fn step_mask(batch: &EpisodeBatch) -> Tensor {
     let valid = Tensor::cat(
         &[batch.filled.narrow(1, 0, 1), batch.filled.shallow_clone()],
@@ -690,13 +712,14 @@ pub fn step_mask(batch: &EpisodeBatch) -> Tensor {
 
 /// Per-element MSE of `x` vs `y` (`[B, T+1, N, F]`) over the rows where `mask` (`[B, T+1, N]`)
 /// is 1.
+#[cfg(feature = "torch")]
 pub fn masked_mse(x: &Tensor, y: &Tensor, mask: &Tensor) -> Tensor {
     let f = x.size()[3] as f64;
     let se = (x - y).square().sum_dim_intlist(-1, false, Kind::Float) * mask;
     se.sum(Kind::Float) / (mask.sum(Kind::Float).clamp_min(1.0) * f)
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "torch"))]
 mod local_tests {
     use super::*;
     use crate::eval::hallucination::UnitDims;
@@ -815,7 +838,7 @@ mod local_tests {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "torch"))]
 mod s0_cf_tests {
     use super::*;
     use crate::runner::{Policy, Runner};

@@ -14,17 +14,28 @@
 //! method keeps last step's outgoing messages in its carry and masks the inbox by radio range
 //! from [`StepInputs::pos`].
 
+//!
+//! The [`Method`] trait and every method's tch network need the cargo feature `torch`; without
+//! it this module holds the registry ([`METHODS`]) and the COP's runtime spec
+//! ([`cop::cop_spec`]), which the fused learner and the export read.
+
 pub mod cop;
+#[cfg(feature = "torch")]
 pub mod masia;
+#[cfg(feature = "torch")]
 pub mod ndq;
+#[cfg(feature = "torch")]
 pub mod qmix;
+#[cfg(feature = "torch")]
 pub mod qmix_att;
+#[cfg(feature = "torch")]
 pub mod qmix_wstate;
+#[cfg(feature = "torch")]
 pub mod tarmac;
 
-use crate::config::TrainConfig;
-use crate::env::EnvDims;
-use crate::replay::EpisodeBatch;
+#[cfg(feature = "torch")]
+use crate::{config::TrainConfig, env::EnvDims, replay::EpisodeBatch};
+#[cfg(feature = "torch")]
 use tch::{nn, Kind, Tensor};
 
 /// Method names [`build`] knows.
@@ -51,6 +62,7 @@ pub enum MethodError {
     Setup(String),
 }
 
+#[cfg(feature = "torch")]
 /// Everything a method may read at one time step, for `B` episodes (worlds) at once.
 #[derive(Debug)]
 pub struct StepInputs {
@@ -74,6 +86,7 @@ pub struct StepInputs {
     pub t: i64,
 }
 
+#[cfg(feature = "torch")]
 impl StepInputs {
     /// The inputs of step `t` of a replay batch.
     pub fn from_batch(batch: &EpisodeBatch, t: i64) -> Self {
@@ -102,8 +115,24 @@ impl StepInputs {
             t,
         }
     }
+
+    /// These inputs on `device`.
+    pub fn to_device(&self, device: tch::Device) -> Self {
+        StepInputs {
+            obs: self.obs.to_device(device),
+            last_action: self.last_action.to_device(device),
+            avail: self.avail.to_device(device),
+            state: self.state.to_device(device),
+            ego: self.ego.to_device(device),
+            vis: self.vis.to_device(device),
+            pos: self.pos.to_device(device),
+            alive: self.alive.to_device(device),
+            t: self.t,
+        }
+    }
 }
 
+#[cfg(feature = "torch")]
 /// What a method returns for one step.
 #[derive(Debug)]
 pub struct MethodStep {
@@ -115,6 +144,7 @@ pub struct MethodStep {
     pub aux: Vec<Tensor>,
 }
 
+#[cfg(feature = "torch")]
 /// A method: the agent network (and optionally its communication and auxiliary losses).
 ///
 /// Implementations create their parameters under the `nn::Path` given to [`build`], so the
@@ -142,6 +172,7 @@ pub trait Method {
     }
 }
 
+#[cfg(feature = "torch")]
 /// Builds method `name` with its parameters under `p`.
 pub fn build(
     name: &str,
@@ -180,6 +211,7 @@ pub fn build(
     }
 }
 
+#[cfg(feature = "torch")]
 /// A linear layer with PyTorch's `nn.Linear` initialisation (weights and bias uniform in
 /// `+-1/sqrt(fan_in)`). tch's default (Kaiming uniform, `+-sqrt(6/fan_in)`) is about 2.4x wider
 /// per layer, which starts QMIX's mixer at |Q_tot| of tens and, with timeout bootstrapping,
@@ -199,6 +231,7 @@ pub fn linear(p: nn::Path, fan_in: i64, fan_out: i64) -> nn::Linear {
     )
 }
 
+#[cfg(feature = "torch")]
 /// A GRU cell with PyTorch `GRUCell` semantics and initialisation (uniform in
 /// `+-1/sqrt(hidden)`), for methods to share.
 #[derive(Debug)]
@@ -209,6 +242,7 @@ pub struct GruCell {
     b_hh: Tensor,
 }
 
+#[cfg(feature = "torch")]
 impl GruCell {
     /// A cell from `input` to `hidden` features under `p`.
     pub fn new(p: &nn::Path, input: i64, hidden: i64) -> Self {
