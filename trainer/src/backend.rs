@@ -14,8 +14,7 @@ use crate::runner::Actor;
 use std::path::Path;
 #[cfg(feature = "torch")]
 use {
-    crate::learner::Learner, crate::replay::EpisodeBatch, crate::runner::MethodActor,
-    tch::Device,
+    crate::learner::Learner, crate::replay::EpisodeBatch, crate::runner::MethodActor, tch::Device,
 };
 
 /// A run's learner.
@@ -240,11 +239,18 @@ mod tests {
             assert!(Backend::check(&cfg(m, Fused, Cpu)).is_ok(), "{m}");
         }
         let e = Backend::check(&cfg("cop", Fused, Cuda)).unwrap_err();
-        assert!(e.to_string().contains("fused learner runs on the CPU"), "{e}");
+        assert!(
+            e.to_string().contains("fused learner runs on the CPU"),
+            "{e}"
+        );
         let w = why_tch(&cfg("tarmac", Auto, Cpu)).unwrap();
         assert!(w.contains("method 'tarmac'"), "{w}");
-        assert!(why_tch(&cfg("qmix", Tch, Cpu)).unwrap().contains("--backend tch"));
-        assert!(why_tch(&cfg("qmix", Auto, Cuda)).unwrap().contains("--device cuda"));
+        assert!(why_tch(&cfg("qmix", Tch, Cpu))
+            .unwrap()
+            .contains("--backend tch"));
+        assert!(why_tch(&cfg("qmix", Auto, Cuda))
+            .unwrap()
+            .contains("--device cuda"));
         #[cfg(not(feature = "torch"))]
         for c in [
             cfg("tarmac", Auto, Cpu),

@@ -52,7 +52,11 @@ impl EvalBackend {
     /// The default for a run of `cfg` evaluated on `device`: with the feature `torch` the tch
     /// networks (what `eval` always ran), without it the fused ones, which need the method to
     /// be one the fused learner implements and the device to be the CPU.
-    pub fn for_run(cfg: &TrainConfig, device: DeviceChoice, what: &str) -> Result<Self, LearnerError> {
+    pub fn for_run(
+        cfg: &TrainConfig,
+        device: DeviceChoice,
+        what: &str,
+    ) -> Result<Self, LearnerError> {
         crate::backend::check_device(device)?;
         if cfg!(feature = "torch") {
             return Ok(EvalBackend::Tch(device));
@@ -124,7 +128,9 @@ pub fn evaluate_with(
             EvalBackend::Tch(device) => eval_tch(&cfg, &params, &mut runner, &seeds, device)?,
             #[cfg(not(feature = "torch"))]
             EvalBackend::Tch(_) => {
-                return Err(LearnerError::NeedsTorch("evaluating with the tch networks".into()).into())
+                return Err(
+                    LearnerError::NeedsTorch("evaluating with the tch networks".into()).into(),
+                )
             }
         };
         results.push(LaydownEval {
@@ -137,7 +143,10 @@ pub fn evaluate_with(
     Ok(results)
 }
 
-type EvalOut = (crate::train::TestResult, Option<hallucination::HallucinationSteps>);
+type EvalOut = (
+    crate::train::TestResult,
+    Option<hallucination::HallucinationSteps>,
+);
 
 /// One laydown's greedy episodes with the fused networks.
 fn eval_fused(
@@ -160,10 +169,8 @@ fn eval_fused(
     let actor = FusedActor::new(&nets, &p);
     match firmware_sim::world::MapId::from_name(&cfg.map) {
         Some(map) if cfg.method == "cop" => {
-            let mut probe = hallucination::HallucinationActor::new(
-                actor,
-                hallucination::UnitDims::of_map(map),
-            );
+            let mut probe =
+                hallucination::HallucinationActor::new(actor, hallucination::UnitDims::of_map(map));
             let r = greedy_test(runner, &mut probe, seeds)?;
             Ok((r, Some(probe.summary())))
         }

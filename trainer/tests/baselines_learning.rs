@@ -1,5 +1,7 @@
 //! Baselines beyond smoke: each one learns the toy game (as QMIX does in `learning.rs`), and
 //! MASIA's momentum target moves, takes no gradient and survives a parameter save/load.
+// tch networks and learner: the cargo feature `torch` (docs/TRAINER.md).
+#![cfg(feature = "torch")]
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -72,7 +74,7 @@ fn masia_momentum_target_moves_takes_no_gradient_and_is_saved() {
     let envs: Vec<Box<dyn MarlEnv>> = (0..4)
         .map(|_| Box::new(ToyEnv::new(3, 4, 8)) as _)
         .collect();
-    let mut runner = Runner::new(envs, Device::Cpu).unwrap();
+    let mut runner = Runner::new(envs).unwrap();
     let cfg = TrainConfig {
         method: "masia".into(),
         map: "toy".into(),

@@ -3,6 +3,8 @@
 //! and radio masking: the inputs (and carried state) of an out-of-range or dead sender cannot
 //! change a receiver's Q values, while an in-range sender's can. QMIX_wState: the `s0` variant
 //! never reads the global state, the `st` variant does.
+// tch networks and learner: the cargo feature `torch` (docs/TRAINER.md).
+#![cfg(feature = "torch")]
 
 use std::sync::{Mutex, MutexGuard};
 use tch::{nn, Device, Kind, Tensor};

@@ -1,6 +1,8 @@
 //! Baseline smoke tests: every baseline's loss (TD plus its auxiliary losses) falls on a fixed
 //! batch of the toy game, and a tiny-budget training run on 1o_10b_vs_1r stays finite end to
 //! end with the method's auxiliary losses present.
+// tch networks and learner: the cargo feature `torch` (docs/TRAINER.md).
+#![cfg(feature = "torch")]
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -26,7 +28,7 @@ fn toy_batch(method: &str) -> (Learner, EpisodeBatch) {
     let envs: Vec<Box<dyn MarlEnv>> = (0..8)
         .map(|_| Box::new(ToyEnv::new(3, 4, 8)) as _)
         .collect();
-    let mut runner = Runner::new(envs, Device::Cpu).unwrap();
+    let mut runner = Runner::new(envs).unwrap();
     let cfg = TrainConfig {
         method: method.into(),
         map: "toy".into(),

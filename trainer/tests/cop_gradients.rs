@@ -1,5 +1,7 @@
 //! Gradient checks of the COP module's pieces against central finite differences, in f64:
 //! LOP autoencoder, attention with masked senders, GRU tracker (and `h_0`), COP merge.
+// tch networks and learner: the cargo feature `torch` (docs/TRAINER.md).
+#![cfg(feature = "torch")]
 
 use firmware_sim::world::MapId;
 use tch::{nn, Device, Kind, Tensor};

@@ -1,6 +1,8 @@
 //! The trainer's message quantizer (forward of the straight-through estimator) gives the very
 //! bytes and values the runtime's codec gives, on golden vectors and on random floats; its
 //! gradient is the identity inside the clip and the PACT gradient on the clip.
+// tch networks and learner: the cargo feature `torch` (docs/TRAINER.md).
+#![cfg(feature = "torch")]
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

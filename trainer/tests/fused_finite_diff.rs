@@ -18,7 +18,7 @@ fn episodes(cfg: &TrainConfig) -> Vec<Episode> {
     let envs: Vec<Box<dyn MarlEnv>> = (0..6)
         .map(|_| Box::new(ToyEnv::new(3, 4, 8)) as _)
         .collect();
-    let mut runner = Runner::new(envs, tch::Device::Cpu).unwrap();
+    let mut runner = Runner::new(envs).unwrap();
     let l = FusedLearner::new(runner.dims(), cfg).unwrap();
     let mut actor = FusedActor::new(&l.nets, &l.params);
     let mut rng = ChaCha8Rng::seed_from_u64(5);

@@ -1,6 +1,8 @@
 //! The fused learner against the tch learner on real episodes of 1o_10b_vs_1r (dead agents,
 //! terminal steps and padding included): with the same parameters, every parameter's gradient,
 //! the losses and the targets agree.
+// tch networks and learner: the cargo feature `torch` (docs/TRAINER.md).
+#![cfg(feature = "torch")]
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -23,7 +25,7 @@ fn setup(cfg: &TrainConfig, n_eps: usize, seed: u64) -> (Learner, Vec<Episode>) 
     tch::manual_seed(seed as i64);
     let make = trainer::sim::factory(&cfg.map, &cfg.laydown).unwrap();
     let envs = (0..n_eps).map(|w| make(w).unwrap()).collect();
-    let mut runner = Runner::new(envs, Device::Cpu).unwrap();
+    let mut runner = Runner::new(envs).unwrap();
     let learner = Learner::new(&runner.dims(), cfg, Device::Cpu).unwrap();
     let seeds: Vec<u64> = (0..n_eps as u64).map(|k| 100 + seed * 10 + k).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -281,7 +283,7 @@ fn check_actor(cfg: &TrainConfig, seed: u64) {
     let mut fused = fused_from(&learner, cfg, dims);
     let make = trainer::sim::factory(&cfg.map, &cfg.laydown).unwrap();
     let envs = (0..4).map(|w| make(w).unwrap()).collect();
-    let mut runner = Runner::new(envs, Device::Cpu).unwrap();
+    let mut runner = Runner::new(envs).unwrap();
     let seeds = [7u64, 8, 9, 10];
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let by_tch = runner

@@ -3,19 +3,19 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tch::Device;
 use trainer::config::TrainConfig;
 use trainer::env::{MarlEnv, ToyEnv};
-use trainer::learner::Learner;
-use trainer::replay::EpisodeBatch;
+use trainer::fused::{FusedActor, FusedLearner};
 use trainer::runner::{Policy, Runner};
 use trainer::train::{train, TrainError, TrainOptions, TrainSummary};
+#[cfg(feature = "torch")]
+use {tch::Device, trainer::learner::Learner, trainer::replay::EpisodeBatch};
 
 fn toy_runner(k: usize) -> Runner {
     let envs: Vec<Box<dyn MarlEnv>> = (0..k)
         .map(|_| Box::new(ToyEnv::new(3, 4, 8)) as _)
         .collect();
-    Runner::new(envs, Device::Cpu).unwrap()
+    Runner::new(envs).unwrap()
 }
 
 /// Serializes the tests of this file that seed torch's global generator (every `train` does):
@@ -40,6 +40,39 @@ fn train_toy(cfg: &TrainConfig, out: &std::path::Path) -> Result<TrainSummary, T
     train(cfg, &opts)
 }
 
+#[test]
+fn fused_loss_decreases_on_a_fixed_batch() {
+    let mut runner = toy_runner(8);
+    let cfg = TrainConfig::default();
+    let mut learner = FusedLearner::new(runner.dims(), &cfg).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let eps = {
+        let mut actor = FusedActor::new(&learner.nets, &learner.params);
+        runner
+            .run_actor(
+                &mut actor,
+                &[1, 2, 3, 4, 5, 6, 7, 8],
+                Policy::EpsGreedy(1.0),
+                &mut rng,
+            )
+            .unwrap()
+    };
+    let refs: Vec<_> = eps.iter().map(|(e, _)| e).collect();
+    let before = learner.compute_gradients(&refs).loss;
+    let mut last = before;
+    for _ in 0..150 {
+        let s = learner.train_step(&refs);
+        assert!(s.loss.is_finite() && s.grad_norm.is_finite());
+        last = s.loss;
+    }
+    let after = learner.compute_gradients(&refs).loss;
+    assert!(
+        after < 0.3 * before,
+        "loss {before} -> {after} (last step {last})"
+    );
+}
+
+#[cfg(feature = "torch")]
 #[test]
 fn loss_decreases_on_a_fixed_batch() {
     let _g = torch_rng();

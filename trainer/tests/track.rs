@@ -45,6 +45,7 @@ fn run(cfg: &TrainConfig, dir: &std::path::Path, resume: bool) {
 
 #[test]
 fn every_test_tracks_each_laydown_and_a_resume_redoes_the_rows_after_its_checkpoint() {
+    #[cfg(feature = "torch")]
     tch::set_num_threads(1);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");

@@ -522,7 +522,11 @@ impl Method for Probe<'_> {
 }
 
 /// The unit and reference slots of `opts` on `map` (defaults filled in), checked.
-fn slots(ud: &UnitDims, map: MapId, opts: &DiagnoseOptions) -> Result<(usize, Option<usize>), TrainError> {
+fn slots(
+    ud: &UnitDims,
+    map: MapId,
+    opts: &DiagnoseOptions,
+) -> Result<(usize, Option<usize>), TrainError> {
     let unit = opts.unit.unwrap_or(ud.n_agents);
     let ref_unit = opts.ref_unit.or_else(|| default_ref_unit(map));
     if unit >= ud.n_units() || ref_unit.is_some_and(|r| r >= ud.n_units() || r == unit) {
@@ -831,7 +835,10 @@ impl FusedProbe<'_> {
         // Hallucinations and dead slots: every step.
         let c = count_step_host(&self.cop, x.ego, &self.alive, ud);
         self.sums.halluc.add(t, &c);
-        let (sc, thr) = (ud.pos_scale as f32, super::hallucination::HEALTH_THRESHOLD as f32);
+        let (sc, thr) = (
+            ud.pos_scale as f32,
+            super::hallucination::HEALTH_THRESHOLD as f32,
+        );
         for r in 0..rows {
             let i = r % n;
             for uu in 0..ud.n_units() {
@@ -869,7 +876,8 @@ impl FusedProbe<'_> {
                 pos_of(&self.s_hat, e, r, ud, u),
             );
             let err = dist2(pc, pt);
-            let sq = |a: [f32; 2], b: [f32; 2]| f64::from((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2));
+            let sq =
+                |a: [f32; 2], b: [f32; 2]| f64::from((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2));
             acc[0] += alive;
             acc[1] += ualive;
             acc[2] += seen * alive;
@@ -1237,7 +1245,10 @@ mod tests {
             let t = diagnose(&cop, map, "train", make.as_ref(), &o).unwrap();
             let f = diagnose_fused(&nets, &p, map, "train", make.as_ref(), &o).unwrap();
             assert_eq!(t.outcome, f.outcome);
-            let (tj, fj) = (serde_json::to_value(&t).unwrap(), serde_json::to_value(&f).unwrap());
+            let (tj, fj) = (
+                serde_json::to_value(&t).unwrap(),
+                serde_json::to_value(&f).unwrap(),
+            );
             fn walk(a: &serde_json::Value, b: &serde_json::Value, at: &str) {
                 use serde_json::Value::*;
                 match (a, b) {

@@ -121,7 +121,11 @@ pub fn count_step_host(
     let rows = alive.len();
     let e = if rows == 0 { 0 } else { cop.len() / rows };
     debug_assert_eq!(rows % n.max(1), 0);
-    let (scale, sight, thr) = (ud.pos_scale as f32, ud.sight as f32, HEALTH_THRESHOLD as f32);
+    let (scale, sight, thr) = (
+        ud.pos_scale as f32,
+        ud.sight as f32,
+        HEALTH_THRESHOLD as f32,
+    );
     let mut c = HallucinationCounts::default();
     for (row, &al) in alive.iter().enumerate() {
         c.agent_steps += f64::from(al);

@@ -139,8 +139,12 @@ pub trait ParamSource {
 #[cfg(feature = "torch")]
 impl ParamSource for HashMap<String, Tensor> {
     fn param(&self, name: &str) -> Option<(Vec<usize>, Vec<f32>)> {
-        self.get(name)
-            .map(|t| (t.size().iter().map(|&d| d as usize).collect(), tensor_f32(t)))
+        self.get(name).map(|t| {
+            (
+                t.size().iter().map(|&d| d as usize).collect(),
+                tensor_f32(t),
+            )
+        })
     }
 }
 
@@ -155,15 +159,21 @@ pub struct FusedParams<'a> {
 
 impl ParamSource for FusedParams<'_> {
     fn param(&self, name: &str) -> Option<(Vec<usize>, Vec<f32>)> {
-        self.layout
-            .find(name)
-            .map(|e| (e.shape.clone(), self.data[e.offset..e.offset + e.len].to_vec()))
+        self.layout.find(name).map(|e| {
+            (
+                e.shape.clone(),
+                self.data[e.offset..e.offset + e.len].to_vec(),
+            )
+        })
     }
 }
 
 /// The message clips `c_k = softplus(raw_k)` of a fused COP parameter set, with the fused
 /// forward pass's `softplus` (the exact f32 values its training used).
-pub fn learned_clips_fused(params: &FusedParams<'_>, prefix: &str) -> Result<Vec<f32>, ExportError> {
+pub fn learned_clips_fused(
+    params: &FusedParams<'_>,
+    prefix: &str,
+) -> Result<Vec<f32>, ExportError> {
     let name = format!("{prefix}msg_clip_raw");
     let (_, raw) = params.param(&name).ok_or(ExportError::Param {
         name,

@@ -55,6 +55,13 @@ impl FusedActor<'_> {
         }
     }
 
+    /// The recurrent COP state carried to the next step (`h_t`, the messages sent at `t` and
+    /// their links): a harness that delivers messages itself may replace `sent` with what its
+    /// radio carried.
+    pub fn cop_carry_mut(&mut self) -> &mut CopCarry {
+        &mut self.cop
+    }
+
     /// Empties every inbox of the next step (COP networks: the links of the messages sent at
     /// the last step are cleared, so `z_cop = 0`, what the runtime computes for an empty inbox).
     pub fn silence(&mut self) {
