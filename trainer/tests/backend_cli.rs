@@ -124,6 +124,7 @@ fn fused_backend_rejects_a_method_it_does_not_implement() {
 }
 
 /// The message of a failed `cop-train` run: status 1, one error line naming the fix.
+#[cfg(not(feature = "torch"))]
 fn needs_torch(o: &std::process::Output) -> String {
     let err = String::from_utf8_lossy(&o.stderr).to_string();
     assert_eq!(o.status.code(), Some(1), "{err}");

@@ -62,7 +62,7 @@ enum Float {
     #[cfg(feature = "torch")]
     Tch(Nets),
     #[cfg_attr(feature = "torch", allow(dead_code))]
-    Fused(FusedLearner),
+    Fused(Box<FusedLearner>),
 }
 
 impl Float {
@@ -70,7 +70,7 @@ impl Float {
         #[cfg(feature = "torch")]
         return Float::Tch(nets(c, seed));
         #[cfg(not(feature = "torch"))]
-        Float::Fused(fused(c, seed as u64))
+        Float::Fused(Box::new(fused(c, seed as u64)))
     }
 
     fn spec_and_weights(&self, c: &TrainConfig) -> (Spec, FloatWeights) {

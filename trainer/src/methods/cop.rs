@@ -857,7 +857,7 @@ mod s0_cf_tests {
         let cop = CopAgent::new(&(vs.root() / "agent"), &dims, &cfg).unwrap();
         let make = crate::sim::factory("1o_10b_vs_1r", "train").unwrap();
         let envs = (0..2).map(|w| make(w).unwrap()).collect();
-        let mut runner = Runner::new(envs, Device::Cpu).unwrap();
+        let mut runner = Runner::new(envs).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let eps = runner.run(&cop, &[5, 6], Policy::Greedy, &mut rng).unwrap();
         let refs: Vec<&crate::replay::Episode> = eps.iter().map(|(e, _)| e).collect();
