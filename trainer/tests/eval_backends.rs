@@ -1,6 +1,6 @@
 //! The fused and the tch networks evaluate a run alike (feature `torch`): on the shipped
 //! model's run (trained by the tch learner) `evaluate_with` gives the same greedy episodes and,
-//! to float rounding, the same COP MSE and hallucination rates with either backend; so does the
+//! to float rounding, the same COP MSE and hallucination counts with either backend; so does the
 //! export's parameter path (the spec and float weights). Without the feature the fused path is
 //! the only one (`backend_cli.rs`, `shipped_model.rs`).
 #![cfg(feature = "torch")]
@@ -33,9 +33,21 @@ fn fused_and_tch_evaluations_of_a_run_agree() {
         f[0].hallucinations.as_ref().unwrap(),
         t[0].hallucinations.as_ref().unwrap(),
     );
-    assert_eq!(hf.counts, ht.counts);
+    // Counts are of thresholds on float values (health > 0.1, distance < sight): a value at a
+    // boundary may fall either way (measured: one of 14,406 present dead units moved between
+    // within and beyond sight).
+    let close = |a: f64, b: f64| (a - b).abs() <= 2.0 + 1e-3 * a.max(b);
+    let (cf, ct) = (hf.counts, ht.counts);
+    assert_eq!(cf.agent_steps, ct.agent_steps);
+    assert!(
+        close(cf.within_sight, ct.within_sight)
+            && close(cf.beyond_sight, ct.beyond_sight)
+            && close(cf.missed, ct.missed),
+        "fused {cf:?} vs tch {ct:?}"
+    );
     eprintln!(
-        "16 episodes on test3: win rate {} both, COP MSE fused {mf} / tch {mt}",
+        "16 episodes on test3: win rate {} both, COP MSE fused {mf} / tch {mt}, \
+         hallucinations fused {cf:?} / tch {ct:?}",
         f[0].outcome.win_rate
     );
 }
