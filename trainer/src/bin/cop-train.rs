@@ -498,6 +498,8 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
             trainer::methods::METHODS.join(", ")
         );
     }
+    // A learner or device this build cannot run: the error before anything is printed.
+    trainer::backend::Backend::check(&cfg)?;
     let make = env_factory(&cfg.map, &cfg.laydown)?;
     eprintln!("resolved config:\n{}", cfg.to_toml());
     let opts = TrainOptions {
