@@ -75,6 +75,43 @@ pub struct TrainConfig {
     pub ndq: NdqConfig,
     /// MASIA baseline settings (`[masia]`).
     pub masia: MasiaConfig,
+    /// World settings that differ from the map's defaults (`[world]`; world maps only, the toy
+    /// game ignores them).
+    pub world: WorldSettings,
+}
+
+/// The world knobs a run may change (`[world]`): today the sight range, for the paper's sight
+/// ablation. Every other knob is `firmware_sim::world::WorldConfig::new`'s default.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WorldSettings {
+    /// Observation sight range in map cells (strict `<`). Default 9 (SMAC's, the world's
+    /// default). The COP method needs the default: its runtime spec, merge table and
+    /// local-consistency loss assume it, so `validate` refuses another value for `cop`.
+    pub sight: f32,
+}
+
+impl Default for WorldSettings {
+    fn default() -> Self {
+        WorldSettings {
+            sight: default_sight(),
+        }
+    }
+}
+
+/// The world's default sight range (`WorldConfig::new`'s, the same for every map).
+pub fn default_sight() -> f32 {
+    firmware_sim::world::WorldConfig::new(firmware_sim::world::MapId::ALL[0]).sight
+}
+
+impl WorldSettings {
+    /// The world configuration of `map` with these settings.
+    pub fn world_config(&self, map: firmware_sim::world::MapId) -> firmware_sim::world::WorldConfig {
+        firmware_sim::world::WorldConfig {
+            sight: self.sight,
+            ..firmware_sim::world::WorldConfig::new(map)
+        }
+    }
 }
 
 /// Learner (optimisation) settings.
@@ -299,6 +336,7 @@ impl Default for TrainConfig {
             tarmac: TarmacConfig::default(),
             ndq: NdqConfig::default(),
             masia: MasiaConfig::default(),
+            world: WorldSettings::default(),
         }
     }
 }
@@ -599,6 +637,16 @@ impl TrainConfig {
         if c.head_dim <= 0 || c.lop_hidden <= 0 || c.z_lop <= 0 || c.q_hidden <= 0 || c.heads > 4 {
             return bad("cop widths must be > 0 and cop.heads <= 4");
         }
+        let sight = self.world.sight;
+        if !(sight.is_finite() && sight > 0.0) {
+            return bad("world.sight must be finite and > 0");
+        }
+        if self.method == "cop" && sight != default_sight() {
+            return Err(ConfigError::Invalid(format!(
+                "world.sight = {sight}: the COP method needs the default sight {} (its runtime spec, merge table and local-consistency loss assume it); another sight is for the other methods",
+                default_sight()
+            )));
+        }
         Ok(())
     }
 }
@@ -894,6 +942,27 @@ mod tests {
                 "{bad}"
             );
         }
+    }
+
+    #[test]
+    fn world_sight_defaults_to_the_worlds_and_is_checked() {
+        let c = TrainConfig::default();
+        assert_eq!(c.world.sight, 9.0);
+        let w = c.world.world_config(firmware_sim::world::MapId::ALL[0]);
+        assert_eq!(w, firmware_sim::world::WorldConfig::new(firmware_sim::world::MapId::ALL[0]));
+        // Old run configs (no [world]) load with the default.
+        let c = TrainConfig::from_toml_str("seed = 2\n", "x").unwrap();
+        assert_eq!(c.world.sight, 9.0);
+        let c = TrainConfig::from_toml_str("[world]\nsight = 15.0\n", "x").unwrap();
+        assert_eq!(c.world.world_config(firmware_sim::world::MapId::ALL[0]).sight, 15.0);
+        for bad in ["[world]\nsight = 0.0\n", "method = \"cop\"\n[world]\nsight = 5.0\n"] {
+            assert!(
+                matches!(TrainConfig::from_toml_str(bad, "x"), Err(ConfigError::Invalid(_))),
+                "{bad}"
+            );
+        }
+        let c = TrainConfig::from_toml_str("method = \"cop\"\n[world]\nsight = 9.0\n", "x");
+        assert!(c.is_ok());
     }
 
     #[test]

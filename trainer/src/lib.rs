@@ -25,6 +25,7 @@ pub mod replay;
 pub mod runner;
 pub mod seeds;
 pub mod sim;
+pub mod sweep;
 pub mod train;
 
 #[cfg(all(test, feature = "torch"))]

@@ -23,7 +23,16 @@ impl SimEnv {
     /// If the laydown is for another map ([`factory`] resolves laydowns for their map, so
     /// this cannot happen there).
     pub fn new(map: MapId, laydown: Arc<Laydown>) -> Self {
-        let env = Env::new(WorldConfig::new(map), Laydown::clone(&laydown))
+        Self::with_world(WorldConfig::new(map), laydown)
+    }
+
+    /// A world of `cfg` (its map and knobs) whose episodes start from `laydown`.
+    ///
+    /// # Panics
+    /// If the laydown is for another map or `cfg` is invalid ([`factory_for`] checks both).
+    pub fn with_world(cfg: WorldConfig, laydown: Arc<Laydown>) -> Self {
+        let map = cfg.map;
+        let env = Env::new(cfg, Laydown::clone(&laydown))
             .unwrap_or_else(|e| panic!("SimEnv::new: {e}"));
         let world = env.world();
         let n_units = world.n_agents() + world.n_enemies();
@@ -121,8 +130,32 @@ impl MarlEnv for SimEnv {
     }
 }
 
-/// A factory of [`SimEnv`]s for a map name and a laydown name or file.
+/// A factory of [`SimEnv`]s for a map name and a laydown name or file (the world's default
+/// knobs).
 pub fn factory(map: &str, laydown: &str) -> Result<Box<EnvFactory<'static>>, EnvError> {
+    factory_with(map, laydown, &crate::config::WorldSettings::default())
+}
+
+/// The environment factory of a run of `cfg` on `laydown`: the toy game for the map `toy`,
+/// else [`SimEnv`]s of `cfg.map` with the run's `[world]` settings.
+pub fn factory_for(
+    cfg: &crate::config::TrainConfig,
+    laydown: &str,
+) -> Result<Box<EnvFactory<'static>>, EnvError> {
+    if cfg.map == "toy" {
+        return Ok(Box::new(|_w| {
+            Ok(Box::new(crate::env::ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>)
+        }));
+    }
+    factory_with(&cfg.map, laydown, &cfg.world)
+}
+
+/// [`factory`] with the world knobs of `world`.
+pub fn factory_with(
+    map: &str,
+    laydown: &str,
+    world: &crate::config::WorldSettings,
+) -> Result<Box<EnvFactory<'static>>, EnvError> {
     let map_id = MapId::from_name(map).ok_or_else(|| {
         let known: Vec<&str> = MapId::ALL.iter().map(|m| m.name()).collect();
         EnvError::Setup(format!(
@@ -132,7 +165,10 @@ pub fn factory(map: &str, laydown: &str) -> Result<Box<EnvFactory<'static>>, Env
     })?;
     let lay =
         Arc::new(Laydown::resolve(map_id, laydown).map_err(|e| EnvError::Setup(e.to_string()))?);
+    let wc = world.world_config(map_id);
+    // Refuse a bad world config here rather than panic in a worker.
+    Env::new(wc.clone(), Laydown::clone(&lay)).map_err(|e| EnvError::Setup(e.to_string()))?;
     Ok(Box::new(move |_w| {
-        Ok(Box::new(SimEnv::new(map_id, lay.clone())) as Box<dyn MarlEnv>)
+        Ok(Box::new(SimEnv::with_world(wc.clone(), lay.clone())) as Box<dyn MarlEnv>)
     }))
 }

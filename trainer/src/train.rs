@@ -182,7 +182,7 @@ fn tracked_runners(cfg: &TrainConfig, map: &str) -> Result<Vec<(String, Runner)>
     }
     let mut out = Vec::new();
     for name in &cfg.schedule.track_laydowns {
-        let make = crate::sim::factory(map, name)
+        let make = crate::sim::factory_with(map, name, &cfg.world)
             .map_err(|e| TrainError::Run(format!("schedule.track_laydowns: {name}: {e}")))?;
         let envs = (0..cfg.n_envs).map(&make).collect::<Result<Vec<_>, _>>()?;
         out.push((name.clone(), Runner::new(envs)?));
@@ -375,8 +375,7 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
                 crate::config::DeviceChoice::Cuda => " on cuda",
             }
         ),
-        world: firmware_sim::world::MapId::from_name(&opts.map)
-            .map(firmware_sim::world::WorldConfig::new),
+        world: firmware_sim::world::MapId::from_name(&opts.map).map(|m| cfg.world.world_config(m)),
     };
     let metrics_path = out.join("metrics.csv");
     let track_path = out.join(TRACK_FILE);

@@ -14,7 +14,7 @@ use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use trainer::config::TrainConfig;
-use trainer::env::{EnvError, MarlEnv, ToyEnv};
+use trainer::env::EnvError;
 use trainer::eval::{evaluate, markdown_table};
 use trainer::train::{train, EnvFactory, TrainOptions};
 
@@ -71,6 +71,24 @@ enum Cmd {
     #[command(after_help = "Example:
   cop-train plot --curve cop=runs/cop-s1,runs/cop-s2 --curve qmix=runs/qmix-s1 --out curves.png")]
     Plot(PlotArgs),
+    /// Run a sweep file's grid of training runs (docs/SWEEP.md): on this machine --jobs at a
+    /// time, or as a Slurm array (--slurm); skip evaluated runs, resume partial ones, evaluate
+    /// each final checkpoint, export COP runs to int8 if asked, and collect one table
+    /// (markdown, CSV, JSON: mean, std and per-seed values over seeds, pooled 95% CI) and
+    /// win-rate plots into OUT/results.
+    #[command(after_help = "Examples:
+  cop-train sweep sweeps/message_size.toml --dry-run
+  cop-train sweep sweeps/message_size.toml --jobs 4
+  cop-train sweep sweeps/message_size.toml --collect
+  cop-train sweep sweeps/message_size.toml --slurm --partition cpu --time 1-00:00:00 --dry-run
+  cop-train sweep sweeps/message_size.toml --slurm --jobs 20 --sbatch=--account=mylab
+
+Run states (--dry-run): new (nothing trained), partial (a checkpoint short of the budget: it
+resumes; or none yet: it starts over), finished (trained, evaluation or export to do),
+evaluated (done: skipped), changed (the directory holds a run of another config: refused).
+Each run's directory OUT/NAME holds sweep-config.toml, the trainer's files, train.log,
+eval.json, and model.cop + export.json with [export] int8 = true.")]
+    Sweep(SweepArgs),
     /// Benchmarks (one JSON line per result with --json).
     #[command(
         subcommand,
@@ -126,6 +144,61 @@ struct BenchLearnerArgs {
     /// One JSON line per backend instead of a table.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Args)]
+struct SweepArgs {
+    /// The sweep file (TOML, docs/SWEEP.md): the base config, fixed overrides ([set]), the
+    /// grid ([grid]) and explicit points ([[points]]) of dotted config keys, seeds, budget
+    /// (t_max), evaluation ([eval]), int8 export ([export]), plot ([plot]) and Slurm resources
+    /// ([slurm]).
+    #[arg(value_name = "SWEEP.toml")]
+    file: PathBuf,
+    /// Runs at once: locally, `cop-train train` processes running side by side [default: 1];
+    /// with --slurm, the array's limit of tasks running at once (`--array=0-(N-1)%N`)
+    /// [default: the sweep file's slurm.jobs, else no limit].
+    #[arg(long, value_name = "N", value_parser = at_least_one)]
+    jobs: Option<usize>,
+    /// Root of the run directories (OUT/NAME, OUT/results, OUT/slurm) [default: the sweep
+    /// file's `out`, relative to the sweep file; else runs/NAME beside it].
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// List the runs (index, name, state, varied values) and do nothing else; with --slurm,
+    /// print the batch script instead of writing and submitting it.
+    #[arg(long)]
+    dry_run: bool,
+    /// Only collect: build the table and plots in OUT/results from the runs' eval.json files
+    /// (after local runs, or after the Slurm array on the shared file system).
+    #[arg(long, conflicts_with_all = ["dry_run", "run_index"])]
+    collect: bool,
+    /// Write a Slurm batch script (one array task per run, each `cop-train sweep SWEEP.toml
+    /// --run-index I`) to OUT/slurm/sweep.sbatch and submit it with sbatch; prints the job id.
+    #[arg(long, conflicts_with = "run_index")]
+    slurm: bool,
+    /// --slurm: the partition [default: slurm.partition, else the cluster's default].
+    #[arg(long, value_name = "NAME", requires = "slurm")]
+    partition: Option<String>,
+    /// --slurm: the time limit per run, e.g. 12:00:00 or 1-00:00:00 [default: slurm.time,
+    /// else the partition's].
+    #[arg(long, value_name = "D-HH:MM:SS", requires = "slurm")]
+    time: Option<String>,
+    /// --slurm: CPUs per task [default: slurm.cpus, else 1].
+    #[arg(long, value_name = "N", requires = "slurm", value_parser = at_least_one)]
+    cpus: Option<usize>,
+    /// --slurm: memory per task, e.g. 4G [default: slurm.mem, else the cluster's default].
+    #[arg(long, value_name = "SIZE", requires = "slurm")]
+    mem: Option<String>,
+    /// --slurm: an extra #SBATCH option, repeatable, e.g. --sbatch=--account=mylab (added
+    /// after the sweep file's slurm.sbatch).
+    #[arg(long, value_name = "OPTION", requires = "slurm", allow_hyphen_values = true)]
+    sbatch: Vec<String>,
+    /// Bring one run (by its index in --dry-run's list) to evaluated: train or resume it,
+    /// evaluate it, export it. What each Slurm array task runs.
+    #[arg(long, value_name = "INDEX")]
+    run_index: Option<usize>,
+    /// No progress bars (log lines only).
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Args)]
@@ -381,19 +454,11 @@ fn resolve_threads(n: usize) -> usize {
     }
 }
 
-/// Builds the environment factory for a map and laydown.
-fn env_factory(map: &str, laydown: &str) -> Result<Box<EnvFactory<'static>>> {
-    if map == "toy" {
-        return Ok(Box::new(|_w| {
-            Ok(Box::new(ToyEnv::new(3, 4, 8)) as Box<dyn MarlEnv>)
-        }));
-    }
-    trainer_sim_factory(map, laydown)
-}
-
-fn trainer_sim_factory(map: &str, laydown: &str) -> Result<Box<EnvFactory<'static>>> {
-    let f = trainer::sim::factory(map, laydown)
-        .with_context(|| format!("map {map}, laydown {laydown}"))?;
+/// Builds the environment factory of a run of `cfg` (its map and `[world]` settings) on a
+/// laydown.
+fn env_factory(cfg: &TrainConfig, laydown: &str) -> Result<Box<EnvFactory<'static>>> {
+    let f = trainer::sim::factory_for(cfg, laydown)
+        .with_context(|| format!("map {}, laydown {laydown}", cfg.map))?;
     // Build one now so bad names fail before any run directory is written.
     f(0).map_err(|e: EnvError| anyhow::anyhow!(e))?;
     Ok(f)
@@ -498,7 +563,7 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
             trainer::methods::METHODS.join(", ")
         );
     }
-    let make = env_factory(&cfg.map, &cfg.laydown)?;
+    let make = env_factory(&cfg, &cfg.laydown)?;
     eprintln!("resolved config:\n{}", cfg.to_toml());
     let opts = TrainOptions {
         out: out.clone(),
@@ -526,7 +591,7 @@ fn cmd_eval(a: EvalArgs) -> Result<()> {
     let factories: Vec<(String, Box<EnvFactory<'static>>)> = a
         .laydowns
         .iter()
-        .map(|l| Ok((l.clone(), env_factory(&cfg.map, l)?)))
+        .map(|l| Ok((l.clone(), env_factory(&cfg, l)?)))
         .collect::<Result<_>>()?;
     let refs: Vec<(String, &EnvFactory<'static>)> = factories
         .iter()
@@ -571,7 +636,7 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<()> {
     };
     let mut rows = Vec::new();
     for l in &a.laydowns {
-        let make = env_factory(&run.cfg.map, l)?;
+        let make = env_factory(&run.cfg, l)?;
         rows.push(diagnose_run(&run, l, make.as_ref(), &opts)?);
     }
     if a.json {
@@ -765,6 +830,152 @@ fn cmd_plot(a: PlotArgs) -> Result<()> {
     Ok(())
 }
 
+fn cmd_sweep(a: SweepArgs) -> Result<()> {
+    use trainer::sweep::{collect, local, run, slurm, Sweep};
+    let sweep = Sweep::load(&a.file, a.out.as_deref())?;
+    let exe = std::env::current_exe().context("finding the cop-train binary")?;
+    let print_table = |c: &collect::Collected| {
+        print!("{}", c.table.markdown());
+        println!(
+            "\nwrote {}",
+            c.files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    };
+    if a.collect {
+        let c = collect::collect(&sweep)?;
+        print_table(&c);
+        return Ok(());
+    }
+    if a.slurm {
+        let mut res = slurm::Resources::from(&sweep.slurm);
+        if a.partition.is_some() {
+            res.partition = a.partition.clone();
+        }
+        if a.time.is_some() {
+            res.time = a.time.clone();
+        }
+        if let Some(c) = a.cpus {
+            res.cpus = Some(u32::try_from(c).context("--cpus")?);
+        }
+        if a.mem.is_some() {
+            res.mem = a.mem.clone();
+        }
+        if a.jobs.is_some() {
+            res.jobs = a.jobs;
+        }
+        res.sbatch.extend(a.sbatch.iter().cloned());
+        let cwd = std::env::current_dir().context("the current directory")?;
+        let text = slurm::script(&sweep, &res, &exe, &cwd);
+        if a.dry_run {
+            print!("{text}");
+            return Ok(());
+        }
+        let id = slurm::submit(&sweep, &text)?;
+        println!(
+            "submitted Slurm job {id}: {} array tasks ({}), logs in {}",
+            sweep.runs.len(),
+            slurm::script_path(&sweep).display(),
+            sweep.out.join("slurm").display()
+        );
+        println!(
+            "when they are done: cop-train sweep {} --out {} --collect",
+            a.file.display(),
+            sweep.out.display()
+        );
+        return Ok(());
+    }
+    if a.dry_run {
+        println!(
+            "sweep {}: {} runs in {} (base {}, varied: {})",
+            sweep.name,
+            sweep.runs.len(),
+            sweep.out.display(),
+            sweep.base.display(),
+            if sweep.varied.is_empty() {
+                "nothing".to_string()
+            } else {
+                sweep.varied.join(", ")
+            }
+        );
+        let w = sweep.runs.iter().map(|r| r.name.len()).max().unwrap_or(4).max(4);
+        println!("{:>5}  {:w$}  {:24}  values", "index", "name", "state");
+        for r in &sweep.runs {
+            println!(
+                "{:>5}  {:w$}  {:24}  {}",
+                r.index,
+                r.name,
+                run::state(&sweep, r).label(),
+                r.overrides()
+            );
+        }
+        return Ok(());
+    }
+    if let Some(i) = a.run_index {
+        let r = sweep.runs.get(i).ok_or_else(|| {
+            cli_error::usage(format!(
+                "--run-index {i}: the sweep has {} runs (0..={})",
+                sweep.runs.len(),
+                sweep.runs.len().saturating_sub(1)
+            ))
+        })?;
+        if let Ok(d) = std::env::var(slurm::DIGEST_ENV) {
+            if d != sweep.digest() {
+                bail!(
+                    "{}: the sweep file's runs changed since the Slurm array was submitted ({} {d}, now {}): resubmit it",
+                    a.file.display(),
+                    slurm::DIGEST_ENV,
+                    sweep.digest()
+                );
+            }
+        }
+        println!("run {i} of {}: {} in {}", sweep.runs.len(), r.name, r.dir.display());
+        let p = run::process(&sweep, r, &exe, &|_| {})?;
+        let rates: Vec<String> = p
+            .eval
+            .rows
+            .iter()
+            .map(|x| {
+                format!(
+                    "{}{} {:.1}%",
+                    x.laydown,
+                    if x.messages { "" } else { " (no messages)" },
+                    100.0 * x.outcome.win_rate
+                )
+            })
+            .collect();
+        println!("evaluated {}: {}", r.name, rates.join(", "));
+        return Ok(());
+    }
+    let opts = local::LocalOptions {
+        exe: &exe,
+        jobs: a.jobs.unwrap_or(1),
+        progress: !a.quiet,
+    };
+    let rep = local::run_local(&sweep, &opts)?;
+    let c = collect::collect(&sweep)?;
+    print_table(&c);
+    if !rep.failed.is_empty() {
+        for (name, e) in &rep.failed {
+            eprintln!("cop-train: warning: failed: {name}: {e}");
+        }
+        bail!(
+            "{} of {} runs failed (the others are in the table; rerun to retry): {}",
+            rep.failed.len(),
+            sweep.runs.len(),
+            rep.failed
+                .iter()
+                .map(|(n, _)| n.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    Ok(())
+}
+
 fn cmd_bench_learner(a: BenchLearnerArgs) -> Result<()> {
     let mut cfg = match &a.config {
         Some(p) => TrainConfig::load(p)?,
@@ -773,7 +984,7 @@ fn cmd_bench_learner(a: BenchLearnerArgs) -> Result<()> {
     cfg.map = a.map.clone();
     cfg.method = a.method.clone();
     cfg.validate()?;
-    let make = env_factory(&cfg.map, &cfg.laydown)?;
+    let make = env_factory(&cfg, &cfg.laydown)?;
     let opts = trainer::bench::BenchOptions {
         cfg,
         batch: a.batch,
@@ -825,6 +1036,7 @@ fn main() -> ExitCode {
         Cmd::DiagnoseS0(a) => cmd_diagnose(a),
         Cmd::Export(a) => cmd_export(a),
         Cmd::Plot(a) => cmd_plot(a),
+        Cmd::Sweep(a) => cmd_sweep(a),
         Cmd::Bench(BenchCmd::Learner(a)) => cmd_bench_learner(a),
         Cmd::DefaultConfig => {
             print!("{}", TrainConfig::default().to_toml());
