@@ -213,6 +213,9 @@ pub fn check_shared_flags(bin: &Bin) {
         let help = bin.help(&p);
         let has = |f: &str| flags(&help).contains(f);
         let what = format!("{} {path:?}", bin.name);
+        // `cop-train sweep --jobs N` is not threads but runs at once (docs/CLI.md, "Runs at
+        // once"); everywhere else `--jobs` is an old spelling of `--threads`.
+        let sweep = bin.name == "cop-train" && path == ["sweep"];
         for old in [
             "--comm-range",
             "--out-dir",
@@ -220,6 +223,9 @@ pub fn check_shared_flags(bin: &Bin) {
             "--jobs",
             "--nthreads",
         ] {
+            if old == "--jobs" && sweep {
+                continue;
+            }
             assert!(!has(old), "{what}: shows the old spelling {old}");
         }
         assert!(
