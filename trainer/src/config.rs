@@ -106,7 +106,10 @@ pub fn default_sight() -> f32 {
 
 impl WorldSettings {
     /// The world configuration of `map` with these settings.
-    pub fn world_config(&self, map: firmware_sim::world::MapId) -> firmware_sim::world::WorldConfig {
+    pub fn world_config(
+        &self,
+        map: firmware_sim::world::MapId,
+    ) -> firmware_sim::world::WorldConfig {
         firmware_sim::world::WorldConfig {
             sight: self.sight,
             ..firmware_sim::world::WorldConfig::new(map)
@@ -949,15 +952,29 @@ mod tests {
         let c = TrainConfig::default();
         assert_eq!(c.world.sight, 9.0);
         let w = c.world.world_config(firmware_sim::world::MapId::ALL[0]);
-        assert_eq!(w, firmware_sim::world::WorldConfig::new(firmware_sim::world::MapId::ALL[0]));
+        assert_eq!(
+            w,
+            firmware_sim::world::WorldConfig::new(firmware_sim::world::MapId::ALL[0])
+        );
         // Old run configs (no [world]) load with the default.
         let c = TrainConfig::from_toml_str("seed = 2\n", "x").unwrap();
         assert_eq!(c.world.sight, 9.0);
         let c = TrainConfig::from_toml_str("[world]\nsight = 15.0\n", "x").unwrap();
-        assert_eq!(c.world.world_config(firmware_sim::world::MapId::ALL[0]).sight, 15.0);
-        for bad in ["[world]\nsight = 0.0\n", "method = \"cop\"\n[world]\nsight = 5.0\n"] {
+        assert_eq!(
+            c.world
+                .world_config(firmware_sim::world::MapId::ALL[0])
+                .sight,
+            15.0
+        );
+        for bad in [
+            "[world]\nsight = 0.0\n",
+            "method = \"cop\"\n[world]\nsight = 5.0\n",
+        ] {
             assert!(
-                matches!(TrainConfig::from_toml_str(bad, "x"), Err(ConfigError::Invalid(_))),
+                matches!(
+                    TrainConfig::from_toml_str(bad, "x"),
+                    Err(ConfigError::Invalid(_))
+                ),
                 "{bad}"
             );
         }

@@ -32,8 +32,8 @@ impl SimEnv {
     /// If the laydown is for another map or `cfg` is invalid ([`factory_for`] checks both).
     pub fn with_world(cfg: WorldConfig, laydown: Arc<Laydown>) -> Self {
         let map = cfg.map;
-        let env = Env::new(cfg, Laydown::clone(&laydown))
-            .unwrap_or_else(|e| panic!("SimEnv::new: {e}"));
+        let env =
+            Env::new(cfg, Laydown::clone(&laydown)).unwrap_or_else(|e| panic!("SimEnv::new: {e}"));
         let world = env.world();
         let n_units = world.n_agents() + world.n_enemies();
         let dims = EnvDims {

@@ -59,7 +59,13 @@ fn local_sweep_runs_skips_evaluated_runs_and_resumes_a_raised_budget() {
     assert_eq!(err.matches("] trained seed=").count(), 2, "{err}");
     for name in ["seed=1", "seed=2"] {
         let d = runs.join(name);
-        for file in ["sweep-config.toml", "config.toml", "train.log", "eval.json", "metrics.csv"] {
+        for file in [
+            "sweep-config.toml",
+            "config.toml",
+            "train.log",
+            "eval.json",
+            "metrics.csv",
+        ] {
             assert!(d.join(file).exists(), "{name}: no {file}");
         }
         assert!(!d.join("sweep.lock").exists(), "{name}: the lock stayed");
@@ -73,7 +79,11 @@ fn local_sweep_runs_skips_evaluated_runs_and_resumes_a_raised_budget() {
     }
     let t = json(&runs.join("results/table.json"));
     assert_eq!(t["runs_evaluated"], 2);
-    assert_eq!(t["cells"].as_array().unwrap().len(), 2, "one group, two laydowns");
+    assert_eq!(
+        t["cells"].as_array().unwrap().len(),
+        2,
+        "one group, two laydowns"
+    );
     assert_eq!(t["cells"][0]["seeds"].as_array().unwrap().len(), 2);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("| seeds | train | test1 |"), "{stdout}");
@@ -84,26 +94,43 @@ fn local_sweep_runs_skips_evaluated_runs_and_resumes_a_raised_budget() {
     let o = cop_train(&["sweep", &s(&f), "--quiet"]);
     assert!(o.status.success(), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("(2 evaluated, 0 finished, 0 partial, 0 new, 0 changed)"), "{err}");
+    assert!(
+        err.contains("(2 evaluated, 0 finished, 0 partial, 0 new, 0 changed)"),
+        "{err}"
+    );
     assert!(!err.contains("trained"), "{err}");
-    assert_eq!(std::fs::read_to_string(runs.join("seed=1/train.log")).unwrap(), log);
+    assert_eq!(
+        std::fs::read_to_string(runs.join("seed=1/train.log")).unwrap(),
+        log
+    );
 
     // A raised budget: partial, resumed from the checkpoint, evaluated again.
-    let raised = std::fs::read_to_string(&f).unwrap().replace("t_max = 1500", "t_max = 2500");
+    let raised = std::fs::read_to_string(&f)
+        .unwrap()
+        .replace("t_max = 1500", "t_max = 2500");
     std::fs::write(&f, raised).unwrap();
     let st = states(&f);
     assert!(st.iter().all(|x| x.starts_with("partial (")), "{st:?}");
     let o = cop_train(&["sweep", &s(&f), "--jobs", "1", "--quiet"]);
     assert!(o.status.success(), "{}", text(&o));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(err.matches("] resumed and trained seed=").count(), 2, "{err}");
+    assert_eq!(
+        err.matches("] resumed and trained seed=").count(),
+        2,
+        "{err}"
+    );
     for name in ["seed=1", "seed=2"] {
         let d = runs.join(name);
         assert!(checkpoint_t_env(&d).unwrap() >= 2500);
         let log = std::fs::read_to_string(d.join("train.log")).unwrap();
         assert!(log.contains("== cop-train sweep: resuming"), "{log}");
         assert!(log.contains("resumed "), "the trainer resumed: {log}");
-        assert!(json(&d.join("eval.json"))["settings"]["t_env"].as_u64().unwrap() >= 2500);
+        assert!(
+            json(&d.join("eval.json"))["settings"]["t_env"]
+                .as_u64()
+                .unwrap()
+                >= 2500
+        );
     }
     assert_eq!(states(&f), ["evaluated", "evaluated"]);
 
@@ -121,7 +148,10 @@ fn local_sweep_runs_skips_evaluated_runs_and_resumes_a_raised_budget() {
         "{err}"
     );
     assert!(
-        err.lines().last().unwrap().starts_with("cop-train: error: 2 of 2 runs failed"),
+        err.lines()
+            .last()
+            .unwrap()
+            .starts_with("cop-train: error: 2 of 2 runs failed"),
         "{err}"
     );
 }
@@ -145,8 +175,14 @@ fn a_killed_sweep_resumes_its_partial_run() {
         .unwrap();
     let t0 = Instant::now();
     while checkpoint_t_env(&run).is_none_or(|t| t < 1000) {
-        assert!(t0.elapsed() < Duration::from_secs(120), "no checkpoint in time");
-        assert!(child.try_wait().unwrap().is_none(), "the sweep ended before the kill");
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no checkpoint in time"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the sweep ended before the kill"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let st = std::process::Command::new("kill")
@@ -174,7 +210,9 @@ fn a_killed_sweep_resumes_its_partial_run() {
     assert!(checkpoint_t_env(&run).unwrap() >= 6000);
     let log = std::fs::read_to_string(run.join("train.log")).unwrap();
     assert!(
-        log.contains(&format!("== cop-train sweep: resuming base at {at_kill} env steps")),
+        log.contains(&format!(
+            "== cop-train sweep: resuming base at {at_kill} env steps"
+        )),
         "{log}"
     );
     assert_eq!(states(&f), ["evaluated"]);
@@ -225,10 +263,19 @@ fn collected_table_numbers_are_the_hand_computed_ones() {
             eval_json(1000, &[("train", w_train, 10), ("test1", w_test, 10)]),
         );
     }
-    put("message_bytes=8+seed=1", eval_json(1000, &[("train", 3, 10), ("test1", 0, 10)]));
-    put("message_bytes=8+seed=2", eval_json(1000, &[("train", 0, 10), ("test1", 10, 10)]));
+    put(
+        "message_bytes=8+seed=1",
+        eval_json(1000, &[("train", 3, 10), ("test1", 0, 10)]),
+    );
+    put(
+        "message_bytes=8+seed=2",
+        eval_json(1000, &[("train", 0, 10), ("test1", 10, 10)]),
+    );
     // An evaluation of a checkpoint short of the budget does not count.
-    put("message_bytes=8+seed=3", eval_json(500, &[("train", 10, 10), ("test1", 10, 10)]));
+    put(
+        "message_bytes=8+seed=3",
+        eval_json(500, &[("train", 10, 10), ("test1", 10, 10)]),
+    );
 
     let out = ok(&["sweep", &s(&f), "--collect"]);
     let dir = runs.join("results");
@@ -248,10 +295,19 @@ fn collected_table_numbers_are_the_hand_computed_ones() {
     assert_eq!(c["laydown"], "train");
     near(&c["mean"], 0.9);
     near(&c["std"], 0.1);
-    assert_eq!((c["pooled_wins"].as_u64(), c["pooled_episodes"].as_u64()), (Some(27), Some(30)));
+    assert_eq!(
+        (c["pooled_wins"].as_u64(), c["pooled_episodes"].as_u64()),
+        (Some(27), Some(30))
+    );
     near(&c["pooled_win_rate"], 0.9);
-    assert!((c["ci_lo"].as_f64().unwrap() - 0.743789).abs() < 1e-6, "{c}");
-    assert!((c["ci_hi"].as_f64().unwrap() - 0.965400).abs() < 1e-6, "{c}");
+    assert!(
+        (c["ci_lo"].as_f64().unwrap() - 0.743789).abs() < 1e-6,
+        "{c}"
+    );
+    assert!(
+        (c["ci_hi"].as_f64().unwrap() - 0.965400).abs() < 1e-6,
+        "{c}"
+    );
     let per_seed: Vec<f64> = c["seeds"]
         .as_array()
         .unwrap()
@@ -263,8 +319,14 @@ fn collected_table_numbers_are_the_hand_computed_ones() {
     let c = &cells[1];
     near(&c["mean"], 0.5);
     near(&c["std"], 0.1);
-    assert!((c["ci_lo"].as_f64().unwrap() - 0.331541).abs() < 1e-6, "{c}");
-    assert!((c["ci_hi"].as_f64().unwrap() - 0.668459).abs() < 1e-6, "{c}");
+    assert!(
+        (c["ci_lo"].as_f64().unwrap() - 0.331541).abs() < 1e-6,
+        "{c}"
+    );
+    assert!(
+        (c["ci_hi"].as_f64().unwrap() - 0.668459).abs() < 1e-6,
+        "{c}"
+    );
     // bytes 8, train: 0.3 and 0.0 -> 0.15, std sqrt(0.045) = 0.212132, 3/20 pooled.
     let c = &cells[2];
     assert_eq!(c["group"], serde_json::json!({"cop.message_bytes": 8}));
@@ -276,8 +338,14 @@ fn collected_table_numbers_are_the_hand_computed_ones() {
     let c = &cells[3];
     near(&c["mean"], 0.5);
     near(&c["std"], 0.5f64.sqrt());
-    assert!((c["ci_lo"].as_f64().unwrap() - 0.299298).abs() < 1e-6, "{c}");
-    assert!((c["ci_hi"].as_f64().unwrap() - 0.700702).abs() < 1e-6, "{c}");
+    assert!(
+        (c["ci_lo"].as_f64().unwrap() - 0.299298).abs() < 1e-6,
+        "{c}"
+    );
+    assert!(
+        (c["ci_hi"].as_f64().unwrap() - 0.700702).abs() < 1e-6,
+        "{c}"
+    );
 
     // The CSV: the same numbers, long form, per-seed pairs.
     let csv = std::fs::read_to_string(dir.join("table.csv")).unwrap();
@@ -293,11 +361,23 @@ fn collected_table_numbers_are_the_hand_computed_ones() {
     // The markdown: percent, mean ± std [pooled CI], the missing run named.
     let md = std::fs::read_to_string(dir.join("table.md")).unwrap();
     assert_eq!(md, out.split("\nwrote ").next().unwrap());
-    assert!(md.contains("| message_bytes | seeds | train | test1 |"), "{md}");
-    assert!(md.contains("| 4 | 3 | 90.0 ± 10.0 [74.4, 96.5] | 50.0 ± 10.0 [33.2, 66.8] |"), "{md}");
+    assert!(
+        md.contains("| message_bytes | seeds | train | test1 |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| 4 | 3 | 90.0 ± 10.0 [74.4, 96.5] | 50.0 ± 10.0 [33.2, 66.8] |"),
+        "{md}"
+    );
     assert!(md.contains("| 8 | 2 | 15.0 ± 21.2 ["), "{md}");
-    assert!(md.contains("| message_bytes=4+seed=2 | 2 | 90.0 | 50.0 |"), "{md}");
-    assert!(md.contains("Not evaluated yet (1 of 6): message_bytes=8+seed=3"), "{md}");
+    assert!(
+        md.contains("| message_bytes=4+seed=2 | 2 | 90.0 | 50.0 |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("Not evaluated yet (1 of 6): message_bytes=8+seed=3"),
+        "{md}"
+    );
     // Plots: win rate vs message bytes, one per laydown.
     for p in ["win_rate_train.png", "win_rate_test1.png", "win_rate.png"] {
         assert!(dir.join(p).exists(), "no {p}");
@@ -356,7 +436,10 @@ fn slurm_dry_run_prints_the_batch_script_and_submits_nothing() {
     }
     // Every #SBATCH line comes before the first command.
     let first_cmd = out.lines().position(|l| l.starts_with("set -euo")).unwrap();
-    assert!(out.lines().skip(first_cmd).all(|l| !l.starts_with("#SBATCH")));
+    assert!(out
+        .lines()
+        .skip(first_cmd)
+        .all(|l| !l.starts_with("#SBATCH")));
     assert!(!runs.exists(), "--dry-run wrote {}", runs.display());
 
     // A task of an edited sweep file refuses to run; an index out of range is a usage error.
@@ -374,8 +457,7 @@ fn slurm_dry_run_prints_the_batch_script_and_submits_nothing() {
     let o = cop_train(&["sweep", &s(&f), "--run-index", "2"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(
-        String::from_utf8_lossy(&o.stderr)
-            .contains("--run-index 2: the sweep has 2 runs (0..=1)"),
+        String::from_utf8_lossy(&o.stderr).contains("--run-index 2: the sweep has 2 runs (0..=1)"),
         "{}",
         text(&o)
     );
@@ -394,7 +476,10 @@ fn bad_sweep_files_are_one_clear_error_line() {
             "[grid]\n\"cop.message_bytes\" = [\"four\"]\n",
             "[grid]: `cop.message_bytes` takes an integer, not a string (\"four\")",
         ),
-        ("[grid]\n\"learner.lr\" = []\n", "[grid] learner.lr = []: no values"),
+        (
+            "[grid]\n\"learner.lr\" = []\n",
+            "[grid] learner.lr = []: no values",
+        ),
         ("budget = 3\n", "unknown field `budget`"),
         (
             "[grid]\n\"world.sight\" = [5.0]\n[[points]]\n\"world.sight\" = 5\n",
@@ -406,7 +491,10 @@ fn bad_sweep_files_are_one_clear_error_line() {
         let o = cop_train(&["sweep", &s(&f), "--dry-run"]);
         assert_eq!(o.status.code(), Some(1), "{body}: {}", text(&o));
         let err = String::from_utf8_lossy(&o.stderr);
-        assert!(err.starts_with("cop-train: error: sweep file "), "{body}: {err}");
+        assert!(
+            err.starts_with("cop-train: error: sweep file "),
+            "{body}: {err}"
+        );
         assert!(err.contains(want), "{body}: {err}");
         assert!(!err.contains("panicked"), "{err}");
     }
@@ -419,7 +507,11 @@ fn bad_sweep_files_are_one_clear_error_line() {
     std::fs::write(&f, "base = \"nowhere.toml\"\n").unwrap();
     let o = cop_train(&["sweep", &s(&f), "--dry-run"]);
     assert_eq!(o.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("nowhere.toml: No such file"), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("nowhere.toml: No such file"),
+        "{}",
+        text(&o)
+    );
     // A sweep file that is not there.
     let o = cop_train(&["sweep", "/nonexistent/sweep.toml", "--dry-run"]);
     assert_eq!(o.status.code(), Some(1));

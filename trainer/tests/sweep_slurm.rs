@@ -44,7 +44,10 @@ fn skip_reason() -> Option<String> {
         if !forced {
             let host = answer("hostname", &["-s"]).unwrap_or_default();
             let host = host.trim();
-            if !nodes.lines().any(|l| l.split_whitespace().next() == Some(host)) {
+            if !nodes
+                .lines()
+                .any(|l| l.split_whitespace().next() == Some(host))
+            {
                 return Err(format!(
                     "this host ({host}) is not a node of the cluster (sinfo: {}); set COP_SLURM_TEST=1 and COP_SLURM_TEST_DIR=<shared dir> to run it there",
                     nodes.trim().replace('\n', "; ")
@@ -68,7 +71,9 @@ fn say(msg: &str) {
 #[test]
 fn slurm_array_trains_evaluates_and_collects_a_two_run_sweep() {
     if let Some(why) = skip_reason() {
-        say(&format!("SKIPPED (no Slurm cluster to submit to): {why}; scripts/slurm-local.sh starts one"));
+        say(&format!(
+            "SKIPPED (no Slurm cluster to submit to): {why}; scripts/slurm-local.sh starts one"
+        ));
         return;
     }
     let tmp = match std::env::var("COP_SLURM_TEST_DIR") {
@@ -109,7 +114,10 @@ fn slurm_array_trains_evaluates_and_collects_a_two_run_sweep() {
         }
         std::thread::sleep(Duration::from_secs(1));
     }
-    say(&format!("job {id} done in {:.0} s", t0.elapsed().as_secs_f64()));
+    say(&format!(
+        "job {id} done in {:.0} s",
+        t0.elapsed().as_secs_f64()
+    ));
     let logs: Vec<String> = std::fs::read_dir(runs.join("slurm"))
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -127,7 +135,13 @@ fn slurm_array_trains_evaluates_and_collects_a_two_run_sweep() {
     let o = cop_train(&["sweep", &fs, "--collect"]);
     assert!(o.status.success(), "{}", text(&o));
     let results = runs.join("results");
-    for file in ["table.md", "table.csv", "table.json", "win_rate_train.png", "win_rate_test1.png"] {
+    for file in [
+        "table.md",
+        "table.csv",
+        "table.json",
+        "win_rate_train.png",
+        "win_rate_test1.png",
+    ] {
         assert!(results.join(file).exists(), "no {file}");
     }
     let t = json(&results.join("table.json"));

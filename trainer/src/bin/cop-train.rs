@@ -190,7 +190,12 @@ struct SweepArgs {
     mem: Option<String>,
     /// --slurm: an extra #SBATCH option, repeatable, e.g. --sbatch=--account=mylab (added
     /// after the sweep file's slurm.sbatch).
-    #[arg(long, value_name = "OPTION", requires = "slurm", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "OPTION",
+        requires = "slurm",
+        allow_hyphen_values = true
+    )]
     sbatch: Vec<String>,
     /// Bring one run (by its index in --dry-run's list) to evaluated: train or resume it,
     /// evaluate it, export it. What each Slurm array task runs.
@@ -901,7 +906,13 @@ fn cmd_sweep(a: SweepArgs) -> Result<()> {
                 sweep.varied.join(", ")
             }
         );
-        let w = sweep.runs.iter().map(|r| r.name.len()).max().unwrap_or(4).max(4);
+        let w = sweep
+            .runs
+            .iter()
+            .map(|r| r.name.len())
+            .max()
+            .unwrap_or(4)
+            .max(4);
         println!("{:>5}  {:w$}  {:24}  values", "index", "name", "state");
         for r in &sweep.runs {
             println!(
@@ -932,7 +943,12 @@ fn cmd_sweep(a: SweepArgs) -> Result<()> {
                 );
             }
         }
-        println!("run {i} of {}: {} in {}", sweep.runs.len(), r.name, r.dir.display());
+        println!(
+            "run {i} of {}: {} in {}",
+            sweep.runs.len(),
+            r.name,
+            r.dir.display()
+        );
         let p = run::process(&sweep, r, &exe, &|_| {})?;
         let rates: Vec<String> = p
             .eval

@@ -119,7 +119,7 @@ pub fn count_step_host(
 ) -> HallucinationCounts {
     let (n, nu) = (ud.n_agents, ud.n_units());
     let rows = alive.len();
-    let e = if rows == 0 { 0 } else { cop.len() / rows };
+    let e = cop.len().checked_div(rows).unwrap_or(0);
     debug_assert_eq!(rows % n.max(1), 0);
     let (scale, sight, thr) = (
         ud.pos_scale as f32,

@@ -126,8 +126,11 @@ pub fn build(sweep: &Sweep) -> Table {
     for messages in [true, false] {
         for l in &sweep.eval.laydowns {
             let any = evals.iter().any(|(_, e)| {
-                e.as_ref()
-                    .is_some_and(|e| e.rows.iter().any(|r| &r.laydown == l && r.messages == messages))
+                e.as_ref().is_some_and(|e| {
+                    e.rows
+                        .iter()
+                        .any(|r| &r.laydown == l && r.messages == messages)
+                })
             });
             if messages || any {
                 laydowns.push((l.clone(), messages));
@@ -250,11 +253,7 @@ impl Table {
         let mut s = format!(
             "## Sweep {}: greedy win rate (%), mean ± std over seeds [pooled 95% Wilson CI]\n\n\
              {} of {} runs evaluated; {} greedy episodes per run and laydown, eval seed {}.\n\n",
-            self.sweep,
-            self.runs_evaluated,
-            self.runs_total,
-            self.episodes,
-            self.eval_seed
+            self.sweep, self.runs_evaluated, self.runs_total, self.episodes, self.eval_seed
         );
         let short: Vec<String> = self
             .group_keys
@@ -360,7 +359,11 @@ impl Table {
             ]
             .map(String::from),
         );
-        s += &head.iter().map(|h| csv_field(h)).collect::<Vec<_>>().join(",");
+        s += &head
+            .iter()
+            .map(|h| csv_field(h))
+            .collect::<Vec<_>>()
+            .join(",");
         s.push('\n');
         for c in &self.cells {
             let mut f: Vec<String> = c.group.iter().map(|(_, v)| cell_value(v)).collect();
@@ -423,7 +426,13 @@ pub fn x_key(sweep: &Sweep) -> Option<String> {
 /// A file-name-safe form of a laydown title.
 fn file_part(s: &str) -> String {
     s.chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect::<String>()
         .trim_matches('_')
         .to_string()
@@ -508,7 +517,11 @@ pub fn plots(sweep: &Sweep, table: &Table, dir: &Path) -> Result<Vec<PathBuf>, S
     }
     for l in laydowns {
         let title = laydown_title(l, true);
-        let mut ch = new_chart(format!("{}: win rate vs {} ({title})", sweep.name, short(&x)));
+        let mut ch = new_chart(format!(
+            "{}: win rate vs {} ({title})",
+            sweep.name,
+            short(&x)
+        ));
         let mut k = 0;
         for combo in &combos {
             for messages in [true, false] {

@@ -151,7 +151,11 @@ pub fn run_local(sweep: &Sweep, opts: &LocalOptions<'_>) -> Result<LocalReport, 
                     Ok(p) => summary(run, p, t0),
                     Err(e) => format!("FAILED {}", super::error_chain(e)),
                 };
-                log(format!("[{}/{}] {line}", total.position(), sweep.runs.len()));
+                log(format!(
+                    "[{}/{}] {line}",
+                    total.position(),
+                    sweep.runs.len()
+                ));
                 results.lock().expect("results").push((
                     run.index,
                     r.map(|_| run.name.clone())

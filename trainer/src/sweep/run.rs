@@ -355,13 +355,18 @@ fn train_run(
     match start {
         TrainStart::Resumed(t) => {
             use std::io::Write;
-            writeln!(log, "== cop-train sweep: resuming {} at {t} env steps", run.name)
-                .map_err(io_err(&log_path))?;
+            writeln!(
+                log,
+                "== cop-train sweep: resuming {} at {t} env steps",
+                run.name
+            )
+            .map_err(io_err(&log_path))?;
             cmd.args(["train", "--resume", &dir_s, "--steps", &t_max, "--quiet"]);
         }
         TrainStart::Fresh => {
             use std::io::Write;
-            writeln!(log, "== cop-train sweep: starting {}", run.name).map_err(io_err(&log_path))?;
+            writeln!(log, "== cop-train sweep: starting {}", run.name)
+                .map_err(io_err(&log_path))?;
             let cfg = dir.join(SWEEP_CONFIG).display().to_string();
             cmd.args([
                 "train",
@@ -544,14 +549,15 @@ pub fn process(
     if let Some(start) = trained {
         train_run(run, exe, start, on)?;
     }
-    let t_env = checkpoint_t_env(&run.dir)
-        .ok_or_else(|| fail("no checkpoint after training".into()))?;
+    let t_env =
+        checkpoint_t_env(&run.dir).ok_or_else(|| fail("no checkpoint after training".into()))?;
     let mut evaluated = false;
     let eval = match read_eval(&run.dir) {
         Some(e) if e.settings == eval_settings(sweep, t_env) => e,
         _ => {
             on(Phase::Eval);
-            let e = evaluate_run(sweep, &run.dir, t_env).map_err(|m| fail(format!("evaluation: {m}")))?;
+            let e = evaluate_run(sweep, &run.dir, t_env)
+                .map_err(|m| fail(format!("evaluation: {m}")))?;
             write_json(&run.dir.join(EVAL_FILE), &e)?;
             evaluated = true;
             e

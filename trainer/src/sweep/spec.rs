@@ -244,14 +244,10 @@ impl Sweep {
             bad("no `base`: the TrainConfig TOML file the runs start from (a path relative to the sweep file; `cop-train default-config` writes one)".into())
         })?;
         let base = dir.join(&base_rel);
-        let base_text = std::fs::read_to_string(&base).map_err(|e| {
-            bad(format!(
-                "base {}: {e}",
-                base.display()
-            ))
-        })?;
-        let base_cfg: TrainConfig = toml::from_str(&base_text)
+        let base_text = std::fs::read_to_string(&base)
             .map_err(|e| bad(format!("base {}: {e}", base.display())))?;
+        let base_cfg: TrainConfig =
+            toml::from_str(&base_text).map_err(|e| bad(format!("base {}: {e}", base.display())))?;
         let out = match out {
             Some(o) => std::path::absolute(o).map_err(|source| SweepError::Io {
                 path: o.to_path_buf(),
@@ -264,13 +260,18 @@ impl Sweep {
         // [set]: fixed overrides.
         let mut set = Vec::new();
         for (k, v) in flatten(&raw.set) {
+            if SWEEP_KEYS.contains(&k.as_str()) && get_key(&schema, &k).is_none() {
+                return Err(bad(format!(
+                    "[set]: `{k}` is a key of the sweep file, not of the config: put it above the first [table]"
+                )));
+            }
             let v = check_key(&schema, &k, v, "[set]").map_err(bad)?;
             set.push((k, v));
         }
         if let Some(t) = raw.t_max {
             if set.iter().any(|(k, _)| k == "t_max") {
                 return Err(bad(
-                    "t_max is given twice (top level and [set]); keep one".into(),
+                    "t_max is given twice (top level and [set]); keep one".into()
                 ));
             }
             set.push(("t_max".into(), Value::Integer(to_i64(t).map_err(bad)?)));
@@ -285,7 +286,9 @@ impl Sweep {
                 )));
             };
             if vals.is_empty() {
-                return Err(bad(format!("[grid] {k} = []: no values (give at least one)")));
+                return Err(bad(format!(
+                    "[grid] {k} = []: no values (give at least one)"
+                )));
             }
             let vals = vals
                 .into_iter()
@@ -439,8 +442,9 @@ impl Sweep {
         for r in &runs {
             if let Some(map) = firmware_sim::world::MapId::from_name(&r.config.map) {
                 for l in &eval.laydowns {
-                    firmware_sim::laydown::Laydown::resolve(map, l)
-                        .map_err(|e| bad(format!("[eval] laydown {l} (map {}): {e}", map.name())))?;
+                    firmware_sim::laydown::Laydown::resolve(map, l).map_err(|e| {
+                        bad(format!("[eval] laydown {l} (map {}): {e}", map.name()))
+                    })?;
                 }
             } else if r.config.map != "toy" {
                 return Err(bad(format!(
@@ -515,6 +519,9 @@ impl Sweep {
         format!("{h:016x}")
     }
 }
+
+/// The sweep file's own top-level keys.
+const SWEEP_KEYS: &[&str] = &["name", "base", "out", "t_max", "seeds"];
 
 fn name_char(c: char) -> bool {
     c.is_ascii_alphanumeric() || "._+-".contains(c)
@@ -717,7 +724,13 @@ fn short_names(keys: &[String]) -> Vec<String> {
 mod tests {
     use super::*;
 
-    fn sweep(text: &str) -> Result<Sweep, SweepError> {
+    /// A sweep of `body` over the toy game's qmix (the [set] goes last, so `body` may start
+    /// with top-level keys).
+    fn sweep(body: &str) -> Result<Sweep, SweepError> {
+        raw(&format!("base = \"base.toml\"\n{body}\n{SET}"))
+    }
+
+    fn raw(text: &str) -> Result<Sweep, SweepError> {
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("base.toml"), "n_envs = 2\n").unwrap();
         let f = dir.path().join("s.toml");
@@ -726,21 +739,28 @@ mod tests {
         s
     }
 
-    fn err(text: &str) -> String {
-        match sweep(text) {
+    fn err(body: &str) -> String {
+        match sweep(body) {
+            Ok(_) => panic!("accepted:\n{body}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    fn err_raw(text: &str) -> String {
+        match raw(text) {
             Ok(_) => panic!("accepted:\n{text}"),
             Err(e) => e.to_string(),
         }
     }
 
-    const HEAD: &str = "base = \"base.toml\"\n[set]\nmap = \"toy\"\nmethod = \"qmix\"\n";
+    const SET: &str = "[set]\nmap = \"toy\"\nmethod = \"qmix\"\n";
 
     #[test]
     fn grid_times_points_times_seeds_with_stable_names() {
-        let s = sweep(&format!(
-            "{HEAD}seeds = [1, 2]\n[grid]\n\"cop.message_bytes\" = [4, 8]\ncop.message_bits = [8]\n\
-             [[points]]\n\"cop.message_bits\" = 4\n\"cop.message_bytes\" = 4\n"
-        ))
+        let s = sweep(
+            "seeds = [1, 2]\n[grid]\n\"cop.message_bytes\" = [4, 8]\ncop.message_bits = [8]\n\
+             [[points]]\n\"cop.message_bits\" = 4\n\"cop.message_bytes\" = 4\n",
+        )
         .unwrap();
         assert_eq!(s.varied, ["cop.message_bits", "cop.message_bytes", "seed"]);
         let names: Vec<&str> = s.runs.iter().map(|r| r.name.as_str()).collect();
@@ -756,7 +776,10 @@ mod tests {
             ]
         );
         let r = &s.runs[2];
-        assert_eq!((r.config.cop.message_bits, r.config.cop.message_bytes), (4, 4));
+        assert_eq!(
+            (r.config.cop.message_bits, r.config.cop.message_bytes),
+            (4, 4)
+        );
         assert_eq!(r.config.seed, 1);
         assert_eq!(r.config.n_envs, 2, "the base's value");
         assert_eq!(r.index, 2);
@@ -768,10 +791,10 @@ mod tests {
             ]
         );
         // The same file expands the same way (names, order, digest).
-        let again = sweep(&format!(
-            "{HEAD}seeds = [1, 2]\n[grid]\ncop.message_bits = [8]\n\"cop.message_bytes\" = [4, 8]\n\
-             [[points]]\n\"cop.message_bytes\" = 4\n\"cop.message_bits\" = 4\n"
-        ))
+        let again = sweep(
+            "seeds = [1, 2]\n[grid]\ncop.message_bits = [8]\n\"cop.message_bytes\" = [4, 8]\n\
+             [[points]]\n\"cop.message_bytes\" = 4\n\"cop.message_bits\" = 4\n",
+        )
         .unwrap();
         assert_eq!(
             again.runs.iter().map(|r| &r.name).collect::<Vec<_>>(),
@@ -782,19 +805,16 @@ mod tests {
 
     #[test]
     fn a_point_takes_the_base_value_of_keys_it_does_not_set() {
-        let s = sweep(&format!(
-            "{HEAD}[grid]\nlearner.lr = [0.001]\n[[points]]\nseed = 5\n"
-        ))
-        .unwrap();
+        let s = sweep("[grid]\nlearner.lr = [0.001]\n[[points]]\nseed = 5\n").unwrap();
         let names: Vec<&str> = s.runs.iter().map(|r| r.name.as_str()).collect();
         assert_eq!(names, ["lr=0.001+seed=1", "lr=0.0005+seed=5"]);
     }
 
     #[test]
     fn floats_ints_strings_and_paths_make_clean_names() {
-        let s = sweep(&format!(
-            "{HEAD}[grid]\n\"world.sight\" = [5, 12.5]\nlaydown = [\"train\", \"dir/my laydown.toml\"]\n"
-        ))
+        let s = sweep(
+            "[grid]\n\"world.sight\" = [5, 12.5]\nlaydown = [\"train\", \"dir/my laydown.toml\"]\n",
+        )
         .unwrap();
         let names: Vec<&str> = s.runs.iter().map(|r| r.name.as_str()).collect();
         assert_eq!(
@@ -808,65 +828,80 @@ mod tests {
         );
         assert_eq!(s.runs[1].config.world.sight, 12.5);
         // Keys sharing a last segment keep their full names.
-        let s = sweep(&format!("{HEAD}[grid]\nmixer.embed = [8]\nqmix_att.embed = [16]\n")).unwrap();
+        let s = sweep("[grid]\nmixer.embed = [8]\nqmix_att.embed = [16]\n").unwrap();
         assert_eq!(s.runs[0].name, "mixer.embed=8+qmix_att.embed=16");
         // Nothing varied: one run.
-        let s = sweep(HEAD).unwrap();
+        let s = sweep("").unwrap();
         assert_eq!(s.runs.len(), 1);
         assert_eq!(s.runs[0].name, "base");
     }
 
     #[test]
     fn bad_keys_values_and_files_are_clear_errors() {
-        let e = err(&format!("{HEAD}[grid]\n\"cop.mesage_bytes\" = [4]\n"));
+        let e = err("[grid]\n\"cop.mesage_bytes\" = [4]\n");
         assert!(e.contains("unknown config key `cop.mesage_bytes`"), "{e}");
         assert!(e.contains("cop.message_bytes"), "lists the known keys: {e}");
-        let e = err(&format!("{HEAD}[grid]\nsede = [1]\n"));
+        let e = err("[grid]\nsede = [1]\n");
         assert!(e.contains("unknown config key `sede`"), "{e}");
-        let e = err(&format!("{HEAD}[grid]\nlearner = [1]\n"));
+        let e = err("[grid]\nlearner = [1]\n");
         assert!(e.contains("`learner` is a section, not a key"), "{e}");
-        let e = err(&format!("{HEAD}[grid]\n\"cop.message_bytes\" = [\"four\"]\n"));
-        assert!(e.contains("`cop.message_bytes` takes an integer, not a string"), "{e}");
-        let e = err(&format!("{HEAD}[grid]\n\"cop.message_bytes\" = 4\n"));
+        let e = err("[grid]\n\"cop.message_bytes\" = [\"four\"]\n");
+        assert!(
+            e.contains("`cop.message_bytes` takes an integer, not a string"),
+            "{e}"
+        );
+        let e = err("[grid]\n\"cop.message_bytes\" = 4\n");
         assert!(e.contains("takes a list of values"), "{e}");
-        let e = err(&format!("{HEAD}[grid]\n\"cop.message_bytes\" = []\n"));
-        assert!(e.contains("[grid] cop.message_bytes = []: no values"), "{e}");
-        let e = err(&format!("{HEAD}[grid]\n\"cop.message_bytes\" = [4, 64]\n"));
+        let e = err("[grid]\n\"cop.message_bytes\" = []\n");
+        assert!(
+            e.contains("[grid] cop.message_bytes = []: no values"),
+            "{e}"
+        );
+        let e = err("[grid]\n\"cop.message_bytes\" = [4, 64]\n");
         assert!(
             e.contains("run message_bytes=64: invalid config: cop.message_bytes must be in 1..=32"),
             "{e}"
         );
-        let e = err(&format!("{HEAD}[grid]\n\"learner.backend\" = [\"fusd\"]\n"));
+        let e = err("[grid]\n\"learner.backend\" = [\"fusd\"]\n");
         assert!(e.contains("run backend=fusd") && e.contains("fusd"), "{e}");
-        let e = err(&format!(
-            "{HEAD}[grid]\n\"cop.message_bytes\" = [4]\n[[points]]\n\"cop.message_bytes\" = 4\n"
-        ));
-        assert!(e.contains("two runs have the same name message_bytes=4"), "{e}");
-        let e = err("[set]\nmap = \"toy\"\n");
+        let e = err("[grid]\n\"cop.message_bytes\" = [4]\n[[points]]\n\"cop.message_bytes\" = 4\n");
+        assert!(
+            e.contains("two runs have the same name message_bytes=4"),
+            "{e}"
+        );
+        let e = err_raw("[set]\nmap = \"toy\"\n");
         assert!(e.contains("no `base`"), "{e}");
-        let e = err("base = \"missing.toml\"\n");
+        let e = err_raw("base = \"missing.toml\"\n");
         assert!(e.contains("base ") && e.contains("missing.toml"), "{e}");
-        let e = err(&format!("{HEAD}budget = 5\n"));
+        let e = err_raw(&format!("base = \"base.toml\"\n{SET}seeds = [1]\n"));
+        assert!(e.contains("`seeds` is a key of the sweep file"), "{e}");
+        let e = err("budget = 5\n");
         assert!(e.contains("unknown field `budget`"), "{e}");
-        let e = err(&format!("{HEAD}t_max = \"lots\"\n"));
+        let e = err("t_max = \"lots\"\n");
         assert!(e.contains("t_max"), "{e}");
-        let e = err(&format!("{HEAD}seeds = [1]\n[grid]\nseed = [1, 2]\n"));
-        assert!(e.contains("seed is given in `seeds` and as a config key"), "{e}");
-        let e = err(&format!("{HEAD}seeds = []\n"));
+        let e = err("seeds = [1]\n[grid]\nseed = [1, 2]\n");
+        assert!(
+            e.contains("seed is given in `seeds` and as a config key"),
+            "{e}"
+        );
+        let e = err("seeds = []\n");
         assert!(e.contains("no seeds"), "{e}");
-        let e = err(&format!("{HEAD}[grid]\nmethod = [\"cop\"]\n"));
+        let e = err("[grid]\nmethod = [\"cop\"]\n");
         assert!(e.contains("method is both fixed"), "{e}");
-        let e = err(&format!("{HEAD}[grid]\nseed = [1]\n[plot]\nx = \"n_envs\"\n"));
-        assert!(e.contains("[plot] x = \"n_envs\" is not a varied key"), "{e}");
-        let e = err(&format!("{HEAD}[[points]]\n"));
+        let e = err("[grid]\nseed = [1]\n[plot]\nx = \"n_envs\"\n");
+        assert!(
+            e.contains("[plot] x = \"n_envs\" is not a varied key"),
+            "{e}"
+        );
+        let e = err("[[points]]\n");
         assert!(e.contains("[[points]] #1 is empty"), "{e}");
-        let e = err(&format!("{HEAD}[eval]\nepisodes = 0\n"));
+        let e = err("[eval]\nepisodes = 0\n");
         assert!(e.contains("episodes >= 1"), "{e}");
     }
 
     #[test]
     fn world_laydowns_are_checked_before_anything_runs() {
-        let e = err(
+        let e = err_raw(
             "base = \"base.toml\"\n[set]\nmap = \"1o_10b_vs_1r\"\nmethod = \"qmix\"\n[eval]\nlaydowns = [\"train\", \"tset1\"]\n",
         );
         assert!(e.contains("[eval] laydown tset1"), "{e}");
