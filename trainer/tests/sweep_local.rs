@@ -520,3 +520,192 @@ fn bad_sweep_files_are_one_clear_error_line() {
         "cop-train: error: /nonexistent/sweep.toml: No such file or directory (os error 2)\n"
     );
 }
+
+/// `cop-train diagnose-s0 --json` of a run: per laydown, its COP MSE.
+fn diagnose_mse(run: &Path, no_messages: bool) -> Vec<f64> {
+    let mut args = vec![
+        "diagnose-s0".to_string(),
+        "--run".into(),
+        s(run),
+        "--laydowns".into(),
+        "train,test3".into(),
+        "--episodes".into(),
+        "4".into(),
+        "--envs".into(),
+        "2".into(),
+        "--json".into(),
+    ];
+    if no_messages {
+        args.push("--no-messages".into());
+    }
+    let a: Vec<&str> = args.iter().map(String::as_str).collect();
+    let v: serde_json::Value = serde_json::from_str(&ok(&a)).unwrap();
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["cop_mse"].as_f64().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_cop_world_run_is_evaluated_with_and_without_messages_and_exported() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(
+        tmp.path().join("base.toml"),
+        "n_envs = 2\n[learner]\nbatch_size = 2\nbuffer_size = 20\n\
+         [schedule]\ntest_interval = 200\ntest_episodes = 2\ncheckpoint_interval = 200\ntrack_laydowns = []\n",
+    )
+    .unwrap();
+    let body = "base = \"base.toml\"\nout = \"runs\"\nt_max = 300\n\
+                [set]\nmap = \"1o_10b_vs_1r\"\nmethod = \"cop\"\n\
+                [grid]\n\"cop.message_bytes\" = [4]\n\
+                [eval]\nlaydowns = [\"train\", \"test3\"]\nepisodes = 4\nenvs = 2\nno_messages = true\n\
+                [export]\nint8 = true\ncalib_episodes = 2\nparity_episodes = 2\n";
+    let f = tmp.path().join("cop.toml");
+    std::fs::write(&f, body).unwrap();
+    let o = cop_train(&["sweep", &s(&f), "--quiet"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = tmp.path().join("runs/message_bytes=4");
+    let model = run.join("model.cop");
+    let bytes = std::fs::read(&model).unwrap();
+    runtime::model::Model::new_checked(&bytes).expect("the exported model parses");
+    let x = json(&run.join("export.json"));
+    assert_eq!(x["settings"]["parity_episodes"], 2);
+    assert_eq!(x["report"]["bytes"].as_u64(), Some(bytes.len() as u64));
+    // Four rows: each laydown with and without messages; the COP MSEs are diagnose-s0's on the
+    // same episodes, with and without messages.
+    let e = json(&run.join("eval.json"));
+    let rows = e["rows"].as_array().unwrap();
+    let got: Vec<(String, bool)> = rows
+        .iter()
+        .map(|r| {
+            (
+                r["laydown"].as_str().unwrap().to_string(),
+                r["messages"].as_bool().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        got,
+        [
+            ("train".into(), true),
+            ("test3".into(), true),
+            ("train".into(), false),
+            ("test3".into(), false)
+        ]
+    );
+    let mse: Vec<f64> = rows.iter().map(|r| r["metric"].as_f64().unwrap()).collect();
+    let (with, without) = (diagnose_mse(&run, false), diagnose_mse(&run, true));
+    for i in 0..2 {
+        assert!((mse[i] - with[i]).abs() < 1e-12, "{mse:?} vs {with:?}");
+        assert!(
+            (mse[2 + i] - without[i]).abs() < 1e-12,
+            "{mse:?} vs {without:?}"
+        );
+        assert_ne!(mse[i], mse[2 + i], "no-message rows equal the message rows");
+    }
+    let md = std::fs::read_to_string(tmp.path().join("runs/results/table.md")).unwrap();
+    assert!(
+        md.contains(
+            "| message_bytes | seeds | train | test3 | train (no messages) | test3 (no messages) |"
+        ),
+        "{md}"
+    );
+    // Other export settings: only the export is redone.
+    let t0 = std::fs::metadata(run.join("eval.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    std::fs::write(
+        &f,
+        body.replace("parity_episodes = 2", "parity_episodes = 3"),
+    )
+    .unwrap();
+    assert_eq!(states(&f), ["finished"]);
+    let o = cop_train(&["sweep", &s(&f), "--quiet"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("] exported message_bytes=4"),
+        "{}",
+        text(&o)
+    );
+    assert_eq!(
+        json(&run.join("export.json"))["settings"]["parity_episodes"],
+        3
+    );
+    assert_eq!(
+        std::fs::metadata(run.join("eval.json"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        t0
+    );
+    assert_eq!(states(&f), ["evaluated"]);
+    // COP needs the default sight.
+    std::fs::write(
+        &f,
+        body.replace("[grid]\n", "[grid]\n\"world.sight\" = [5.0]\n"),
+    )
+    .unwrap();
+    let o = cop_train(&["sweep", &s(&f), "--dry-run"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr)
+            .contains("world.sight = 5: the COP method needs the default sight 9"),
+        "{}",
+        text(&o)
+    );
+}
+
+#[test]
+fn world_sight_reaches_the_worlds_a_run_trains_and_evaluates_in() {
+    use trainer::config::WorldSettings;
+    // The same episode seen with sight 9 and 30: the far units enter the observation.
+    let obs = |sight: f32| {
+        let make =
+            trainer::sim::factory_with("1o_10b_vs_1r", "train", &WorldSettings { sight }).unwrap();
+        let mut env = make(0).unwrap();
+        env.reset(5).unwrap();
+        let d = env.dims();
+        let mut o = vec![0.0f32; d.obs_dim];
+        let mut seen = 0;
+        for a in 0..d.n_agents {
+            env.obs_into(a, &mut o);
+            seen += o.iter().filter(|x| **x != 0.0).count();
+        }
+        (d.obs_dim, seen)
+    };
+    let (d9, seen9) = obs(9.0);
+    let (d30, seen30) = obs(30.0);
+    assert_eq!(d9, d30, "sight does not change the observation's size");
+    assert!(
+        seen30 > seen9,
+        "sight 30 sees no more than sight 9: {seen30} vs {seen9}"
+    );
+    // A run's [world] sight is the world it trains in (run.json logs it).
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("c.toml");
+    std::fs::write(
+        &cfg,
+        "n_envs = 2\n[learner]\nbatch_size = 2\nbuffer_size = 20\n\
+         [schedule]\ntest_interval = 100\ntest_episodes = 1\ncheckpoint_interval = 0\n\
+         track_laydowns = [\"test3\"]\ntrack_episodes = 1\n[world]\nsight = 15.0\n",
+    )
+    .unwrap();
+    let out = tmp.path().join("run");
+    ok(&[
+        "train",
+        "--map",
+        "1o_10b_vs_1r",
+        "--method",
+        "qmix",
+        "--steps",
+        "100",
+        "--quiet",
+        "--config",
+        &s(&cfg),
+        "--out",
+        &s(&out),
+    ]);
+    assert_eq!(json(&out.join("run.json"))["world"]["sight"], 15.0);
+}
