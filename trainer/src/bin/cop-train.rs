@@ -835,6 +835,15 @@ fn cmd_plot(a: PlotArgs) -> Result<()> {
     Ok(())
 }
 
+/// Writes `text` to stdout; a reader that stopped reading (`| head`) is not an error.
+fn write_stdout(text: &str) -> Result<()> {
+    use std::io::Write;
+    match std::io::stdout().write_all(text.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
+}
+
 fn cmd_sweep(a: SweepArgs) -> Result<()> {
     use trainer::sweep::{collect, local, run, slurm, Sweep};
     let sweep = Sweep::load(&a.file, a.out.as_deref())?;
@@ -876,8 +885,7 @@ fn cmd_sweep(a: SweepArgs) -> Result<()> {
         let cwd = std::env::current_dir().context("the current directory")?;
         let text = slurm::script(&sweep, &res, &exe, &cwd);
         if a.dry_run {
-            print!("{text}");
-            return Ok(());
+            return write_stdout(&text);
         }
         let id = slurm::submit(&sweep, &text)?;
         println!(
@@ -894,7 +902,10 @@ fn cmd_sweep(a: SweepArgs) -> Result<()> {
         return Ok(());
     }
     if a.dry_run {
-        println!(
+        use std::fmt::Write;
+        let mut out = String::new();
+        writeln!(
+            out,
             "sweep {}: {} runs in {} (base {}, varied: {})",
             sweep.name,
             sweep.runs.len(),
@@ -905,7 +916,7 @@ fn cmd_sweep(a: SweepArgs) -> Result<()> {
             } else {
                 sweep.varied.join(", ")
             }
-        );
+        )?;
         let w = sweep
             .runs
             .iter()
@@ -913,17 +924,18 @@ fn cmd_sweep(a: SweepArgs) -> Result<()> {
             .max()
             .unwrap_or(4)
             .max(4);
-        println!("{:>5}  {:w$}  {:24}  values", "index", "name", "state");
+        writeln!(out, "{:>5}  {:w$}  {:24}  values", "index", "name", "state")?;
         for r in &sweep.runs {
-            println!(
+            writeln!(
+                out,
                 "{:>5}  {:w$}  {:24}  {}",
                 r.index,
                 r.name,
                 run::state(&sweep, r).label(),
                 r.overrides()
-            );
+            )?;
         }
-        return Ok(());
+        return write_stdout(&out);
     }
     if let Some(i) = a.run_index {
         let r = sweep.runs.get(i).ok_or_else(|| {

@@ -212,10 +212,10 @@ impl Sweep {
             path: path.to_path_buf(),
             source,
         })?;
-        let file = std::path::absolute(path).map_err(|source| SweepError::Io {
+        let file = normalize(&std::path::absolute(path).map_err(|source| SweepError::Io {
             path: path.to_path_buf(),
             source,
-        })?;
+        })?);
         Sweep::from_str(&text, &file, out)
     }
 
@@ -243,17 +243,17 @@ impl Sweep {
         let base_rel = raw.base.ok_or_else(|| {
             bad("no `base`: the TrainConfig TOML file the runs start from (a path relative to the sweep file; `cop-train default-config` writes one)".into())
         })?;
-        let base = dir.join(&base_rel);
+        let base = normalize(&dir.join(&base_rel));
         let base_text = std::fs::read_to_string(&base)
             .map_err(|e| bad(format!("base {}: {e}", base.display())))?;
         let base_cfg: TrainConfig =
             toml::from_str(&base_text).map_err(|e| bad(format!("base {}: {e}", base.display())))?;
         let out = match out {
-            Some(o) => std::path::absolute(o).map_err(|source| SweepError::Io {
+            Some(o) => normalize(&std::path::absolute(o).map_err(|source| SweepError::Io {
                 path: o.to_path_buf(),
                 source,
-            })?,
-            None => dir.join(raw.out.unwrap_or_else(|| format!("runs/{name}"))),
+            })?),
+            None => normalize(&dir.join(raw.out.unwrap_or_else(|| format!("runs/{name}")))),
         };
 
         let schema = config_table(&TrainConfig::default());
@@ -436,7 +436,7 @@ impl Sweep {
         }
         for l in eval.laydowns.iter_mut() {
             if l.contains('/') || l.ends_with(".toml") {
-                *l = dir.join(&*l).display().to_string();
+                *l = normalize(&dir.join(&*l)).display().to_string();
             }
         }
         for r in &runs {
@@ -525,6 +525,24 @@ const SWEEP_KEYS: &[&str] = &["name", "base", "out", "t_max", "seeds"];
 
 fn name_char(c: char) -> bool {
     c.is_ascii_alphanumeric() || "._+-".contains(c)
+}
+
+/// `p` without `.` and `..` components (lexically: `a/b/../c` is `a/c`).
+pub fn normalize(p: &Path) -> PathBuf {
+    use std::path::Component;
+    let mut out = PathBuf::new();
+    for c in p.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                if !out.pop() {
+                    out.push("..");
+                }
+            }
+            other => out.push(other.as_os_str()),
+        }
+    }
+    out
 }
 
 fn to_i64(v: u64) -> Result<i64, String> {
