@@ -3,7 +3,8 @@
 # (trainer/tests/sweep_slurm.rs, docs/SWEEP.md). Debian/Ubuntu, as root, no systemd needed:
 #
 #   scripts/slurm-local.sh          # install (apt: slurm-wlm, munge), configure, start, wait
-#   scripts/slurm-local.sh --stop   # stop the daemons this script started (by their pid files)
+#   scripts/slurm-local.sh --stop   # stop the daemons this script started (by their pid files;
+#                                   # munged only if this script started it)
 #
 # What it does: installs slurm-wlm and munge from the distribution if slurmctld is missing;
 # writes /etc/slurm/slurm.conf for one node (this host, at 127.0.0.1, with this machine's CPUs
@@ -23,14 +24,20 @@ TIMEOUT=${SLURM_LOCAL_TIMEOUT:-120}
 
 say() { echo "slurm-local: $*"; }
 
+MUNGE_MARK=/run/slurm-local-started-munged
+
 stop() {
-  for f in "$SLURMD_PID" "$CTLD_PID"; do
+  local files=("$SLURMD_PID" "$CTLD_PID")
+  # munged only if this script started it.
+  [ -e "$MUNGE_MARK" ] && files+=("$MUNGE_PID")
+  for f in "${files[@]}"; do
     if [ -s "$f" ] && kill -0 "$(cat "$f")" 2>/dev/null; then
       say "stopping pid $(cat "$f") ($f)"
       kill "$(cat "$f")" || true
     fi
     rm -f "$f"
   done
+  rm -f "$MUNGE_MARK"
 }
 
 if [ "${1:-}" = "--stop" ]; then
@@ -68,6 +75,7 @@ chmod 0400 /etc/munge/munge.key
 if ! munge -n </dev/null 2>/dev/null | unmunge >/dev/null 2>&1; then
   say "starting munged"
   runuser -u munge -- /usr/sbin/munged
+  touch "$MUNGE_MARK"
   for _ in $(seq 50); do
     munge -n </dev/null 2>/dev/null | unmunge >/dev/null 2>&1 && break
     sleep 0.1

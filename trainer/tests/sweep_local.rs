@@ -185,8 +185,9 @@ fn a_killed_sweep_resumes_its_partial_run() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    let st = std::process::Command::new("kill")
-        .args(["-s", "KILL", "--", &format!("-{}", child.id())])
+    // The shell's kill (always there, unlike procps' /usr/bin/kill) signals the whole group.
+    let st = std::process::Command::new("sh")
+        .args(["-c", &format!("kill -s KILL -- -{}", child.id())])
         .status()
         .unwrap();
     assert!(st.success());
