@@ -597,10 +597,14 @@ fn a_cop_world_run_is_evaluated_with_and_without_messages_and_exported() {
     );
     let mse: Vec<f64> = rows.iter().map(|r| r["metric"].as_f64().unwrap()).collect();
     let (with, without) = (diagnose_mse(&run, false), diagnose_mse(&run, true));
+    // Without the torch feature all of these run the fused networks (equal); with it, eval and
+    // diagnose-s0 run the tch networks and the sweep's no-message rows the fused ones, which
+    // agree to float rounding (measured 1e-9 here).
+    let tol = if cfg!(feature = "torch") { 1e-6 } else { 1e-12 };
     for i in 0..2 {
-        assert!((mse[i] - with[i]).abs() < 1e-12, "{mse:?} vs {with:?}");
+        assert!((mse[i] - with[i]).abs() < tol, "{mse:?} vs {with:?}");
         assert!(
-            (mse[2 + i] - without[i]).abs() < 1e-12,
+            (mse[2 + i] - without[i]).abs() < tol,
             "{mse:?} vs {without:?}"
         );
         assert_ne!(mse[i], mse[2 + i], "no-message rows equal the message rows");
