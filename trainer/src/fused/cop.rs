@@ -11,6 +11,25 @@
 //! state decoder and LOP are batched; the reverse loop carries `dh` and `dm` one step back;
 //! every weight gradient is one GEMM over all steps after the loop.
 //!
+//! # Stacked products
+//! Layers that read the same input run as one GEMM on a stacked copy of their weight blocks
+//! (`Stacked`, rebuilt from the parameters per pass), their outputs side by side in one tape
+//! buffer read through strided views:
+//! - `z_lop` -> `zc = [d1 | query | gi | mraw]` (LOP decoder, and the `z_lop` blocks of the
+//!   query, the GRU input and the message), over all steps;
+//! - `h_t` -> `[gh_t | query_t | mraw_{t-1}]` (GRU hidden gates, the query's and the previous
+//!   message's `h` blocks), one GEMM per step;
+//! - `h_t` -> `hc = [s' | q1]` (state decoder, Q head's `h` block), over all steps;
+//! - `m_{t-1}` -> `[keys | values]`, per step.
+//!
+//! The backward runs the same stacks transposed: `dz = dzc W_z` and `dW_z = dzc^T z` over all
+//! steps, `d h_t += [d gh_t | d query_t | d mraw_{t-1}] W_h` per step and its weight gradient
+//! over all steps, likewise for `hc` and the keys and values. The one-hot action block of the
+//! GRU input and the Q head's output layer backward (one taken action per row) skip zeros
+//! ([`super::linalg::sparse_nn`]). A stacked forward computes every element as the separate
+//! products did (same sums in the same order); the backward's stacked inner dimensions add
+//! the same terms in another order.
+//!
 //! # Backward of each block (per row, `g` = incoming gradient)
 //! - Message quantizer (straight-through, PACT): `d raw = g` where `|raw| < c`, else 0 and
 //!   `d c += sign(raw) g`; `d raw_clip = d c * sigmoid(raw_clip)` (softplus').
@@ -26,8 +45,12 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::batch::Batch;
-use super::layers::{relu, relu_backward, sigmoid, sized, Gru, GruStepTape, Lin};
-use super::linalg::{add_bias, gemm_nn, gemm_nt, Mat, MatMut};
+use super::kernels;
+use super::layers::{relu, relu_backward, reuse, sigmoid, Gru, Lin};
+use super::linalg::{
+    add_bias, add_to, add_to_t, bias_grad, gemm_nn, gemm_nt, gemm_tn, put, sparse_nn, sparse_tn,
+    Mat, MatMut,
+};
 use super::params::{Init, Layout, Pid, View};
 use crate::config::{TdGradient, TrainConfig};
 use crate::env::EnvDims;
@@ -166,63 +189,101 @@ pub struct CopNet {
     w_cop: f32,
 }
 
-/// Activations of one unroll (all `[(T+1) B N, width]` unless noted).
+/// Stacked copies of weight blocks that share an input, so one GEMM computes them all
+/// (rebuilt from the parameters at every forward and backward; a few thousand floats).
+#[derive(Clone, Debug, Default)]
+struct Stacked {
+    /// `[ZC, L]`: the `z_lop` blocks of `lop_d1`, `att_q`, `gru.w_ih` and `msg`, stacked.
+    wz: Vec<f32>,
+    /// `[HS, H]`: `gru.w_hh` and the `h` blocks of `att_q` and `msg`.
+    wh: Vec<f32>,
+    /// `[HC, H]`: `state_dec` and the `h` block of `q1`.
+    wpost: Vec<f32>,
+    /// `[2D, M]`: `att_k` over `att_v`.
+    wkv: Vec<f32>,
+    /// `[A, 3H]`: the action block of `gru.w_ih`, transposed.
+    wa_t: Vec<f32>,
+}
+
+/// Column layout of the stacked products (see [`CopTape`]).
+#[derive(Clone, Copy, Debug)]
+struct Cols {
+    /// Width of `zc`: `d1 | query | gi | mraw`.
+    zc: usize,
+    /// Offsets of the query, `gi` and `mraw` in `zc` (`d1` starts at 0).
+    zq: usize,
+    zgi: usize,
+    zm: usize,
+    /// Width of the per-step product of `h`: `gh | query | mraw`.
+    hs: usize,
+    /// Offsets of the query and `mraw` in it.
+    pq: usize,
+    pm: usize,
+    /// Width of `hc`: `s' | q1`.
+    hc: usize,
+}
+
+/// Activations of one unroll (rows `[(T+1) B N]`, time-major, unless noted). Buffers keep
+/// their size across updates of the same batch shape and are not cleared: every element a
+/// pass reads is written by it first.
 #[derive(Clone, Debug, Default)]
 pub struct CopTape {
+    w: Stacked,
     e1: Vec<f32>,
     z: Vec<f32>,
-    d1: Vec<f32>,
+    /// `[.., ZC]`: `relu(lop_d1)` | attention query | GRU input pre-activation `gi` (all
+    /// blocks and the bias) | raw message `mraw` (both blocks and the bias).
+    zc: Vec<f32>,
     ohat: Vec<f32>,
-    qp: Vec<f32>,
-    keys: Vec<f32>,
-    vals: Vec<f32>,
+    /// Keys | values of the messages received at step t `[.., 2D]` (steps with an inbox).
+    kv: Vec<f32>,
     /// `[(T+1), B, K, N, N]`.
     alpha: Vec<f32>,
     zcop: Vec<f32>,
-    gi: Vec<f32>,
     gr: Vec<f32>,
     gz: Vec<f32>,
     gn: Vec<f32>,
     ghn: Vec<f32>,
     /// `h_0` at rows `0 ..`, `h_t` at `(t + 1) R ..`.
     hs: Vec<f32>,
-    mraw: Vec<f32>,
     sent: Vec<f32>,
     /// Links of messages sent at step t `[(T+1), B, N(recv), N(send)]`.
     links: Vec<f32>,
     /// Messages and links before the first step `[B N, M]`, `[B, N, N]` (zero in training).
     sent0: Vec<f32>,
     links0: Vec<f32>,
-    s_hat: Vec<f32>,
+    /// `[.., E + QH]`: `s'` | Q head hidden layer (after its ReLU).
+    hc: Vec<f32>,
     take: Vec<bool>,
     cop: Vec<f32>,
-    q1: Vec<f32>,
     /// Q values `[(T+1) B N, A]`.
     pub q: Vec<f32>,
     /// `[T + 1, B N, H, M]` of the last forward.
     shape: [usize; 4],
     clip: Vec<f32>,
-    gh: Vec<f32>,
+    /// The per-step product `h_t W_h^T` `[B N, HS]`.
+    ph: Vec<f32>,
     vis: Vec<bool>,
     // Backward scratch.
-    dq1: Vec<f32>,
+    /// `[.., E + QH]`: `d s'` | `d q1`.
+    dhc: Vec<f32>,
     dcop: Vec<f32>,
     dh_local: Vec<f32>,
-    ds_hat: Vec<f32>,
     dohat: Vec<f32>,
+    /// `[.., ZC]`, the gradient of `zc`: `d d1` | `d query` | `d gi` | `d mraw`.
+    dzc: Vec<f32>,
+    /// `[.., HS]`, row block t: `d gh_t` | `d query_t` | `d mraw_{t-1}` (what multiplies
+    /// `h_t` in the per-step product).
+    dph: Vec<f32>,
+    dkv: Vec<f32>,
     dz: Vec<f32>,
-    draw: Vec<f32>,
-    dgi: Vec<f32>,
-    dgh: Vec<f32>,
-    dqp: Vec<f32>,
-    dkeys: Vec<f32>,
-    dvals: Vec<f32>,
+    de1: Vec<f32>,
     dzcop: Vec<f32>,
     dh_cur: Vec<f32>,
-    dh_prev: Vec<f32>,
+    carried: Vec<f32>,
     dsent: Vec<f32>,
-    dd1: Vec<f32>,
     dalpha: Vec<f32>,
+    gw: Vec<f32>,
 }
 
 /// `softplus` with PyTorch's threshold (identity above 20) and its derivative.
@@ -386,6 +447,74 @@ impl CopNet {
             w_cop: cfg.aux.w_cop as f32,
         }
     }
+}
+
+impl CopNet {
+    fn cols(&self) -> Cols {
+        let Sizes {
+            eh, h, d, m, e, qh, ..
+        } = self.sz;
+        Cols {
+            zc: eh + d + 3 * h + m,
+            zq: eh,
+            zgi: eh + d,
+            zm: eh + d + 3 * h,
+            hs: 3 * h + d + m,
+            pq: 3 * h,
+            pm: 3 * h + d,
+            hc: e + qh,
+        }
+    }
+
+    /// Copies the stacked weight blocks of `p` into `w`.
+    fn stack(&self, p: View<'_>, w: &mut Stacked) {
+        let Sizes {
+            e,
+            a,
+            l: zl,
+            h,
+            d,
+            m,
+            qh,
+            eh,
+            ..
+        } = self.sz;
+        let c = self.cols();
+        let wih = self.gru.wih(p);
+        let (wq, wm) = (self.att_q.wm(p), self.msg.wm(p));
+        reuse(&mut w.wz, c.zc * zl);
+        let mut at = 0;
+        for blk in [
+            self.lop_d1.wm(p),
+            wq.cols(0, zl),
+            wih.cols(0, zl),
+            wm.cols(0, zl),
+        ] {
+            put(&mut w.wz[at..], blk);
+            at += blk.rows * zl;
+        }
+        reuse(&mut w.wh, c.hs * h);
+        let mut at = 0;
+        for blk in [self.gru.whh(p), wq.cols(zl, h), wm.cols(zl, h)] {
+            put(&mut w.wh[at..], blk);
+            at += blk.rows * h;
+        }
+        reuse(&mut w.wpost, c.hc * h);
+        put(&mut w.wpost, self.state_dec.wm(p));
+        put(&mut w.wpost[e * h..], self.q1.wm(p).cols(e, h));
+        debug_assert_eq!(self.q1.o, qh);
+        reuse(&mut w.wkv, 2 * d * m);
+        put(&mut w.wkv, self.att_k.wm(p));
+        put(&mut w.wkv[d * m..], self.att_v.wm(p));
+        reuse(&mut w.wa_t, a * 3 * h);
+        let wa = wih.cols(zl + d, a);
+        for k in 0..3 * h {
+            for c in 0..a {
+                w.wa_t[c * 3 * h + k] = wa.data[k * wa.ld + c];
+            }
+        }
+        let _ = eh;
+    }
 
     /// Unrolls the batch; Q values land in `tape.q`. `dropout_rng`: message dropout (online
     /// training unrolls only; `None` for rollouts and the target network).
@@ -409,67 +538,80 @@ impl CopNet {
             l: zl,
             h,
             k,
-            dh,
             d,
             m,
             qh,
+            ..
         } = self.sz;
+        let c = self.cols();
         let (b, t1) = (bt.b, bt.steps());
         let r = b * n;
         let tr = t1 * r;
+        let bnn = b * n * n;
+        self.stack(p, &mut tape.w);
         // Clips.
-        sized(&mut tape.clip, m);
-        for (c, &raw) in tape.clip.iter_mut().zip(p.get(self.clip_raw)) {
-            *c = softplus(raw).0;
+        reuse(&mut tape.clip, m);
+        for (cl, &raw) in tape.clip.iter_mut().zip(p.get(self.clip_raw)) {
+            *cl = softplus(raw).0;
         }
-        // LOP autoencoder over all steps.
+        // LOP encoder over all steps.
         let obs = Mat::new(&bt.obs, tr, o);
-        sized(&mut tape.e1, tr * eh);
+        reuse(&mut tape.e1, tr * eh);
         self.lop_e1.forward(p, obs, &mut tape.e1);
         relu(&mut tape.e1);
-        sized(&mut tape.z, tr * zl);
+        reuse(&mut tape.z, tr * zl);
         self.lop_e2
             .forward(p, Mat::new(&tape.e1, tr, eh), &mut tape.z);
-        sized(&mut tape.d1, tr * eh);
-        self.lop_d1
-            .forward(p, Mat::new(&tape.z, tr, zl), &mut tape.d1);
-        relu(&mut tape.d1);
-        sized(&mut tape.ohat, tr * o);
-        self.lop_d2
-            .forward(p, Mat::new(&tape.d1, tr, eh), &mut tape.ohat);
-        // The z_lop / action blocks of the query, GRU input and message, all steps at once.
-        let zm = Mat::new(&tape.z, tr, zl);
-        sized(&mut tape.qp, tr * d);
-        self.att_q
-            .forward_block(p, 0, zm, MatMut::new(&mut tape.qp, tr, d), false);
-        sized(&mut tape.gi, tr * 3 * h);
+        // Every layer reading z_lop in one GEMM: LOP decoder, and the z_lop blocks of the
+        // query, the GRU input and the message; then their biases, the decoder's ReLU and the
+        // GRU input's action block (a one-hot row: a column of W_ih).
+        reuse(&mut tape.zc, tr * c.zc);
         gemm_nt(
-            MatMut::new(&mut tape.gi, tr, 3 * h),
-            zm,
-            self.gru.wih(p).cols(0, zl),
+            MatMut::new(&mut tape.zc, tr, c.zc),
+            Mat::new(&tape.z, tr, zl),
+            Mat::new(&tape.w.wz, c.zc, zl),
             false,
         );
-        gemm_nt(
-            MatMut::new(&mut tape.gi, tr, 3 * h),
+        sparse_nn(
+            MatMut::strided(&mut tape.zc[c.zgi..], tr, 3 * h, c.zc),
             Mat::new(&bt.last_action, tr, a),
-            self.gru.wih(p).cols(zl + d, a),
+            Mat::new(&tape.w.wa_t, a, 3 * h),
             true,
         );
-        add_bias(&mut tape.gi, tr, 3 * h, p.get(self.gru.b_ih));
-        sized(&mut tape.mraw, tr * m);
-        self.msg
-            .forward_block(p, 0, zm, MatMut::new(&mut tape.mraw, tr, m), false);
-        self.msg.add_bias(p, &mut tape.mraw, tr);
-        sized(&mut tape.hs, (t1 + 1) * r * h);
-        sized(&mut tape.sent0, r * m);
-        sized(&mut tape.links0, b * n * n);
+        {
+            let (bd1, bih) = (p.get(self.lop_d1.b.expect("bias")), p.get(self.gru.b_ih));
+            let bm = p.get(self.msg.b.expect("bias"));
+            for row in tape.zc.chunks_exact_mut(c.zc) {
+                for (v, bb) in row[..eh].iter_mut().zip(bd1) {
+                    *v += bb;
+                    if *v < 0.0 {
+                        *v = 0.0;
+                    }
+                }
+                for (v, bb) in row[c.zgi..c.zgi + 3 * h].iter_mut().zip(bih) {
+                    *v += bb;
+                }
+                for (v, bb) in row[c.zm..c.zm + m].iter_mut().zip(bm) {
+                    *v += bb;
+                }
+            }
+        }
+        reuse(&mut tape.ohat, tr * o);
+        self.lop_d2
+            .forward(p, Mat::strided(&tape.zc, tr, eh, c.zc), &mut tape.ohat);
+        // The recurrence.
+        reuse(&mut tape.hs, (t1 + 1) * r * h);
+        reuse(&mut tape.sent0, r * m);
+        reuse(&mut tape.links0, bnn);
         match carry {
-            Some(c) => {
-                tape.hs[..r * h].copy_from_slice(&c.h);
-                tape.sent0.copy_from_slice(&c.sent);
-                tape.links0.copy_from_slice(&c.links);
+            Some(cr) => {
+                tape.hs[..r * h].copy_from_slice(&cr.h);
+                tape.sent0.copy_from_slice(&cr.sent);
+                tape.links0.copy_from_slice(&cr.links);
             }
             None => {
+                tape.sent0.fill(0.0);
+                tape.links0.fill(0.0);
                 // h_0 = tanh(W_init s0 + b).
                 self.init
                     .forward(p, Mat::new(&bt.ego_s0, r, e), &mut tape.hs[..r * h]);
@@ -478,167 +620,126 @@ impl CopNet {
                 }
             }
         }
-        for v in [&mut tape.keys, &mut tape.vals, &mut tape.zcop] {
-            sized(v, tr * d);
-        }
-        sized(&mut tape.alpha, t1 * b * k * n * n);
+        reuse(&mut tape.kv, tr * 2 * d);
+        reuse(&mut tape.zcop, tr * d);
+        reuse(&mut tape.alpha, t1 * b * k * n * n);
         for v in [&mut tape.gr, &mut tape.gz, &mut tape.gn, &mut tape.ghn] {
-            sized(v, tr * h);
+            reuse(v, tr * h);
         }
-        sized(&mut tape.sent, tr * m);
-        sized(&mut tape.links, t1 * b * n * n);
-        sized(&mut tape.gh, r * 3 * h);
-        let wq_h = self.att_q.wm(p).cols(zl, h);
-        let scale = 1.0 / (dh as f32).sqrt();
+        reuse(&mut tape.sent, tr * m);
+        reuse(&mut tape.links, t1 * bnn);
+        reuse(&mut tape.ph, r * c.hs);
+        let wih_cop = self.gru.wih(p).cols(zl, d);
+        let b_hh = p.get(self.gru.b_hh);
         for step in 0..t1 {
             let rs = step * r;
-            let h_prev = &tape.hs[rs * h..(rs + r) * h];
+            // One product of h_{step}: the GRU's hidden gates, the query's h block, and the h
+            // block of the message sent at step - 1.
+            gemm_nt(
+                MatMut::new(&mut tape.ph, r, c.hs),
+                Mat::new(&tape.hs[rs * h..(rs + r) * h], r, h),
+                Mat::new(&tape.w.wh, c.hs, h),
+                false,
+            );
+            if step > 0 {
+                self.messages(bt, tape, step - 1, dropout_rng.as_deref_mut());
+            }
             // Attention over the messages sent at step - 1 (at step 0: the carried inbox,
             // empty at an episode's start).
-            let (prev_sent, links) = if step == 0 {
-                (&tape.sent0[..], &tape.links0[..])
+            let links = if step == 0 {
+                &tape.links0[..]
             } else {
-                (
-                    &tape.sent[(rs - r) * m..rs * m],
-                    &tape.links[(step - 1) * b * n * n..step * b * n * n],
-                )
+                &tape.links[(step - 1) * bnn..step * bnn]
             };
+            let alpha = &mut tape.alpha[step * b * k * n * n..(step + 1) * b * k * n * n];
+            let zcop = &mut tape.zcop[rs * d..(rs + r) * d];
             if links.iter().any(|&v| v > 0.5) {
-                gemm_nt(
-                    MatMut::new(&mut tape.qp[rs * d..(rs + r) * d], r, d),
-                    Mat::new(h_prev, r, h),
-                    wq_h,
-                    true,
-                );
-                let prev_sent = Mat::new(prev_sent, r, m);
-                self.att_k
-                    .forward(p, prev_sent, &mut tape.keys[rs * d..(rs + r) * d]);
-                self.att_v
-                    .forward(p, prev_sent, &mut tape.vals[rs * d..(rs + r) * d]);
-                for bi in 0..b {
-                    for i in 0..n {
-                        let row = rs + bi * n + i;
-                        for hk in 0..k {
-                            let q = &tape.qp[row * d + hk * dh..row * d + (hk + 1) * dh];
-                            let al =
-                                &mut tape.alpha[(((step * b + bi) * k + hk) * n + i) * n..][..n];
-                            let mut mx = f32::NEG_INFINITY;
-                            let mut any = false;
-                            for j in 0..n {
-                                if links[(bi * n + i) * n + j] > 0.5 {
-                                    let kr = (rs + bi * n + j) * d + hk * dh;
-                                    let kv = &tape.keys[kr..kr + dh];
-                                    let sc: f32 =
-                                        q.iter().zip(kv).map(|(x, y)| x * y).sum::<f32>() * scale;
-                                    al[j] = sc;
-                                    mx = mx.max(sc);
-                                    any = true;
-                                }
-                            }
-                            if !any {
-                                al.fill(0.0);
-                                continue;
-                            }
-                            let mut sum = 0f32;
-                            for j in 0..n {
-                                if links[(bi * n + i) * n + j] > 0.5 {
-                                    al[j] = (al[j] - mx).exp();
-                                    sum += al[j];
-                                } else {
-                                    al[j] = 0.0;
-                                }
-                            }
-                            let zc = &mut tape.zcop[row * d + hk * dh..row * d + (hk + 1) * dh];
-                            zc.fill(0.0);
-                            for j in 0..n {
-                                al[j] /= sum;
-                                if al[j] != 0.0 {
-                                    let vr = (rs + bi * n + j) * d + hk * dh;
-                                    for (z, v) in zc.iter_mut().zip(&tape.vals[vr..vr + dh]) {
-                                        *z += al[j] * v;
-                                    }
-                                }
-                            }
-                        }
+                for row in 0..r {
+                    let q = &mut tape.zc[(rs + row) * c.zc + c.zq..][..d];
+                    for (qv, pv) in q.iter_mut().zip(&tape.ph[row * c.hs + c.pq..][..d]) {
+                        *qv += pv;
                     }
                 }
+                let prev_sent = if step == 0 {
+                    &tape.sent0[..]
+                } else {
+                    &tape.sent[(rs - r) * m..rs * m]
+                };
                 gemm_nt(
-                    MatMut::new(&mut tape.gi[rs * 3 * h..(rs + r) * 3 * h], r, 3 * h),
-                    Mat::new(&tape.zcop[rs * d..(rs + r) * d], r, d),
-                    self.gru.wih(p).cols(zl, d),
+                    MatMut::new(&mut tape.kv[rs * 2 * d..(rs + r) * 2 * d], r, 2 * d),
+                    Mat::new(prev_sent, r, m),
+                    Mat::new(&tape.w.wkv, 2 * d, m),
+                    false,
+                );
+                attention_forward(
+                    self.sz,
+                    b,
+                    links,
+                    &tape.zc[rs * c.zc..],
+                    c.zc,
+                    c.zq,
+                    &tape.kv[rs * 2 * d..(rs + r) * 2 * d],
+                    alpha,
+                    zcop,
+                );
+                gemm_nt(
+                    MatMut::strided(&mut tape.zc[rs * c.zc + c.zgi..], r, 3 * h, c.zc),
+                    Mat::new(zcop, r, d),
+                    wih_cop,
                     true,
                 );
+            } else {
+                alpha.fill(0.0);
+                zcop.fill(0.0);
             }
             // GRU.
             let (prev, cur) = tape.hs.split_at_mut((rs + r) * h);
             let hr = rs * h..(rs + r) * h;
-            self.gru.step(
-                p,
-                &tape.gi[rs * 3 * h..(rs + r) * 3 * h],
+            kernels::gru_forward(
+                r,
+                h,
+                &tape.zc[rs * c.zc + c.zgi..],
+                c.zc,
+                &tape.ph,
+                c.hs,
+                b_hh,
                 &prev[rs * h..],
                 &mut cur[..r * h],
-                &mut tape.gh,
-                GruStepTape {
-                    r: &mut tape.gr[hr.clone()],
-                    z: &mut tape.gz[hr.clone()],
-                    n: &mut tape.gn[hr.clone()],
-                    ghn: &mut tape.ghn[hr],
-                },
+                &mut tape.gr[hr.clone()],
+                &mut tape.gz[hr.clone()],
+                &mut tape.gn[hr.clone()],
+                &mut tape.ghn[hr],
             );
-            // Message of h_t, fake-quantized.
-            let h_t = &tape.hs[(rs + r) * h..(rs + 2 * r) * h];
-            self.msg.forward_block(
-                p,
-                zl,
-                Mat::new(h_t, r, h),
-                MatMut::new(&mut tape.mraw[rs * m..(rs + r) * m], r, m),
-                true,
-            );
-            let steps = self.bits.max_code() as f32;
-            for row in 0..r {
-                for (kk, c) in tape.clip.iter().enumerate() {
-                    let x = tape.mraw[(rs + row) * m + kk];
-                    let x0 = if x.is_nan() { 0.0 } else { x };
-                    let xc = x0.min(*c).max(-c);
-                    let code = ((xc + c) / (c * 2.0) * steps + 0.5).floor().min(steps);
-                    tape.sent[(rs + row) * m + kk] = code * (c * 2.0 / steps) - c;
-                }
-            }
-            // Links of these messages (received at step + 1).
-            let lk = &mut tape.links[step * b * n * n..(step + 1) * b * n * n];
-            let r2 = self.comm_range * self.comm_range;
-            for bi in 0..b {
-                for i in 0..n {
-                    for j in 0..n {
-                        let (ri, rj) = (rs + bi * n + i, rs + bi * n + j);
-                        let dx = bt.pos[ri * 2] - bt.pos[rj * 2];
-                        let dy = bt.pos[ri * 2 + 1] - bt.pos[rj * 2 + 1];
-                        let on = i != j
-                            && dx * dx + dy * dy < r2
-                            && bt.alive[ri] > 0.5
-                            && bt.alive[rj] > 0.5;
-                        let mut v = f32::from(u8::from(on));
-                        if on && self.dropout > 0.0 {
-                            if let Some(rng) = dropout_rng.as_deref_mut() {
-                                if rng.random::<f64>() < self.dropout {
-                                    v = 0.0;
-                                }
-                            }
-                        }
-                        lk[(bi * n + i) * n + j] = v;
-                    }
-                }
-            }
         }
-        // State decoder, merge and Q head over all steps.
+        // The message of the last step.
+        gemm_nt(
+            MatMut::strided(&mut tape.ph[c.pm..], r, m, c.hs),
+            Mat::new(&tape.hs[t1 * r * h..(t1 + 1) * r * h], r, h),
+            Mat::new(&tape.w.wh[c.pm * h..], m, h),
+            false,
+        );
+        self.messages(bt, tape, t1 - 1, dropout_rng);
+        // State decoder and the Q head's h block in one GEMM over all steps, the merge, the
+        // Q head.
         let hall = Mat::new(&tape.hs[r * h..], tr, h);
-        sized(&mut tape.s_hat, tr * e);
-        self.state_dec.forward(p, hall, &mut tape.s_hat);
-        sized(&mut tape.cop, tr * e);
-        sized(&mut tape.take, tr * e);
+        reuse(&mut tape.hc, tr * c.hc);
+        gemm_nt(
+            MatMut::new(&mut tape.hc, tr, c.hc),
+            hall,
+            Mat::new(&tape.w.wpost, c.hc, h),
+            false,
+        );
+        add_bias(
+            &mut tape.hc,
+            tr,
+            c.hc,
+            p.get(self.state_dec.b.expect("bias")),
+        );
+        reuse(&mut tape.cop, tr * e);
+        reuse(&mut tape.take, tr * e);
         match &self.merge {
             Some(mp) => {
-                sized(&mut tape.vis, mp.n_units);
+                reuse(&mut tape.vis, mp.n_units);
                 for row in 0..tr {
                     let i = row % n;
                     mp.visible(i, &bt.obs[row * o..(row + 1) * o], &mut tape.vis);
@@ -648,33 +749,92 @@ impl CopNet {
                         tape.cop[row * e + kk] = if take {
                             tape.ohat[row * o + mp.gather[i * e + kk]] * mp.scale[kk]
                         } else {
-                            tape.s_hat[row * e + kk]
+                            tape.hc[row * c.hc + kk]
                         };
                     }
                 }
             }
-            None => tape.cop.copy_from_slice(&tape.s_hat),
+            None => {
+                for (dst, src) in tape.cop.chunks_exact_mut(e).zip(tape.hc.chunks_exact(c.hc)) {
+                    dst.copy_from_slice(&src[..e]);
+                }
+            }
         }
-        sized(&mut tape.q1, tr * qh);
-        self.q1.forward_block(
-            p,
-            0,
+        // q1 = relu(h W1_h^T + cop W1_cop^T + b1) (the h block is already in hc).
+        gemm_nt(
+            MatMut::strided(&mut tape.hc[e..], tr, qh, c.hc),
             Mat::new(&tape.cop, tr, e),
-            MatMut::new(&mut tape.q1, tr, qh),
-            false,
+            self.q1.wm(p).cols(0, e),
+            true,
         );
-        self.q1
-            .forward_block(p, e, hall, MatMut::new(&mut tape.q1, tr, qh), true);
-        self.q1.add_bias(p, &mut tape.q1, tr);
-        relu(&mut tape.q1);
-        sized(&mut tape.q, tr * a);
+        let b1 = p.get(self.q1.b.expect("bias"));
+        for row in tape.hc.chunks_exact_mut(c.hc) {
+            for (v, bb) in row[e..].iter_mut().zip(b1) {
+                *v += bb;
+                if *v < 0.0 {
+                    *v = 0.0;
+                }
+            }
+        }
+        reuse(&mut tape.q, tr * a);
         tape.shape = [t1, r, h, m];
-        self.q2.forward(p, Mat::new(&tape.q1, tr, qh), &mut tape.q);
+        self.q2
+            .forward(p, Mat::strided(&tape.hc[e..], tr, qh, c.hc), &mut tape.q);
+    }
+
+    /// The messages of step `s`: adds the `h` block (in `tape.ph`) to the raw message,
+    /// fake-quantizes it into `sent`, and sets who hears them at `s + 1` (`links`).
+    fn messages(&self, bt: &Batch, tape: &mut CopTape, s: usize, rng: Option<&mut ChaCha8Rng>) {
+        let Sizes { n, m, .. } = self.sz;
+        let c = self.cols();
+        let b = bt.b;
+        let r = b * n;
+        let rs = s * r;
+        let steps = self.bits.max_code() as f32;
+        for row in 0..r {
+            let raw = &mut tape.zc[(rs + row) * c.zc + c.zm..][..m];
+            let ph = &tape.ph[row * c.hs + c.pm..][..m];
+            let sent = &mut tape.sent[(rs + row) * m..][..m];
+            for kk in 0..m {
+                raw[kk] += ph[kk];
+                let (x, cl) = (raw[kk], tape.clip[kk]);
+                let x0 = if x.is_nan() { 0.0 } else { x };
+                let xc = x0.min(cl).max(-cl);
+                let code = ((xc + cl) / (cl * 2.0) * steps + 0.5).floor().min(steps);
+                sent[kk] = code * (cl * 2.0 / steps) - cl;
+            }
+        }
+        let lk = &mut tape.links[s * b * n * n..(s + 1) * b * n * n];
+        let r2 = self.comm_range * self.comm_range;
+        let mut rng = rng;
+        for bi in 0..b {
+            for i in 0..n {
+                for j in 0..n {
+                    let (ri, rj) = (rs + bi * n + i, rs + bi * n + j);
+                    let dx = bt.pos[ri * 2] - bt.pos[rj * 2];
+                    let dy = bt.pos[ri * 2 + 1] - bt.pos[rj * 2 + 1];
+                    let on = i != j
+                        && dx * dx + dy * dy < r2
+                        && bt.alive[ri] > 0.5
+                        && bt.alive[rj] > 0.5;
+                    let mut v = f32::from(u8::from(on));
+                    if on && self.dropout > 0.0 {
+                        if let Some(rng) = rng.as_deref_mut() {
+                            if rng.random::<f64>() < self.dropout {
+                                v = 0.0;
+                            }
+                        }
+                    }
+                    lk[(bi * n + i) * n + j] = v;
+                }
+            }
+        }
     }
 
     /// The auxiliary losses of the last forward (weighted) given the step mask.
     pub fn aux_losses(&self, bt: &Batch, tape: &CopTape, mask: &[f32]) -> CopAux {
         let (o, e) = (self.sz.o, self.sz.e);
+        let hc = self.cols().hc;
         let cnt: f64 = mask.iter().map(|&v| v as f64).sum::<f64>().max(1.0);
         let mut lop = 0f64;
         let mut cop = 0f64;
@@ -686,7 +846,7 @@ impl CopNet {
                 .map(|j| (tape.ohat[row * o + j] - bt.obs[row * o + j]).powi(2))
                 .sum();
             let se_e: f32 = (0..e)
-                .map(|j| (tape.s_hat[row * e + j] - bt.ego[row * e + j]).powi(2))
+                .map(|j| (tape.hc[row * hc + j] - bt.ego[row * e + j]).powi(2))
                 .sum();
             lop += (se_o * mk) as f64;
             cop += (se_e * mk) as f64;
@@ -700,7 +860,8 @@ impl CopNet {
 
     /// The local-consistency loss `w_local (L_seen + L_unseen)` (definition in
     /// [`crate::methods::cop::local_consistency_loss`]) of the last forward's `s'`; with
-    /// `grad`, adds its gradient w.r.t. `s'` (`[(T+1) B N, E]`). `None` when off.
+    /// `grad` (rows of `E + QH`, `d s'` in the first `E` columns), adds its gradient w.r.t.
+    /// `s'`. `None` when off.
     fn local_loss(
         &self,
         bt: &Batch,
@@ -713,6 +874,7 @@ impl CopNet {
             _ => return None,
         };
         let (n, e, nu) = (self.sz.n, self.sz.e, lp.n_units);
+        let ld = self.cols().hc;
         let rows = mask.len();
         // Normalisers first.
         let (mut den_seen, mut den_un) = (0f64, 0f64);
@@ -744,7 +906,7 @@ impl CopNet {
             }
             let i = row % n;
             let vis = &bt.vis[row * nu..(row + 1) * nu];
-            let sh = &tape.s_hat[row * e..(row + 1) * e];
+            let sh = &tape.hc[row * ld..row * ld + e];
             let eg = &bt.ego[row * e..(row + 1) * e];
             for k in 0..e {
                 let wk = m * vis[mp.unit_of[k]];
@@ -752,7 +914,7 @@ impl CopNet {
                     let dlt = sh[k] - eg[k];
                     seen += (wk * dlt * dlt) as f64;
                     if let Some(g) = grad.as_deref_mut() {
-                        g[row * e + k] += w * 2.0 * wk * dlt / zs as f32;
+                        g[row * ld + k] += w * 2.0 * wk * dlt / zs as f32;
                     }
                 }
             }
@@ -769,11 +931,11 @@ impl CopNet {
                 if let Some(g) = grad.as_deref_mut() {
                     let c = w * wu / zu as f32;
                     if sh[kh] > 0.0 {
-                        g[row * e + kh] += c * inside;
+                        g[row * ld + kh] += c * inside;
                     }
                     if 1.0 - q > 0.0 {
-                        g[row * e + kx] -= c * hv * 2.0 * sh[kx] * lp.inv_sight2;
-                        g[row * e + ky] -= c * hv * 2.0 * sh[ky] * lp.inv_sight2;
+                        g[row * ld + kx] -= c * hv * 2.0 * sh[kx] * lp.inv_sight2;
+                        g[row * ld + ky] -= c * hv * 2.0 * sh[ky] * lp.inv_sight2;
                     }
                 }
             }
@@ -801,36 +963,52 @@ impl CopNet {
             eh,
             l: zl,
             h,
-            k,
             dh,
             d,
             m,
             qh,
+            ..
         } = self.sz;
+        let c = self.cols();
         let (b, t1) = (bt.b, bt.steps());
         let r = b * n;
         let tr = t1 * r;
+        let bnn = b * n * n;
+        self.stack(p, &mut tape.w);
+        let td_on = self.td != TdGradient::None;
+        let td_all = self.td == TdGradient::All;
         let hall = Mat::new(&tape.hs[r * h..], tr, h);
-        sized(&mut tape.dh_local, tr * h);
-        sized(&mut tape.dcop, tr * e);
-        // Q head.
-        if self.td != TdGradient::None {
+        reuse(&mut tape.dhc, tr * c.hc);
+        // Q head (`dq` is sparse: one taken action per transition row).
+        if td_on {
             let dqm = Mat::new(dq, tr, a);
-            self.q2.grad(lay, g, dqm, Mat::new(&tape.q1, tr, qh));
-            sized(&mut tape.dq1, tr * qh);
-            self.q2
-                .input_grad_block(p, 0, dqm, MatMut::new(&mut tape.dq1, tr, qh), false);
-            relu_backward(&mut tape.dq1, &tape.q1);
-            let dq1 = Mat::new(&tape.dq1, tr, qh);
+            sparse_tn(
+                self.q2.gwm(lay, g),
+                dqm,
+                Mat::strided(&tape.hc[e..], tr, qh, c.hc),
+            );
+            self.q2.grad_bias(lay, g, dqm);
+            sparse_nn(
+                MatMut::strided(&mut tape.dhc[e..], tr, qh, c.hc),
+                dqm,
+                self.q2.wm(p),
+                false,
+            );
+            for (drow, qrow) in tape
+                .dhc
+                .chunks_exact_mut(c.hc)
+                .zip(tape.hc.chunks_exact(c.hc))
+            {
+                relu_backward(&mut drow[e..], &qrow[e..]);
+            }
+            let dq1 = Mat::strided(&tape.dhc[e..], tr, qh, c.hc);
             self.q1
                 .grad_block(lay, g, 0, dq1, Mat::new(&tape.cop, tr, e));
-            self.q1.grad_block(lay, g, e, dq1, hall);
             self.q1.grad_bias(lay, g, dq1);
-            if self.td == TdGradient::All {
+            if td_all {
+                reuse(&mut tape.dcop, tr * e);
                 self.q1
                     .input_grad_block(p, 0, dq1, MatMut::new(&mut tape.dcop, tr, e), false);
-                self.q1
-                    .input_grad_block(p, e, dq1, MatMut::new(&mut tape.dh_local, tr, h), false);
             }
         }
         // Auxiliary losses.
@@ -839,194 +1017,236 @@ impl CopNet {
             2.0 * self.w_lop / (cnt * o as f32),
             2.0 * self.w_cop / (cnt * e as f32),
         );
-        sized(&mut tape.dohat, tr * o);
-        sized(&mut tape.ds_hat, tr * e);
+        reuse(&mut tape.dohat, tr * o);
         for (row, &mk) in mask.iter().enumerate() {
+            let dro = &mut tape.dohat[row * o..(row + 1) * o];
+            let drs = &mut tape.dhc[row * c.hc..row * c.hc + e];
             if mk == 0.0 {
+                dro.fill(0.0);
+                drs.fill(0.0);
                 continue;
             }
+            let (oh, ob) = (&tape.ohat[row * o..], &bt.obs[row * o..]);
             for j in 0..o {
-                tape.dohat[row * o + j] = ko * mk * (tape.ohat[row * o + j] - bt.obs[row * o + j]);
+                dro[j] = ko * mk * (oh[j] - ob[j]);
             }
+            let (sh, eg) = (&tape.hc[row * c.hc..], &bt.ego[row * e..]);
             for j in 0..e {
-                tape.ds_hat[row * e + j] =
-                    ke * mk * (tape.s_hat[row * e + j] - bt.ego[row * e + j]);
+                drs[j] = ke * mk * (sh[j] - eg[j]);
             }
         }
         {
-            let mut ds = std::mem::take(&mut tape.ds_hat);
+            let mut ds = std::mem::take(&mut tape.dhc);
             self.local_loss(bt, tape, mask, Some(&mut ds));
-            tape.ds_hat = ds;
+            tape.dhc = ds;
         }
-        // Merge.
-        match &self.merge {
-            Some(mp) => {
-                for row in 0..tr {
-                    let i = row % n;
-                    for kk in 0..e {
-                        let gv = tape.dcop[row * e + kk];
-                        if tape.take[row * e + kk] {
-                            tape.dohat[row * o + mp.gather[i * e + kk]] += gv * mp.scale[kk];
-                        } else {
-                            tape.ds_hat[row * e + kk] += gv;
+        // Merge (nothing reaches it unless the TD gradient flows through the COP).
+        if td_all {
+            match &self.merge {
+                Some(mp) => {
+                    for row in 0..tr {
+                        let i = row % n;
+                        for kk in 0..e {
+                            let gv = tape.dcop[row * e + kk];
+                            if tape.take[row * e + kk] {
+                                tape.dohat[row * o + mp.gather[i * e + kk]] += gv * mp.scale[kk];
+                            } else {
+                                tape.dhc[row * c.hc + kk] += gv;
+                            }
+                        }
+                    }
+                }
+                None => {
+                    for (drow, dc) in tape
+                        .dhc
+                        .chunks_exact_mut(c.hc)
+                        .zip(tape.dcop.chunks_exact(e))
+                    {
+                        for (s, v) in drow[..e].iter_mut().zip(dc) {
+                            *s += v;
                         }
                     }
                 }
             }
-            None => {
-                for (s, c) in tape.ds_hat.iter_mut().zip(&tape.dcop) {
-                    *s += c;
-                }
-            }
         }
-        // State decoder.
-        let dsm = Mat::new(&tape.ds_hat, tr, e);
-        self.state_dec.grad(lay, g, dsm, hall);
+        // State decoder and the Q head's h block: one weight-gradient GEMM, one input-gradient
+        // GEMM (the Q head's part only where the TD gradient reaches h).
+        let gw_len = [c.zc * zl, c.hs * h, c.hc * h, a * 3 * h, 2 * d * m]
+            .into_iter()
+            .max()
+            .unwrap_or(0);
+        reuse(&mut tape.gw, gw_len);
+        let rows_w = if td_on { c.hc } else { e };
+        gemm_tn(
+            MatMut::new(&mut tape.gw, rows_w, h),
+            Mat::strided(&tape.dhc, tr, rows_w, c.hc),
+            hall,
+            false,
+        );
+        add_to(
+            self.state_dec.gwm(lay, g),
+            Mat::new(&tape.gw[..e * h], e, h),
+        );
+        if td_on {
+            add_to(
+                self.q1.gwm(lay, g).cols(e, h),
+                Mat::new(&tape.gw[e * h..c.hc * h], qh, h),
+            );
+        }
         self.state_dec
-            .input_grad_block(p, 0, dsm, MatMut::new(&mut tape.dh_local, tr, h), true);
-        // The reverse loop: messages, GRU, attention.
-        sized(&mut tape.draw, tr * m);
-        sized(&mut tape.dgi, tr * 3 * h);
-        sized(&mut tape.dgh, tr * 3 * h);
-        for v in [&mut tape.dqp, &mut tape.dkeys, &mut tape.dvals] {
-            sized(v, tr * d);
+            .grad_bias(lay, g, Mat::strided(&tape.dhc, tr, e, c.hc));
+        let kd = if td_all { c.hc } else { e };
+        reuse(&mut tape.dh_local, tr * h);
+        gemm_nn(
+            MatMut::new(&mut tape.dh_local, tr, h),
+            Mat::strided(&tape.dhc, tr, kd, c.hc),
+            Mat::new(&tape.w.wpost[..kd * h], kd, h),
+            false,
+        );
+        // LOP decoder: d d1 lands in the first block of dzc.
+        let dom = Mat::new(&tape.dohat, tr, o);
+        self.lop_d2
+            .grad(lay, g, dom, Mat::strided(&tape.zc, tr, eh, c.zc));
+        reuse(&mut tape.dzc, tr * c.zc);
+        self.lop_d2.input_grad_block(
+            p,
+            0,
+            dom,
+            MatMut::strided(&mut tape.dzc, tr, eh, c.zc),
+            false,
+        );
+        for (drow, zrow) in tape
+            .dzc
+            .chunks_exact_mut(c.zc)
+            .zip(tape.zc.chunks_exact(c.zc))
+        {
+            relu_backward(&mut drow[..eh], &zrow[..eh]);
         }
-        sized(&mut tape.dzcop, r * d);
-        sized(&mut tape.dh_cur, r * h);
-        sized(&mut tape.dh_prev, r * h);
-        sized(&mut tape.dsent, r * m);
-        sized(&mut tape.dalpha, n);
+        // The reverse loop: GRU, attention, messages.
+        reuse(&mut tape.dph, tr * c.hs);
+        reuse(&mut tape.dkv, tr * 2 * d);
+        reuse(&mut tape.dzcop, r * d);
+        reuse(&mut tape.dh_cur, r * h);
+        reuse(&mut tape.carried, r * h);
+        reuse(&mut tape.dsent, r * m);
+        reuse(&mut tape.dalpha, n);
+        tape.carried.fill(0.0);
+        // The last step's messages reach nobody; nothing was sent before step 0.
+        for row in 0..r {
+            tape.dzc[((t1 - 1) * r + row) * c.zc + c.zm..][..m].fill(0.0);
+            tape.dph[row * c.hs + c.pm..][..m].fill(0.0);
+        }
         let mut dclip = vec![0f32; m];
-        let wm_h = self.msg.wm(p).cols(zl, h);
-        let wq_h = self.att_q.wm(p).cols(zl, h);
+        let wih_cop = self.gru.wih(p).cols(zl, d);
         let scale = 1.0 / (dh as f32).sqrt();
         for step in (0..t1).rev() {
             let rs = step * r;
-            // dh_t = local + carried from step + 1 (zero at the last step).
-            for (c, (&l0, &carry)) in tape.dh_cur.iter_mut().zip(
-                tape.dh_local[rs * h..(rs + r) * h]
-                    .iter()
-                    .zip(&tape.dh_prev),
-            ) {
-                *c = l0 + carry;
+            // d h_{step+1} = local + carried from step + 1.
+            for ((cv, &l0), &cr) in tape
+                .dh_cur
+                .iter_mut()
+                .zip(&tape.dh_local[rs * h..(rs + r) * h])
+                .zip(&tape.carried)
+            {
+                *cv = l0 + cr;
             }
-            // Quantizer STE + PACT: dsent (from step + 1's keys and values) -> d raw.
-            if step + 1 < t1 {
-                for row in 0..r {
-                    for (kk, c) in tape.clip.iter().enumerate() {
-                        let idx = (rs + row) * m + kk;
-                        let gv = tape.dsent[row * m + kk];
-                        let x = tape.mraw[idx];
-                        if x > *c {
-                            dclip[kk] += gv;
-                        } else if x < -c {
-                            dclip[kk] -= gv;
-                        } else {
-                            tape.draw[idx] = gv;
-                        }
-                    }
-                }
-                gemm_nn(
-                    MatMut::new(&mut tape.dh_cur, r, h),
-                    Mat::new(&tape.draw[rs * m..(rs + r) * m], r, m),
-                    wm_h,
-                    true,
-                );
-            }
-            // GRU.
             let hr = rs * h..(rs + r) * h;
-            let g3 = rs * 3 * h..(rs + r) * 3 * h;
-            self.gru.step_backward(
-                p,
+            kernels::gru_backward(
+                r,
+                h,
                 &tape.dh_cur,
                 &tape.hs[hr.clone()],
                 &tape.gr[hr.clone()],
                 &tape.gz[hr.clone()],
                 &tape.gn[hr.clone()],
                 &tape.ghn[hr],
-                &mut tape.dgi[g3.clone()],
-                &mut tape.dgh[g3.clone()],
-                &mut tape.dh_prev,
+                &mut tape.dzc[rs * c.zc + c.zgi..],
+                c.zc,
+                &mut tape.dph[rs * c.hs..],
+                c.hs,
+                &mut tape.carried,
             );
-            // Step 0 of a training unroll has an empty inbox (no carry): nothing to attend.
-            if step == 0 {
-                break;
+            for row in 0..r {
+                tape.dzc[(rs + row) * c.zc + c.zq..][..d].fill(0.0);
             }
-            // Attention.
-            gemm_nn(
-                MatMut::new(&mut tape.dzcop, r, d),
-                Mat::new(&tape.dgi[g3], r, 3 * h),
-                self.gru.wih(p).cols(zl, d),
-                false,
-            );
-            for bi in 0..b {
-                for i in 0..n {
-                    let row = rs + bi * n + i;
-                    for hk in 0..k {
-                        let al = &tape.alpha[(((step * b + bi) * k + hk) * n + i) * n..][..n];
-                        if al.iter().all(|&x| x == 0.0) {
-                            continue;
-                        }
-                        let gz = &tape.dzcop[(bi * n + i) * d + hk * dh..][..dh];
-                        let mut dot = 0f32;
-                        for j in 0..n {
-                            let vr = (rs + bi * n + j) * d + hk * dh;
-                            let da: f32 = gz
-                                .iter()
-                                .zip(&tape.vals[vr..vr + dh])
-                                .map(|(x, y)| x * y)
-                                .sum();
-                            tape.dalpha[j] = da;
-                            dot += al[j] * da;
-                        }
-                        for j in 0..n {
-                            if al[j] == 0.0 {
-                                continue;
-                            }
-                            let vr = (rs + bi * n + j) * d + hk * dh;
-                            for (dv, gv) in tape.dvals[vr..vr + dh].iter_mut().zip(gz) {
-                                *dv += al[j] * gv;
-                            }
-                            let ds = al[j] * (tape.dalpha[j] - dot) * scale;
-                            let qr = row * d + hk * dh;
-                            for x in 0..dh {
-                                tape.dqp[qr + x] += ds * tape.keys[vr + x];
-                                tape.dkeys[vr + x] += ds * tape.qp[qr + x];
-                            }
-                        }
+            // Step 0 of a training unroll has an empty inbox (no carry): nothing to attend.
+            let inbox = step > 0
+                && tape.links[(step - 1) * bnn..step * bnn]
+                    .iter()
+                    .any(|&v| v > 0.5);
+            if inbox {
+                gemm_nn(
+                    MatMut::new(&mut tape.dzcop, r, d),
+                    Mat::strided(&tape.dzc[rs * c.zc + c.zgi..], r, 3 * h, c.zc),
+                    wih_cop,
+                    false,
+                );
+                tape.dkv[rs * 2 * d..(rs + r) * 2 * d].fill(0.0);
+                let ak = b * self.sz.k * n * n;
+                attention_backward(
+                    self.sz,
+                    b,
+                    &tape.alpha[step * ak..(step + 1) * ak],
+                    &tape.zc[rs * c.zc..],
+                    &tape.kv[rs * 2 * d..(rs + r) * 2 * d],
+                    &tape.dzcop,
+                    &mut tape.dzc[rs * c.zc..],
+                    &mut tape.dkv[rs * 2 * d..(rs + r) * 2 * d],
+                    &mut tape.dalpha,
+                    (c.zc, c.zq, scale),
+                );
+                // d m_{step-1} through the keys and values, then the quantizer (STE + PACT).
+                gemm_nn(
+                    MatMut::new(&mut tape.dsent, r, m),
+                    Mat::new(&tape.dkv[rs * 2 * d..(rs + r) * 2 * d], r, 2 * d),
+                    Mat::new(&tape.w.wkv, 2 * d, m),
+                    false,
+                );
+                for row in 0..r {
+                    let src = (rs - r + row) * c.zc + c.zm;
+                    for (kk, &cl) in tape.clip.iter().enumerate() {
+                        let gv = tape.dsent[row * m + kk];
+                        let x = tape.zc[src + kk];
+                        let v = if x > cl {
+                            dclip[kk] += gv;
+                            0.0
+                        } else if x < -cl {
+                            dclip[kk] -= gv;
+                            0.0
+                        } else {
+                            gv
+                        };
+                        tape.dzc[src + kk] = v;
+                        tape.dph[(rs + row) * c.hs + c.pm + kk] = v;
                     }
                 }
+            } else if step > 0 {
+                tape.dkv[rs * 2 * d..(rs + r) * 2 * d].fill(0.0);
+                for row in 0..r {
+                    tape.dzc[(rs - r + row) * c.zc + c.zm..][..m].fill(0.0);
+                    tape.dph[(rs + row) * c.hs + c.pm..][..m].fill(0.0);
+                }
             }
+            for row in 0..r {
+                let (dst, src) = ((rs + row) * c.hs + c.pq, (rs + row) * c.zc + c.zq);
+                tape.dph[dst..dst + d].copy_from_slice(&tape.dzc[src..src + d]);
+            }
+            // d h_step += [d gh | d query | d mraw_{step-1}] W_h.
             gemm_nn(
-                MatMut::new(&mut tape.dh_prev, r, h),
-                Mat::new(&tape.dqp[rs * d..(rs + r) * d], r, d),
-                wq_h,
-                true,
-            );
-            // d m_{step-1} for the next iteration.
-            self.att_k.input_grad_block(
-                p,
-                0,
-                Mat::new(&tape.dkeys[rs * d..(rs + r) * d], r, d),
-                MatMut::new(&mut tape.dsent, r, m),
-                false,
-            );
-            self.att_v.input_grad_block(
-                p,
-                0,
-                Mat::new(&tape.dvals[rs * d..(rs + r) * d], r, d),
-                MatMut::new(&mut tape.dsent, r, m),
+                MatMut::new(&mut tape.carried, r, h),
+                Mat::new(&tape.dph[rs * c.hs..(rs + r) * c.hs], r, c.hs),
+                Mat::new(&tape.w.wh, c.hs, h),
                 true,
             );
         }
-        // h_0 = tanh(W_init s0 + b): dh_prev now holds d h_0.
-        for (dv, &hv) in tape.dh_prev.iter_mut().zip(&tape.hs[..r * h]) {
+        // h_0 = tanh(W_init s0 + b): carried now holds d h_0.
+        for (dv, &hv) in tape.carried.iter_mut().zip(&tape.hs[..r * h]) {
             *dv *= 1.0 - hv * hv;
         }
         self.init.grad(
             lay,
             g,
-            Mat::new(&tape.dh_prev, r, h),
+            Mat::new(&tape.carried, r, h),
             Mat::new(&bt.ego_s0, r, e),
         );
         // Clip.
@@ -1036,66 +1256,200 @@ impl CopNet {
                 *gv += dc * softplus(raw).1;
             }
         }
-        // Batched weight gradients of the recurrent blocks.
+        // Weight gradients over all steps. Everything that read z_lop, in one GEMM.
         let zm = Mat::new(&tape.z, tr, zl);
-        let h_prev_all = Mat::new(&tape.hs[..tr * h], tr, h);
-        let drm = Mat::new(&tape.draw, tr, m);
-        self.msg.grad_block(lay, g, 0, drm, zm);
-        self.msg.grad_block(lay, g, zl, drm, hall);
-        self.msg.grad_bias(lay, g, drm);
-        let dgim = Mat::new(&tape.dgi, tr, 3 * h);
-        self.gru
-            .grad_hh(lay, g, &tape.dgi, &tape.dgh, &tape.hs[..tr * h]);
-        self.gru.grad_ih_block(lay, g, 0, dgim, zm);
+        let dzcm = Mat::new(&tape.dzc, tr, c.zc);
+        gemm_tn(MatMut::new(&mut tape.gw, c.zc, zl), dzcm, zm, false);
+        let gwz = Mat::new(&tape.gw, c.zc, zl);
+        add_to(self.lop_d1.gwm(lay, g), gwz.rows(0, eh));
+        add_to(self.att_q.gwm(lay, g).cols(0, zl), gwz.rows(c.zq, d));
+        add_to(
+            MatMut::new(&mut g[lay.range(self.gru.w_ih)], 3 * h, self.gru.i).cols(0, zl),
+            gwz.rows(c.zgi, 3 * h),
+        );
+        add_to(self.msg.gwm(lay, g).cols(0, zl), gwz.rows(c.zm, m));
+        self.lop_d1.grad_bias(lay, g, dzcm.cols(0, eh));
+        bias_grad(
+            &mut g[lay.range(self.gru.b_ih)],
+            &tape.dzc[c.zgi..],
+            tr,
+            c.zc,
+        );
+        self.msg.grad_bias(lay, g, dzcm.cols(c.zm, m));
+        // Everything that read h_t per step, in one GEMM.
+        let dphm = Mat::new(&tape.dph, tr, c.hs);
+        gemm_tn(
+            MatMut::new(&mut tape.gw, c.hs, h),
+            dphm,
+            Mat::new(&tape.hs[..tr * h], tr, h),
+            false,
+        );
+        let gwh = Mat::new(&tape.gw, c.hs, h);
+        add_to(
+            MatMut::new(&mut g[lay.range(self.gru.w_hh)], 3 * h, h),
+            gwh.rows(0, 3 * h),
+        );
+        add_to(self.att_q.gwm(lay, g).cols(zl, h), gwh.rows(c.pq, d));
+        add_to(self.msg.gwm(lay, g).cols(zl, h), gwh.rows(c.pm, m));
+        bias_grad(&mut g[lay.range(self.gru.b_hh)], &tape.dph, tr, c.hs);
+        // W_ih's z_cop and action blocks.
+        let dgim = dzcm.cols(c.zgi, 3 * h);
         self.gru
             .grad_ih_block(lay, g, zl, dgim, Mat::new(&tape.zcop, tr, d));
-        self.gru
-            .grad_ih_block(lay, g, zl + d, dgim, Mat::new(&bt.last_action, tr, a));
-        let dqpm = Mat::new(&tape.dqp, tr, d);
-        self.att_q.grad_block(lay, g, 0, dqpm, zm);
-        self.att_q.grad_block(lay, g, zl, dqpm, h_prev_all);
+        tape.gw[..a * 3 * h].fill(0.0);
+        sparse_tn(
+            MatMut::new(&mut tape.gw, a, 3 * h),
+            Mat::new(&bt.last_action, tr, a),
+            dgim,
+        );
+        add_to_t(
+            MatMut::new(&mut g[lay.range(self.gru.w_ih)], 3 * h, self.gru.i).cols(zl + d, a),
+            Mat::new(&tape.gw, a, 3 * h),
+        );
         // Keys and values of step t come from the messages of step t - 1.
         if t1 > 1 {
             let rest = (t1 - 1) * r;
-            let sent_prev = Mat::new(&tape.sent[..rest * m], rest, m);
-            self.att_k
-                .grad(lay, g, Mat::new(&tape.dkeys[r * d..], rest, d), sent_prev);
-            self.att_v
-                .grad(lay, g, Mat::new(&tape.dvals[r * d..], rest, d), sent_prev);
+            gemm_tn(
+                MatMut::new(&mut tape.gw, 2 * d, m),
+                Mat::new(&tape.dkv[r * 2 * d..], rest, 2 * d),
+                Mat::new(&tape.sent[..rest * m], rest, m),
+                false,
+            );
+            add_to(self.att_k.gwm(lay, g), Mat::new(&tape.gw, d, m));
+            add_to(self.att_v.gwm(lay, g), Mat::new(&tape.gw[d * m..], d, m));
         }
-        // dz_lop from the message, GRU input and query blocks, then the LOP decoder.
-        sized(&mut tape.dz, tr * zl);
-        self.msg
-            .input_grad_block(p, 0, drm, MatMut::new(&mut tape.dz, tr, zl), false);
+        // d z_lop from every layer that read it, in one GEMM; then the LOP encoder.
+        reuse(&mut tape.dz, tr * zl);
         gemm_nn(
             MatMut::new(&mut tape.dz, tr, zl),
-            dgim,
-            self.gru.wih(p).cols(0, zl),
-            true,
+            dzcm,
+            Mat::new(&tape.w.wz, c.zc, zl),
+            false,
         );
-        self.att_q
-            .input_grad_block(p, 0, dqpm, MatMut::new(&mut tape.dz, tr, zl), true);
-        let dom = Mat::new(&tape.dohat, tr, o);
-        self.lop_d2.grad(lay, g, dom, Mat::new(&tape.d1, tr, eh));
-        sized(&mut tape.dd1, tr * eh);
-        self.lop_d2
-            .input_grad_block(p, 0, dom, MatMut::new(&mut tape.dd1, tr, eh), false);
-        relu_backward(&mut tape.dd1, &tape.d1);
-        let dd1 = Mat::new(&tape.dd1, tr, eh);
-        self.lop_d1.grad(lay, g, dd1, zm);
-        self.lop_d1
-            .input_grad_block(p, 0, dd1, MatMut::new(&mut tape.dz, tr, zl), true);
-        // Encoder (dd1 is reused as d e1).
         let dzm = Mat::new(&tape.dz, tr, zl);
         self.lop_e2.grad(lay, g, dzm, Mat::new(&tape.e1, tr, eh));
+        reuse(&mut tape.de1, tr * eh);
         self.lop_e2
-            .input_grad_block(p, 0, dzm, MatMut::new(&mut tape.dd1, tr, eh), false);
-        relu_backward(&mut tape.dd1, &tape.e1);
+            .input_grad_block(p, 0, dzm, MatMut::new(&mut tape.de1, tr, eh), false);
+        relu_backward(&mut tape.de1, &tape.e1);
         self.lop_e1.grad(
             lay,
             g,
-            Mat::new(&tape.dd1, tr, eh),
+            Mat::new(&tape.de1, tr, eh),
             Mat::new(&bt.obs, tr, o),
         );
+    }
+}
+
+/// The attention of one step over the messages received (`links`: `[B, N, N]`, receiver
+/// major), one head of `dh` at a time: scores `q . k_j / sqrt(dh)` over linked senders,
+/// softmax, `z_cop = sum_j alpha_j v_j`. Rows of `zc` (row stride `ldz`, query at `zq`) and
+/// `kv` (`[B N, 2D]`) are this step's; writes `alpha` (`[B, K, N, N]`) and `zcop`
+/// (`[B N, D]`), zero for a receiver with no linked sender.
+#[allow(clippy::too_many_arguments)]
+fn attention_forward(
+    sz: Sizes,
+    b: usize,
+    links: &[f32],
+    zc: &[f32],
+    ldz: usize,
+    zq: usize,
+    kv: &[f32],
+    alpha: &mut [f32],
+    zcop: &mut [f32],
+) {
+    let Sizes { n, k, dh, d, .. } = sz;
+    let scale = 1.0 / (dh as f32).sqrt();
+    for bi in 0..b {
+        for i in 0..n {
+            let lrow = bi * n + i;
+            let lk = &links[lrow * n..(lrow + 1) * n];
+            for hk in 0..k {
+                let q = &zc[lrow * ldz + zq + hk * dh..][..dh];
+                let al = &mut alpha[((bi * k + hk) * n + i) * n..][..n];
+                let zc_out = &mut zcop[lrow * d + hk * dh..][..dh];
+                let mut mx = f32::NEG_INFINITY;
+                let mut any = false;
+                for j in 0..n {
+                    if lk[j] > 0.5 {
+                        let kr = (bi * n + j) * 2 * d + hk * dh;
+                        let sc = kernels::dot(q, &kv[kr..kr + dh]) * scale;
+                        al[j] = sc;
+                        mx = mx.max(sc);
+                        any = true;
+                    }
+                }
+                zc_out.fill(0.0);
+                if !any {
+                    al.fill(0.0);
+                    continue;
+                }
+                let mut sum = 0f32;
+                for j in 0..n {
+                    if lk[j] > 0.5 {
+                        al[j] = (al[j] - mx).exp();
+                        sum += al[j];
+                    } else {
+                        al[j] = 0.0;
+                    }
+                }
+                for j in 0..n {
+                    al[j] /= sum;
+                    if al[j] != 0.0 {
+                        let vr = (bi * n + j) * 2 * d + d + hk * dh;
+                        kernels::axpy(zc_out, al[j], &kv[vr..vr + dh]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The backward of [`attention_forward`] for one step: from `dzcop` (`[B N, D]`) adds
+/// the query gradient to `dzc`'s query block and the key and value gradients to `dkv`.
+/// `(ldz, zq, scale)`: the row stride of `zc` / `dzc`, the query's column, `1 / sqrt(dh)`.
+#[allow(clippy::too_many_arguments)]
+fn attention_backward(
+    sz: Sizes,
+    b: usize,
+    alpha: &[f32],
+    zc: &[f32],
+    kv: &[f32],
+    dzcop: &[f32],
+    dzc: &mut [f32],
+    dkv: &mut [f32],
+    dalpha: &mut [f32],
+    (ldz, zq, scale): (usize, usize, f32),
+) {
+    let Sizes { n, k, dh, d, .. } = sz;
+    for bi in 0..b {
+        for i in 0..n {
+            let lrow = bi * n + i;
+            for hk in 0..k {
+                let al = &alpha[((bi * k + hk) * n + i) * n..][..n];
+                if al.iter().all(|&x| x == 0.0) {
+                    continue;
+                }
+                let gz = &dzcop[lrow * d + hk * dh..][..dh];
+                let mut dot = 0f32;
+                for j in 0..n {
+                    let vr = (bi * n + j) * 2 * d + d + hk * dh;
+                    let da = kernels::dot(gz, &kv[vr..vr + dh]);
+                    dalpha[j] = da;
+                    dot += al[j] * da;
+                }
+                let qr = lrow * ldz + zq + hk * dh;
+                for j in 0..n {
+                    if al[j] == 0.0 {
+                        continue;
+                    }
+                    let kr = (bi * n + j) * 2 * d + hk * dh;
+                    kernels::axpy(&mut dkv[kr + d..kr + d + dh], al[j], gz);
+                    let ds = al[j] * (dalpha[j] - dot) * scale;
+                    kernels::axpy(&mut dzc[qr..qr + dh], ds, &kv[kr..kr + dh]);
+                    kernels::axpy(&mut dkv[kr..kr + dh], ds, &zc[qr..qr + dh]);
+                }
+            }
+        }
     }
 }

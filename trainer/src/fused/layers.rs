@@ -132,13 +132,6 @@ pub(crate) fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
-/// `tanh(x) = 1 - 2 / (exp(2x) + 1)`: one `expf` (glibc's `tanhf` goes through `expm1f`, which
-/// was the larger cost of the GRU gates); absolute error within a few f32 ulps of 1, exact
-/// limits `+-1`.
-pub(crate) fn tanh(x: f32) -> f32 {
-    1.0 - 2.0 / ((2.0 * x).exp() + 1.0)
-}
-
 impl Gru {
     /// `name.w_ih`, `name.w_hh`, `name.b_ih`, `name.b_hh`.
     pub fn new(l: &mut Layout, name: &str, i: usize, h: usize) -> Self {
@@ -182,23 +175,21 @@ impl Gru {
             self.whh(p),
             false,
         );
-        add_bias(gh, rows, 3 * h, p.get(self.b_hh));
-        for row in 0..rows {
-            let gir = &gi[row * 3 * h..(row + 1) * 3 * h];
-            let ghr = &gh[row * 3 * h..(row + 1) * 3 * h];
-            for k in 0..h {
-                let o = row * h + k;
-                let r = sigmoid(gir[k] + ghr[k]);
-                let z = sigmoid(gir[h + k] + ghr[h + k]);
-                let ghn = ghr[2 * h + k];
-                let n = tanh(gir[2 * h + k] + r * ghn);
-                tape.r[o] = r;
-                tape.z[o] = z;
-                tape.n[o] = n;
-                tape.ghn[o] = ghn;
-                h_out[o] = (1.0 - z) * n + z * h_prev[o];
-            }
-        }
+        super::kernels::gru_forward(
+            rows,
+            h,
+            gi,
+            3 * h,
+            gh,
+            3 * h,
+            p.get(self.b_hh),
+            h_prev,
+            h_out,
+            tape.r,
+            tape.z,
+            tape.n,
+            tape.ghn,
+        );
     }
 
     /// The elementwise backward of one step: from `dh: [R, H]` (gradient of `h_out`) writes
@@ -220,27 +211,21 @@ impl Gru {
     ) {
         let h = self.h;
         let rows = dh.len() / h;
-        for row in 0..rows {
-            let gi = &mut dgi[row * 3 * h..(row + 1) * 3 * h];
-            let gh = &mut dgh[row * 3 * h..(row + 1) * 3 * h];
-            for k in 0..h {
-                let o = row * h + k;
-                let (rr, zz, nn) = (r[o], z[o], n[o]);
-                let d = dh[o];
-                let dn = d * (1.0 - zz);
-                let dz = d * (h_prev[o] - nn);
-                dh_prev[o] = d * zz;
-                let dn_pre = dn * (1.0 - nn * nn);
-                let dr_pre = dn_pre * ghn[o] * rr * (1.0 - rr);
-                let dz_pre = dz * zz * (1.0 - zz);
-                gi[k] = dr_pre;
-                gi[h + k] = dz_pre;
-                gi[2 * h + k] = dn_pre;
-                gh[k] = dr_pre;
-                gh[h + k] = dz_pre;
-                gh[2 * h + k] = dn_pre * rr;
-            }
-        }
+        super::kernels::gru_backward(
+            rows,
+            h,
+            dh,
+            h_prev,
+            r,
+            z,
+            n,
+            ghn,
+            dgi,
+            3 * h,
+            dgh,
+            3 * h,
+            dh_prev,
+        );
         gemm_nn(
             MatMut::new(dh_prev, rows, h),
             Mat::new(dgh, rows, 3 * h),
@@ -280,6 +265,15 @@ impl Gru {
 pub fn sized<T: Clone + Default>(v: &mut Vec<T>, len: usize) {
     v.clear();
     v.resize(len, T::default());
+}
+
+/// Sizes `v` to `len` elements without clearing it (buffers fully overwritten by their pass:
+/// after the first batch of a shape their contents are stale, never read).
+pub fn reuse<T: Clone + Default>(v: &mut Vec<T>, len: usize) {
+    if v.len() != len {
+        v.clear();
+        v.resize(len, T::default());
+    }
 }
 
 /// `max(x, 0)` in place.

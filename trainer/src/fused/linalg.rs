@@ -251,6 +251,85 @@ pub fn bias_grad(db: &mut [f32], dy: &[f32], rows: usize, ld: usize) {
     }
 }
 
+/// `dst += src` (same shapes).
+pub fn add_to(dst: MatMut<'_>, src: Mat<'_>) {
+    assert_eq!((dst.rows, dst.cols), (src.rows, src.cols), "add_to: shapes");
+    for r in 0..src.rows {
+        let d = &mut dst.data[r * dst.ld..r * dst.ld + src.cols];
+        for (v, &s) in d
+            .iter_mut()
+            .zip(&src.data[r * src.ld..r * src.ld + src.cols])
+        {
+            *v += s;
+        }
+    }
+}
+
+/// `dst += src^T` (`dst: [c, r]` for `src: [r, c]`).
+pub fn add_to_t(dst: MatMut<'_>, src: Mat<'_>) {
+    assert_eq!(
+        (dst.rows, dst.cols),
+        (src.cols, src.rows),
+        "add_to_t: shapes"
+    );
+    for r in 0..src.rows {
+        for c in 0..src.cols {
+            dst.data[c * dst.ld + r] += src.data[r * src.ld + c];
+        }
+    }
+}
+
+/// Writes `src` densely (row stride `src.cols`) into the front of `dst`.
+pub fn put(dst: &mut [f32], src: Mat<'_>) {
+    for r in 0..src.rows {
+        dst[r * src.cols..(r + 1) * src.cols]
+            .copy_from_slice(&src.data[r * src.ld..r * src.ld + src.cols]);
+    }
+}
+
+/// `dX (+)= dY W` for a sparse `dy: [R, O]` (`w: [O, I]`), skipping its zeros: one `axpy` of
+/// a row of `W` per non-zero. For a row with one non-zero (a one-hot action, the taken
+/// action's TD gradient) the result is bit-identical to the dense product's.
+pub fn sparse_nn(dx: MatMut<'_>, dy: Mat<'_>, w: Mat<'_>, accumulate: bool) {
+    assert_eq!(dy.cols, w.rows, "sparse_nn: inner dims");
+    assert_eq!(
+        (dx.rows, dx.cols),
+        (dy.rows, w.cols),
+        "sparse_nn: output shape"
+    );
+    let n = w.cols;
+    for r in 0..dy.rows {
+        let out = &mut dx.data[r * dx.ld..r * dx.ld + n];
+        if !accumulate {
+            out.fill(0.0);
+        }
+        for (c, &v) in dy.data[r * dy.ld..r * dy.ld + dy.cols].iter().enumerate() {
+            if v != 0.0 {
+                super::kernels::axpy(out, v, &w.data[c * w.ld..c * w.ld + n]);
+            }
+        }
+    }
+}
+
+/// `dW += dY^T X` for a sparse `dy: [R, O]` (`x: [R, I]`, `dw: [O, I]`), skipping its zeros.
+pub fn sparse_tn(dw: MatMut<'_>, dy: Mat<'_>, x: Mat<'_>) {
+    assert_eq!(dy.rows, x.rows, "sparse_tn: inner dims");
+    assert_eq!(
+        (dw.rows, dw.cols),
+        (dy.cols, x.cols),
+        "sparse_tn: output shape"
+    );
+    let n = x.cols;
+    for r in 0..dy.rows {
+        let xr = &x.data[r * x.ld..r * x.ld + n];
+        for (c, &v) in dy.data[r * dy.ld..r * dy.ld + dy.cols].iter().enumerate() {
+            if v != 0.0 {
+                super::kernels::axpy(&mut dw.data[c * dw.ld..c * dw.ld + n], v, xr);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -337,5 +416,52 @@ mod tests {
             true,
         );
         assert!(y.iter().zip(&full).all(|(a, b)| (a - b).abs() < 1e-5));
+    }
+
+    #[test]
+    fn sparse_products_match_the_dense_ones() {
+        let (r, o, i) = (6, 5, 4);
+        // Rows with no, one and two non-zeros.
+        let mut dy = vec![0f32; r * o];
+        for (row, cols) in [
+            (0, vec![]),
+            (1, vec![2]),
+            (2, vec![0, 4]),
+            (3, vec![1]),
+            (5, vec![3]),
+        ] {
+            for c in cols {
+                dy[row * o + c] = 0.5 + c as f32;
+            }
+        }
+        let w = seq(o * i, 0.3);
+        let x = seq(r * i, 0.8);
+        let (mut dense, mut sparse) = (vec![0.0; r * i], vec![1.0; r * i]);
+        gemm_nn(
+            MatMut::new(&mut dense, r, i),
+            Mat::new(&dy, r, o),
+            Mat::new(&w, o, i),
+            false,
+        );
+        sparse_nn(
+            MatMut::new(&mut sparse, r, i),
+            Mat::new(&dy, r, o),
+            Mat::new(&w, o, i),
+            false,
+        );
+        assert!(dense.iter().zip(&sparse).all(|(a, b)| (a - b).abs() < 1e-6));
+        let (mut dense, mut sparse) = (vec![0.25; o * i], vec![0.25; o * i]);
+        gemm_tn(
+            MatMut::new(&mut dense, o, i),
+            Mat::new(&dy, r, o),
+            Mat::new(&x, r, i),
+            true,
+        );
+        sparse_tn(
+            MatMut::new(&mut sparse, o, i),
+            Mat::new(&dy, r, o),
+            Mat::new(&x, r, i),
+        );
+        assert!(dense.iter().zip(&sparse).all(|(a, b)| (a - b).abs() < 1e-6));
     }
 }

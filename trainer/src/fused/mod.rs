@@ -5,6 +5,7 @@
 //! - [`params`]: one flat buffer with named views (the tch learner's parameter names).
 //! - [`linalg`]: strided views and the three GEMM shapes of a linear layer (`matrixmultiply`).
 //! - [`layers`]: linear layers and the GRU cell, forward and backward.
+//! - [`kernels`]: vectorised elementwise kernels (`exp`, the GRU gates, short dot products).
 //! - [`batch`]: a replay batch laid out time-major.
 //! - [`rnn`], [`cop`], [`mixer`]: the networks.
 //! - [`learner`]: loss, targets, gradient, clipping, Adam, target updates.
@@ -13,6 +14,7 @@
 pub mod actor;
 pub mod batch;
 pub mod cop;
+pub mod kernels;
 pub mod layers;
 pub mod learner;
 pub mod linalg;
