@@ -48,8 +48,7 @@ use super::batch::Batch;
 use super::kernels;
 use super::layers::{relu, relu_backward, reuse, sigmoid, Gru, Lin};
 use super::linalg::{
-    add_bias, add_to, add_to_t, bias_grad, gemm_nn, gemm_nt, gemm_tn, put, sparse_nn, sparse_tn,
-    Mat, MatMut,
+    add_to, add_to_t, bias_grad, gemm_nn, gemm_nt, gemm_tn, put, sparse_nn, sparse_tn, Mat, MatMut,
 };
 use super::params::{Init, Layout, Pid, View};
 use crate::config::{TdGradient, TrainConfig};
@@ -78,6 +77,8 @@ pub struct MergePlan {
     pub unit_of: Vec<usize>,
     /// Observation block `(start, width)` of unit `u` for agent `i` (`[N, U]`).
     pub blocks: Vec<(usize, usize)>,
+    /// Per agent, the dims with an observation source and that source: `(k, gather)`.
+    pub sources: Vec<Vec<(usize, usize)>>,
 }
 
 impl MergePlan {
@@ -108,7 +109,16 @@ impl MergePlan {
                 }
             }
         }
+        let sources = (0..na)
+            .map(|i| {
+                (0..s)
+                    .filter(|&k| has_src[i * s + k])
+                    .map(|k| (k, gather[i * s + k]))
+                    .collect()
+            })
+            .collect();
         MergePlan {
+            sources,
             n_agents: na,
             n_units: nu,
             ego_dim: s,
@@ -284,6 +294,10 @@ pub struct CopTape {
     dsent: Vec<f32>,
     dalpha: Vec<f32>,
     gw: Vec<f32>,
+    /// The local-consistency loss's gradient w.r.t. `s'` `[.., E]`, left by
+    /// [`CopNet::aux_losses`] for the backward of the same forward (`dloc_ready`).
+    dloc: Vec<f32>,
+    dloc_ready: bool,
 }
 
 /// `softplus` with PyTorch's threshold (identity above 20) and its derivative.
@@ -549,56 +563,59 @@ impl CopNet {
         let tr = t1 * r;
         let bnn = b * n * n;
         self.stack(p, &mut tape.w);
+        tape.dloc_ready = false;
         // Clips.
         reuse(&mut tape.clip, m);
         for (cl, &raw) in tape.clip.iter_mut().zip(p.get(self.clip_raw)) {
             *cl = softplus(raw).0;
         }
-        // LOP encoder over all steps.
-        let obs = Mat::new(&bt.obs, tr, o);
+        // Everything before the recurrence, block by block of rows (a block's activations
+        // stay in cache from one layer to the next): the LOP encoder; every layer reading
+        // z_lop in one GEMM (LOP decoder, and the z_lop blocks of the query, the GRU input and
+        // the message), then their biases, the decoder's ReLU and the GRU input's one-hot
+        // action block (a column of W_ih, added where the action is); the LOP decoder's output.
+        reuse(
+            &mut tape.vis,
+            self.merge.as_ref().map_or(0, |mp| mp.n_units),
+        );
         reuse(&mut tape.e1, tr * eh);
-        self.lop_e1.forward(p, obs, &mut tape.e1);
-        relu(&mut tape.e1);
         reuse(&mut tape.z, tr * zl);
-        self.lop_e2
-            .forward(p, Mat::new(&tape.e1, tr, eh), &mut tape.z);
-        // Every layer reading z_lop in one GEMM: LOP decoder, and the z_lop blocks of the
-        // query, the GRU input and the message; then their biases, the decoder's ReLU and the
-        // GRU input's action block (a one-hot row: a column of W_ih).
         reuse(&mut tape.zc, tr * c.zc);
-        gemm_nt(
-            MatMut::new(&mut tape.zc, tr, c.zc),
-            Mat::new(&tape.z, tr, zl),
-            Mat::new(&tape.w.wz, c.zc, zl),
-            false,
-        );
-        sparse_nn(
-            MatMut::strided(&mut tape.zc[c.zgi..], tr, 3 * h, c.zc),
-            Mat::new(&bt.last_action, tr, a),
-            Mat::new(&tape.w.wa_t, a, 3 * h),
-            true,
-        );
-        {
-            let (bd1, bih) = (p.get(self.lop_d1.b.expect("bias")), p.get(self.gru.b_ih));
-            let bm = p.get(self.msg.b.expect("bias"));
-            for row in tape.zc.chunks_exact_mut(c.zc) {
-                for (v, bb) in row[..eh].iter_mut().zip(bd1) {
-                    *v += bb;
-                    if *v < 0.0 {
-                        *v = 0.0;
+        reuse(&mut tape.ohat, tr * o);
+        let (bd1, bih) = (p.get(self.lop_d1.b.expect("bias")), p.get(self.gru.b_ih));
+        let bm = p.get(self.msg.b.expect("bias"));
+        for (r0, nr) in row_blocks(tr) {
+            let e1 = &mut tape.e1[r0 * eh..(r0 + nr) * eh];
+            self.lop_e1
+                .forward(p, Mat::new(&bt.obs[r0 * o..(r0 + nr) * o], nr, o), e1);
+            relu(e1);
+            let z = &mut tape.z[r0 * zl..(r0 + nr) * zl];
+            self.lop_e2.forward(p, Mat::new(e1, nr, eh), z);
+            let zc = &mut tape.zc[r0 * c.zc..(r0 + nr) * c.zc];
+            gemm_nt(
+                MatMut::new(zc, nr, c.zc),
+                Mat::new(z, nr, zl),
+                Mat::new(&tape.w.wz, c.zc, zl),
+                false,
+            );
+            for (k, row) in zc.chunks_exact_mut(c.zc).enumerate() {
+                relu_bias(&mut row[..eh], bd1);
+                let gi = &mut row[c.zgi..c.zgi + 3 * h];
+                let la = &bt.last_action[(r0 + k) * a..(r0 + k + 1) * a];
+                for (ci, &v) in la.iter().enumerate() {
+                    if v != 0.0 {
+                        kernels::axpy(gi, v, &tape.w.wa_t[ci * 3 * h..(ci + 1) * 3 * h]);
                     }
                 }
-                for (v, bb) in row[c.zgi..c.zgi + 3 * h].iter_mut().zip(bih) {
-                    *v += bb;
-                }
-                for (v, bb) in row[c.zm..c.zm + m].iter_mut().zip(bm) {
-                    *v += bb;
-                }
+                add_row(gi, bih);
+                add_row(&mut row[c.zm..c.zm + m], bm);
             }
+            self.lop_d2.forward(
+                p,
+                Mat::strided(zc, nr, eh, c.zc),
+                &mut tape.ohat[r0 * o..(r0 + nr) * o],
+            );
         }
-        reuse(&mut tape.ohat, tr * o);
-        self.lop_d2
-            .forward(p, Mat::strided(&tape.zc, tr, eh, c.zc), &mut tape.ohat);
         // The recurrence.
         reuse(&mut tape.hs, (t1 + 1) * r * h);
         reuse(&mut tape.sent0, r * m);
@@ -719,67 +736,63 @@ impl CopNet {
             false,
         );
         self.messages(bt, tape, t1 - 1, dropout_rng);
-        // State decoder and the Q head's h block in one GEMM over all steps, the merge, the
-        // Q head.
-        let hall = Mat::new(&tape.hs[r * h..], tr, h);
+        // After the recurrence, block by block of rows: the state decoder and the Q head's h
+        // block in one GEMM, the merge, the Q head.
         reuse(&mut tape.hc, tr * c.hc);
-        gemm_nt(
-            MatMut::new(&mut tape.hc, tr, c.hc),
-            hall,
-            Mat::new(&tape.w.wpost, c.hc, h),
-            false,
-        );
-        add_bias(
-            &mut tape.hc,
-            tr,
-            c.hc,
-            p.get(self.state_dec.b.expect("bias")),
-        );
         reuse(&mut tape.cop, tr * e);
         reuse(&mut tape.take, tr * e);
-        match &self.merge {
-            Some(mp) => {
-                reuse(&mut tape.vis, mp.n_units);
-                for row in 0..tr {
+        reuse(&mut tape.q, tr * a);
+        let (bsd, b1) = (
+            p.get(self.state_dec.b.expect("bias")),
+            p.get(self.q1.b.expect("bias")),
+        );
+        let w1cop = self.q1.wm(p).cols(0, e);
+        for (r0, nr) in row_blocks(tr) {
+            let hc = &mut tape.hc[r0 * c.hc..(r0 + nr) * c.hc];
+            gemm_nt(
+                MatMut::new(hc, nr, c.hc),
+                Mat::new(&tape.hs[(r + r0) * h..(r + r0 + nr) * h], nr, h),
+                Mat::new(&tape.w.wpost, c.hc, h),
+                false,
+            );
+            let cop = &mut tape.cop[r0 * e..(r0 + nr) * e];
+            let take = &mut tape.take[r0 * e..(r0 + nr) * e];
+            for k in 0..nr {
+                let row = r0 + k;
+                let sh = &mut hc[k * c.hc..k * c.hc + e];
+                add_row(sh, bsd);
+                let (cr, tk) = (&mut cop[k * e..(k + 1) * e], &mut take[k * e..(k + 1) * e]);
+                cr.copy_from_slice(sh);
+                tk.fill(false);
+                if let Some(mp) = &self.merge {
                     let i = row % n;
                     mp.visible(i, &bt.obs[row * o..(row + 1) * o], &mut tape.vis);
-                    for kk in 0..e {
-                        let take = mp.has_src[i * e + kk] && tape.vis[mp.unit_of[kk]];
-                        tape.take[row * e + kk] = take;
-                        tape.cop[row * e + kk] = if take {
-                            tape.ohat[row * o + mp.gather[i * e + kk]] * mp.scale[kk]
-                        } else {
-                            tape.hc[row * c.hc + kk]
-                        };
+                    let oh = &tape.ohat[row * o..(row + 1) * o];
+                    for &(kk, src) in &mp.sources[i] {
+                        if tape.vis[mp.unit_of[kk]] {
+                            tk[kk] = true;
+                            cr[kk] = oh[src] * mp.scale[kk];
+                        }
                     }
                 }
             }
-            None => {
-                for (dst, src) in tape.cop.chunks_exact_mut(e).zip(tape.hc.chunks_exact(c.hc)) {
-                    dst.copy_from_slice(&src[..e]);
-                }
+            // q1 = relu(h W1_h^T + cop W1_cop^T + b1) (the h block is already in hc).
+            gemm_nt(
+                MatMut::strided(&mut hc[e..], nr, qh, c.hc),
+                Mat::new(cop, nr, e),
+                w1cop,
+                true,
+            );
+            for row in hc.chunks_exact_mut(c.hc) {
+                relu_bias(&mut row[e..], b1);
             }
+            self.q2.forward(
+                p,
+                Mat::strided(&hc[e..], nr, qh, c.hc),
+                &mut tape.q[r0 * a..(r0 + nr) * a],
+            );
         }
-        // q1 = relu(h W1_h^T + cop W1_cop^T + b1) (the h block is already in hc).
-        gemm_nt(
-            MatMut::strided(&mut tape.hc[e..], tr, qh, c.hc),
-            Mat::new(&tape.cop, tr, e),
-            self.q1.wm(p).cols(0, e),
-            true,
-        );
-        let b1 = p.get(self.q1.b.expect("bias"));
-        for row in tape.hc.chunks_exact_mut(c.hc) {
-            for (v, bb) in row[e..].iter_mut().zip(b1) {
-                *v += bb;
-                if *v < 0.0 {
-                    *v = 0.0;
-                }
-            }
-        }
-        reuse(&mut tape.q, tr * a);
         tape.shape = [t1, r, h, m];
-        self.q2
-            .forward(p, Mat::strided(&tape.hc[e..], tr, qh, c.hc), &mut tape.q);
     }
 
     /// The messages of step `s`: adds the `h` block (in `tape.ph`) to the raw message,
@@ -831,8 +844,10 @@ impl CopNet {
         }
     }
 
-    /// The auxiliary losses of the last forward (weighted) given the step mask.
-    pub fn aux_losses(&self, bt: &Batch, tape: &CopTape, mask: &[f32]) -> CopAux {
+    /// The auxiliary losses of the last forward (weighted) given the step mask. Also leaves the
+    /// local-consistency loss's gradient in the tape for [`CopNet::backward`] (one pass for
+    /// both).
+    pub fn aux_losses(&self, bt: &Batch, tape: &mut CopTape, mask: &[f32]) -> CopAux {
         let (o, e) = (self.sz.o, self.sz.e);
         let hc = self.cols().hc;
         let cnt: f64 = mask.iter().map(|&v| v as f64).sum::<f64>().max(1.0);
@@ -851,17 +866,26 @@ impl CopNet {
             lop += (se_o * mk) as f64;
             cop += (se_e * mk) as f64;
         }
+        let mut dloc = std::mem::take(&mut tape.dloc);
+        reuse(&mut dloc, mask.len() * e);
+        dloc.fill(0.0);
+        let local = self.local_loss(bt, tape, mask, Some(&mut dloc));
+        tape.dloc = dloc;
+        tape.dloc_ready = true;
         CopAux {
             lop: self.w_lop as f64 * lop / (cnt * o as f64),
             cop: self.w_cop as f64 * cop / (cnt * e as f64),
-            local: self.local_loss(bt, tape, mask, None),
+            local,
         }
     }
 
     /// The local-consistency loss `w_local (L_seen + L_unseen)` (definition in
     /// [`crate::methods::cop::local_consistency_loss`]) of the last forward's `s'`; with
-    /// `grad` (rows of `E + QH`, `d s'` in the first `E` columns), adds its gradient w.r.t.
-    /// `s'`. `None` when off.
+    /// `grad` (`[.., E]`), adds its gradient w.r.t. `s'`. `None` when off.
+    fn local_loss_on(&self) -> bool {
+        self.local.is_some() && self.merge.is_some() && self.w_local > 0.0
+    }
+
     fn local_loss(
         &self,
         bt: &Batch,
@@ -874,7 +898,7 @@ impl CopNet {
             _ => return None,
         };
         let (n, e, nu) = (self.sz.n, self.sz.e, lp.n_units);
-        let ld = self.cols().hc;
+        let hc = self.cols().hc;
         let rows = mask.len();
         // Normalisers first.
         let (mut den_seen, mut den_un) = (0f64, 0f64);
@@ -906,7 +930,7 @@ impl CopNet {
             }
             let i = row % n;
             let vis = &bt.vis[row * nu..(row + 1) * nu];
-            let sh = &tape.hc[row * ld..row * ld + e];
+            let sh = &tape.hc[row * hc..row * hc + e];
             let eg = &bt.ego[row * e..(row + 1) * e];
             for k in 0..e {
                 let wk = m * vis[mp.unit_of[k]];
@@ -914,7 +938,7 @@ impl CopNet {
                     let dlt = sh[k] - eg[k];
                     seen += (wk * dlt * dlt) as f64;
                     if let Some(g) = grad.as_deref_mut() {
-                        g[row * ld + k] += w * 2.0 * wk * dlt / zs as f32;
+                        g[row * e + k] += w * 2.0 * wk * dlt / zs as f32;
                     }
                 }
             }
@@ -931,11 +955,11 @@ impl CopNet {
                 if let Some(g) = grad.as_deref_mut() {
                     let c = w * wu / zu as f32;
                     if sh[kh] > 0.0 {
-                        g[row * ld + kh] += c * inside;
+                        g[row * e + kh] += c * inside;
                     }
                     if 1.0 - q > 0.0 {
-                        g[row * ld + kx] -= c * hv * 2.0 * sh[kx] * lp.inv_sight2;
-                        g[row * ld + ky] -= c * hv * 2.0 * sh[ky] * lp.inv_sight2;
+                        g[row * e + kx] -= c * hv * 2.0 * sh[kx] * lp.inv_sight2;
+                        g[row * e + ky] -= c * hv * 2.0 * sh[ky] * lp.inv_sight2;
                     }
                 }
             }
@@ -1017,6 +1041,15 @@ impl CopNet {
             2.0 * self.w_lop / (cnt * o as f32),
             2.0 * self.w_cop / (cnt * e as f32),
         );
+        if !tape.dloc_ready {
+            let mut dloc = std::mem::take(&mut tape.dloc);
+            reuse(&mut dloc, tr * e);
+            dloc.fill(0.0);
+            self.local_loss(bt, tape, mask, Some(&mut dloc));
+            tape.dloc = dloc;
+        }
+        tape.dloc_ready = false;
+        let local_on = self.local_loss_on();
         reuse(&mut tape.dohat, tr * o);
         for (row, &mk) in mask.iter().enumerate() {
             let dro = &mut tape.dohat[row * o..(row + 1) * o];
@@ -1034,11 +1067,11 @@ impl CopNet {
             for j in 0..e {
                 drs[j] = ke * mk * (sh[j] - eg[j]);
             }
-        }
-        {
-            let mut ds = std::mem::take(&mut tape.dhc);
-            self.local_loss(bt, tape, mask, Some(&mut ds));
-            tape.dhc = ds;
+            if local_on {
+                for (v, &l) in drs.iter_mut().zip(&tape.dloc[row * e..(row + 1) * e]) {
+                    *v += l;
+                }
+            }
         }
         // Merge (nothing reaches it unless the TD gradient flows through the COP).
         if td_all {
@@ -1046,12 +1079,16 @@ impl CopNet {
                 Some(mp) => {
                     for row in 0..tr {
                         let i = row % n;
-                        for kk in 0..e {
-                            let gv = tape.dcop[row * e + kk];
-                            if tape.take[row * e + kk] {
-                                tape.dohat[row * o + mp.gather[i * e + kk]] += gv * mp.scale[kk];
-                            } else {
-                                tape.dhc[row * c.hc + kk] += gv;
+                        let dc = &tape.dcop[row * e..(row + 1) * e];
+                        let tk = &tape.take[row * e..(row + 1) * e];
+                        let drs = &mut tape.dhc[row * c.hc..row * c.hc + e];
+                        for ((s, &gv), &t) in drs.iter_mut().zip(dc).zip(tk) {
+                            *s += if t { 0.0 } else { gv };
+                        }
+                        let dro = &mut tape.dohat[row * o..(row + 1) * o];
+                        for &(kk, src) in &mp.sources[i] {
+                            if tk[kk] {
+                                dro[src] += dc[kk] * mp.scale[kk];
                             }
                         }
                     }
@@ -1451,5 +1488,33 @@ fn attention_backward(
                 }
             }
         }
+    }
+}
+
+/// Rows per block of the row-blocked passes (a block's activations, a few hundred KB, stay in
+/// L2 from one layer to the next).
+const ROW_BLOCK: usize = 256;
+
+/// `(first row, rows)` of the blocks of `rows` rows.
+fn row_blocks(rows: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..rows)
+        .step_by(ROW_BLOCK)
+        .map(move |r0| (r0, ROW_BLOCK.min(rows - r0)))
+}
+
+/// `v += b`.
+#[inline(always)]
+fn add_row(v: &mut [f32], b: &[f32]) {
+    for (x, &y) in v.iter_mut().zip(b) {
+        *x += y;
+    }
+}
+
+/// `v = relu(v + b)` (a select, so it vectorises).
+#[inline(always)]
+fn relu_bias(v: &mut [f32], b: &[f32]) {
+    for (x, &y) in v.iter_mut().zip(b) {
+        let t = *x + y;
+        *x = if t < 0.0 { 0.0 } else { t };
     }
 }

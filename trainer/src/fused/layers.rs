@@ -279,17 +279,14 @@ pub fn reuse<T: Clone + Default>(v: &mut Vec<T>, len: usize) {
 /// `max(x, 0)` in place.
 pub fn relu(x: &mut [f32]) {
     for v in x {
-        if *v < 0.0 {
-            *v = 0.0;
-        }
+        // A select, not a branch: vectorises.
+        *v = if *v < 0.0 { 0.0 } else { *v };
     }
 }
 
 /// `dx *= (y > 0)` (ReLU backward from its output, PyTorch's rule: zero gradient at 0).
 pub fn relu_backward(dx: &mut [f32], y: &[f32]) {
     for (d, &v) in dx.iter_mut().zip(y) {
-        if v <= 0.0 {
-            *d = 0.0;
-        }
+        *d = if v <= 0.0 { 0.0 } else { *d };
     }
 }

@@ -480,9 +480,12 @@ impl FusedLearner {
             dq[row * a + bt.actions[row] as usize] = dc;
         }
         let mut aux = Vec::new();
-        match (&nets.agent, &mut self.online.agent) {
+        // The agent's backward with its large products split over the threads allowed.
+        let grad = &mut self.grad;
+        let online = &mut self.online.agent;
+        super::linalg::with_threads(self.threads, || match (&nets.agent, online) {
             (AgentNet::Rnn(net), AgentTape::Rnn(tape)) => {
-                net.backward(vp, &nets.layout, &mut self.grad, bt, tape, &dq)
+                net.backward(vp, &nets.layout, grad, bt, tape, &dq)
             }
             (AgentNet::Cop(net), AgentTape::Cop(tape)) => {
                 let mask = bt.step_mask();
@@ -492,10 +495,10 @@ impl FusedLearner {
                 if let Some(l) = local {
                     aux.push(("local".to_string(), l));
                 }
-                net.backward(vp, &nets.layout, &mut self.grad, bt, tape, &dq, &mask);
+                net.backward(vp, &nets.layout, grad, bt, tape, &dq, &mask);
             }
             _ => unreachable!("a tape of another network"),
-        }
+        });
         let grad_norm = self
             .grad
             .iter()

@@ -147,26 +147,94 @@ fn sgemm(
         }
         return;
     }
+    let (ap, bp, cp) = (a.0.as_ptr(), b.0.as_ptr(), c.0.as_mut_ptr());
+    // Rows of C are disjoint memory when its columns are contiguous within a row.
+    let rows_disjoint = c.2 == 1 && c.1 >= n as isize;
+    if rows_disjoint && m >= 16 && m * k * n >= PAR_MIN_MACS && threads() > 1 {
+        // Two halves of C's rows, the second on a scoped thread: every element is computed
+        // exactly as in one call (same inner loop), so the result does not depend on it.
+        let m1 = (m / 2).div_ceil(8) * 8;
+        // SAFETY: as below; the two calls write disjoint row ranges of C.
+        let (a2, c2) = unsafe {
+            (
+                SendPtr(ap.offset(m1 as isize * a.1) as *mut f32),
+                SendPtr(cp.offset(m1 as isize * c.1)),
+            )
+        };
+        let b2 = SendPtr(bp as *mut f32);
+        std::thread::scope(|s| {
+            s.spawn(move || {
+                let (a2, b2, c2) = (a2.get(), b2.get(), c2.get());
+                // SAFETY: rows m1..m of the caller's checked views.
+                unsafe { raw_sgemm(m - m1, k, n, a2, a, b2, b, beta, c2, c.1, c.2) }
+            });
+            // SAFETY: rows 0..m1 of the caller's checked views.
+            unsafe { raw_sgemm(m1, k, n, ap, a, bp, b, beta, cp, c.1, c.2) }
+        });
+        return;
+    }
     // SAFETY: the callers' views checked that every index `r * rs + c * cs` for r < rows,
     // c < cols lies inside its slice (`Mat::strided` / `MatMut::strided`), and the shapes
     // passed here are those views' shapes; `c` is a unique borrow, so it aliases nothing.
+    unsafe { raw_sgemm(m, k, n, ap, a, bp, b, beta, cp, c.1, c.2) }
+}
+
+/// Products of at least this many multiply-adds split their rows over two threads when the
+/// calling thread allows it ([`with_threads`]).
+const PAR_MIN_MACS: usize = 16 << 20;
+
+thread_local! {
+    static THREADS: std::cell::Cell<usize> = const { std::cell::Cell::new(1) };
+}
+
+fn threads() -> usize {
+    THREADS.with(|t| t.get())
+}
+
+/// Runs `f` with the GEMMs it calls on this thread allowed `n` threads (1 or 2 are used;
+/// other threads keep their own setting, 1 by default).
+pub fn with_threads<R>(n: usize, f: impl FnOnce() -> R) -> R {
+    let old = THREADS.with(|t| t.replace(n.max(1)));
+    let out = f();
+    THREADS.with(|t| t.set(old));
+    out
+}
+
+/// A raw pointer that may cross to a scoped thread (the caller keeps the borrows alive and
+/// the written ranges disjoint).
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+
+// SAFETY: only used for disjoint row ranges of one GEMM inside `std::thread::scope`.
+unsafe impl Send for SendPtr {}
+
+impl SendPtr {
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+/// `matrixmultiply::sgemm` with `alpha = 1`; strides of `A` and `B` from `a`, `b`.
+///
+/// # Safety
+/// Every `r * rs + c * cs` of the three matrices is in bounds of its pointer's allocation, and
+/// `C` aliases neither `A` nor `B`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn raw_sgemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    ap: *const f32,
+    a: (&[f32], isize, isize),
+    bp: *const f32,
+    b: (&[f32], isize, isize),
+    beta: f32,
+    cp: *mut f32,
+    rsc: isize,
+    csc: isize,
+) {
     unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.0.as_ptr(),
-            a.1,
-            a.2,
-            b.0.as_ptr(),
-            b.1,
-            b.2,
-            beta,
-            c.0.as_mut_ptr(),
-            c.1,
-            c.2,
-        );
+        matrixmultiply::sgemm(m, k, n, 1.0, ap, a.1, a.2, bp, b.1, b.2, beta, cp, rsc, csc);
     }
 }
 
