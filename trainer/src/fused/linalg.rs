@@ -147,26 +147,94 @@ fn sgemm(
         }
         return;
     }
+    let (ap, bp, cp) = (a.0.as_ptr(), b.0.as_ptr(), c.0.as_mut_ptr());
+    // Rows of C are disjoint memory when its columns are contiguous within a row.
+    let rows_disjoint = c.2 == 1 && c.1 >= n as isize;
+    if rows_disjoint && m >= 16 && m * k * n >= PAR_MIN_MACS && threads() > 1 {
+        // Two halves of C's rows, the second on a scoped thread: every element is computed
+        // exactly as in one call (same inner loop), so the result does not depend on it.
+        let m1 = (m / 2).div_ceil(8) * 8;
+        // SAFETY: as below; the two calls write disjoint row ranges of C.
+        let (a2, c2) = unsafe {
+            (
+                SendPtr(ap.offset(m1 as isize * a.1) as *mut f32),
+                SendPtr(cp.offset(m1 as isize * c.1)),
+            )
+        };
+        let b2 = SendPtr(bp as *mut f32);
+        std::thread::scope(|s| {
+            s.spawn(move || {
+                let (a2, b2, c2) = (a2.get(), b2.get(), c2.get());
+                // SAFETY: rows m1..m of the caller's checked views.
+                unsafe { raw_sgemm(m - m1, k, n, a2, a, b2, b, beta, c2, c.1, c.2) }
+            });
+            // SAFETY: rows 0..m1 of the caller's checked views.
+            unsafe { raw_sgemm(m1, k, n, ap, a, bp, b, beta, cp, c.1, c.2) }
+        });
+        return;
+    }
     // SAFETY: the callers' views checked that every index `r * rs + c * cs` for r < rows,
     // c < cols lies inside its slice (`Mat::strided` / `MatMut::strided`), and the shapes
     // passed here are those views' shapes; `c` is a unique borrow, so it aliases nothing.
+    unsafe { raw_sgemm(m, k, n, ap, a, bp, b, beta, cp, c.1, c.2) }
+}
+
+/// Products of at least this many multiply-adds split their rows over two threads when the
+/// calling thread allows it ([`with_threads`]).
+const PAR_MIN_MACS: usize = 16 << 20;
+
+thread_local! {
+    static THREADS: std::cell::Cell<usize> = const { std::cell::Cell::new(1) };
+}
+
+fn threads() -> usize {
+    THREADS.with(|t| t.get())
+}
+
+/// Runs `f` with the GEMMs it calls on this thread allowed `n` threads (1 or 2 are used;
+/// other threads keep their own setting, 1 by default).
+pub fn with_threads<R>(n: usize, f: impl FnOnce() -> R) -> R {
+    let old = THREADS.with(|t| t.replace(n.max(1)));
+    let out = f();
+    THREADS.with(|t| t.set(old));
+    out
+}
+
+/// A raw pointer that may cross to a scoped thread (the caller keeps the borrows alive and
+/// the written ranges disjoint).
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+
+// SAFETY: only used for disjoint row ranges of one GEMM inside `std::thread::scope`.
+unsafe impl Send for SendPtr {}
+
+impl SendPtr {
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+/// `matrixmultiply::sgemm` with `alpha = 1`; strides of `A` and `B` from `a`, `b`.
+///
+/// # Safety
+/// Every `r * rs + c * cs` of the three matrices is in bounds of its pointer's allocation, and
+/// `C` aliases neither `A` nor `B`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn raw_sgemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    ap: *const f32,
+    a: (&[f32], isize, isize),
+    bp: *const f32,
+    b: (&[f32], isize, isize),
+    beta: f32,
+    cp: *mut f32,
+    rsc: isize,
+    csc: isize,
+) {
     unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.0.as_ptr(),
-            a.1,
-            a.2,
-            b.0.as_ptr(),
-            b.1,
-            b.2,
-            beta,
-            c.0.as_mut_ptr(),
-            c.1,
-            c.2,
-        );
+        matrixmultiply::sgemm(m, k, n, 1.0, ap, a.1, a.2, bp, b.1, b.2, beta, cp, rsc, csc);
     }
 }
 
@@ -247,6 +315,85 @@ pub fn bias_grad(db: &mut [f32], dy: &[f32], rows: usize, ld: usize) {
     for r in 0..rows {
         for (g, v) in db.iter_mut().zip(&dy[r * ld..r * ld + w]) {
             *g += v;
+        }
+    }
+}
+
+/// `dst += src` (same shapes).
+pub fn add_to(dst: MatMut<'_>, src: Mat<'_>) {
+    assert_eq!((dst.rows, dst.cols), (src.rows, src.cols), "add_to: shapes");
+    for r in 0..src.rows {
+        let d = &mut dst.data[r * dst.ld..r * dst.ld + src.cols];
+        for (v, &s) in d
+            .iter_mut()
+            .zip(&src.data[r * src.ld..r * src.ld + src.cols])
+        {
+            *v += s;
+        }
+    }
+}
+
+/// `dst += src^T` (`dst: [c, r]` for `src: [r, c]`).
+pub fn add_to_t(dst: MatMut<'_>, src: Mat<'_>) {
+    assert_eq!(
+        (dst.rows, dst.cols),
+        (src.cols, src.rows),
+        "add_to_t: shapes"
+    );
+    for r in 0..src.rows {
+        for c in 0..src.cols {
+            dst.data[c * dst.ld + r] += src.data[r * src.ld + c];
+        }
+    }
+}
+
+/// Writes `src` densely (row stride `src.cols`) into the front of `dst`.
+pub fn put(dst: &mut [f32], src: Mat<'_>) {
+    for r in 0..src.rows {
+        dst[r * src.cols..(r + 1) * src.cols]
+            .copy_from_slice(&src.data[r * src.ld..r * src.ld + src.cols]);
+    }
+}
+
+/// `dX (+)= dY W` for a sparse `dy: [R, O]` (`w: [O, I]`), skipping its zeros: one `axpy` of
+/// a row of `W` per non-zero. For a row with one non-zero (a one-hot action, the taken
+/// action's TD gradient) the result is bit-identical to the dense product's.
+pub fn sparse_nn(dx: MatMut<'_>, dy: Mat<'_>, w: Mat<'_>, accumulate: bool) {
+    assert_eq!(dy.cols, w.rows, "sparse_nn: inner dims");
+    assert_eq!(
+        (dx.rows, dx.cols),
+        (dy.rows, w.cols),
+        "sparse_nn: output shape"
+    );
+    let n = w.cols;
+    for r in 0..dy.rows {
+        let out = &mut dx.data[r * dx.ld..r * dx.ld + n];
+        if !accumulate {
+            out.fill(0.0);
+        }
+        for (c, &v) in dy.data[r * dy.ld..r * dy.ld + dy.cols].iter().enumerate() {
+            if v != 0.0 {
+                super::kernels::axpy(out, v, &w.data[c * w.ld..c * w.ld + n]);
+            }
+        }
+    }
+}
+
+/// `dW += dY^T X` for a sparse `dy: [R, O]` (`x: [R, I]`, `dw: [O, I]`), skipping its zeros.
+pub fn sparse_tn(dw: MatMut<'_>, dy: Mat<'_>, x: Mat<'_>) {
+    assert_eq!(dy.rows, x.rows, "sparse_tn: inner dims");
+    assert_eq!(
+        (dw.rows, dw.cols),
+        (dy.cols, x.cols),
+        "sparse_tn: output shape"
+    );
+    let n = x.cols;
+    for r in 0..dy.rows {
+        let xr = &x.data[r * x.ld..r * x.ld + n];
+        for (c, &v) in dy.data[r * dy.ld..r * dy.ld + dy.cols].iter().enumerate() {
+            if v != 0.0 {
+                super::kernels::axpy(&mut dw.data[c * dw.ld..c * dw.ld + n], v, xr);
+            }
         }
     }
 }
@@ -337,5 +484,52 @@ mod tests {
             true,
         );
         assert!(y.iter().zip(&full).all(|(a, b)| (a - b).abs() < 1e-5));
+    }
+
+    #[test]
+    fn sparse_products_match_the_dense_ones() {
+        let (r, o, i) = (6, 5, 4);
+        // Rows with no, one and two non-zeros.
+        let mut dy = vec![0f32; r * o];
+        for (row, cols) in [
+            (0, vec![]),
+            (1, vec![2]),
+            (2, vec![0, 4]),
+            (3, vec![1]),
+            (5, vec![3]),
+        ] {
+            for c in cols {
+                dy[row * o + c] = 0.5 + c as f32;
+            }
+        }
+        let w = seq(o * i, 0.3);
+        let x = seq(r * i, 0.8);
+        let (mut dense, mut sparse) = (vec![0.0; r * i], vec![1.0; r * i]);
+        gemm_nn(
+            MatMut::new(&mut dense, r, i),
+            Mat::new(&dy, r, o),
+            Mat::new(&w, o, i),
+            false,
+        );
+        sparse_nn(
+            MatMut::new(&mut sparse, r, i),
+            Mat::new(&dy, r, o),
+            Mat::new(&w, o, i),
+            false,
+        );
+        assert!(dense.iter().zip(&sparse).all(|(a, b)| (a - b).abs() < 1e-6));
+        let (mut dense, mut sparse) = (vec![0.25; o * i], vec![0.25; o * i]);
+        gemm_tn(
+            MatMut::new(&mut dense, o, i),
+            Mat::new(&dy, r, o),
+            Mat::new(&x, r, i),
+            true,
+        );
+        sparse_tn(
+            MatMut::new(&mut sparse, o, i),
+            Mat::new(&dy, r, o),
+            Mat::new(&x, r, i),
+        );
+        assert!(dense.iter().zip(&sparse).all(|(a, b)| (a - b).abs() < 1e-6));
     }
 }
