@@ -46,7 +46,7 @@
 
 use super::batch::Batch;
 use super::kernels;
-use super::layers::{relu, relu_backward, reuse, sigmoid, Gru, Lin};
+use super::layers::{relu, relu_backward, reuse, sigmoid, sized, Gru, Lin};
 use super::linalg::{
     add_to, add_to_t, bias_grad, gemm_nn, gemm_nt, gemm_tn, put, sparse_nn, sparse_tn, Mat, MatMut,
 };
@@ -266,6 +266,9 @@ pub struct CopTape {
     hc: Vec<f32>,
     take: Vec<bool>,
     cop: Vec<f32>,
+    /// The state decoder's `s'` `[(T+1) B N, E]`, before the merge (kept for the actor and
+    /// `diagnose-s0`; the update reads it from `hc`).
+    s_hat: Vec<f32>,
     /// Q values `[(T+1) B N, A]`.
     pub q: Vec<f32>,
     /// `[T + 1, B N, H, M]` of the last forward.
@@ -763,6 +766,7 @@ impl CopNet {
         // block in one GEMM, the merge, the Q head.
         reuse(&mut tape.hc, tr * c.hc);
         reuse(&mut tape.cop, tr * e);
+        reuse(&mut tape.s_hat, tr * e);
         reuse(&mut tape.take, tr * e);
         reuse(&mut tape.q, tr * a);
         let (bsd, b1) = (
@@ -784,6 +788,7 @@ impl CopNet {
                 let row = r0 + k;
                 let sh = &mut hc[k * c.hc..k * c.hc + e];
                 add_row(sh, bsd);
+                tape.s_hat[row * e..(row + 1) * e].copy_from_slice(sh);
                 let (cr, tk) = (&mut cop[k * e..(k + 1) * e], &mut take[k * e..(k + 1) * e]);
                 cr.copy_from_slice(sh);
                 tk.fill(false);
