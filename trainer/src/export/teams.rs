@@ -460,42 +460,27 @@ impl<'m> TchTeam<'m> {
 /// The trainer's [`StepInputs`] for one world (`B = 1`) at step `t` (feature `torch`).
 #[cfg(feature = "torch")]
 pub fn world_inputs(world: &World, t: usize, last: &[Option<usize>]) -> StepInputs {
+    let w = WorldStep::of(world, t, last);
     let (n, o, a, e) = (
-        world.n_agents(),
-        world.obs_dim(),
-        world.n_actions(),
-        world.ego_state_dim(),
+        world.n_agents() as i64,
+        world.obs_dim() as i64,
+        world.n_actions() as i64,
+        world.ego_state_dim() as i64,
     );
-    let nu = n + world.n_enemies();
-    let (mut obs, mut avail, mut ego) = (vec![0f32; n * o], vec![false; n * a], vec![0f32; n * e]);
-    for i in 0..n {
-        world.obs_into(i, &mut obs[i * o..(i + 1) * o]);
-        world.avail_actions_into(i, &mut avail[i * a..(i + 1) * a]);
-        world.ego_state_into(i, &mut ego[i * e..(i + 1) * e]);
-    }
-    let mut state = vec![0f32; world.state_dim()];
-    world.state_into(&mut state);
-    let mut vis = vec![false; n * nu];
-    world.visibility_into(&mut vis);
-    let mut la = vec![0f32; n * a];
-    for (i, l) in last.iter().enumerate() {
-        if let Some(x) = l {
-            la[i * a + x] = 1.0;
-        }
-    }
-    let units: Vec<_> = world.units().take(n).collect();
-    let pos: Vec<f32> = units.iter().flat_map(|u| [u.x, u.y]).collect();
-    let alive: Vec<f32> = units.iter().map(|u| f32::from(u8::from(u.alive))).collect();
-    let (n, o, a, e, nu) = (n as i64, o as i64, a as i64, e as i64, nu as i64);
-    let b = |v: &[bool]| Tensor::from_slice(&v.iter().map(|&x| u8::from(x)).collect::<Vec<u8>>());
+    let nu = n + world.n_enemies() as i64;
+    let alive: Vec<f32> = w.alive.iter().map(|&x| f32::from(x)).collect();
     StepInputs {
-        obs: Tensor::from_slice(&obs).reshape([1, n, o]),
-        last_action: Tensor::from_slice(&la).reshape([1, n, a]),
-        avail: b(&avail).reshape([1, n, a]).to_kind(Kind::Bool),
-        state: Tensor::from_slice(&state).reshape([1, -1]),
-        ego: Tensor::from_slice(&ego).reshape([1, n, e]),
-        vis: b(&vis).reshape([1, n, nu]).to_kind(Kind::Float),
-        pos: Tensor::from_slice(&pos).reshape([1, n, 2]),
+        obs: Tensor::from_slice(&w.obs).reshape([1, n, o]),
+        last_action: Tensor::from_slice(&w.last_action).reshape([1, n, a]),
+        avail: Tensor::from_slice(&w.avail)
+            .reshape([1, n, a])
+            .to_kind(Kind::Bool),
+        state: Tensor::from_slice(&w.state).reshape([1, -1]),
+        ego: Tensor::from_slice(&w.ego).reshape([1, n, e]),
+        vis: Tensor::from_slice(&w.vis)
+            .reshape([1, n, nu])
+            .to_kind(Kind::Float),
+        pos: Tensor::from_slice(&w.pos).reshape([1, n, 2]),
         alive: Tensor::from_slice(&alive).reshape([1, n]),
         t: t as i64,
     }
