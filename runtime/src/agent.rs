@@ -1,20 +1,19 @@
 //! One deployed agent: its whole state in one fixed-size struct, stepped once per env step.
 
 use heapless::Vec;
-use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
 
 use crate::codec;
 use crate::kernels::{
     argmax_available, dense_dequant, dense_hybrid_quantized, dense_hybrid_with, dense_requant,
-    gru_update, quantize_act, quantize_dynamic, tanh, OnlineAttention, ZeroBias,
+    gru_update, quantize_act, quantize_dynamic, tanh, FoldedAttention, OnlineAttention, ZeroBias,
 };
 use crate::model::{DenseView, Model};
 use crate::quant::dequantize_i8;
 use crate::spec::{
     ActPoint, Layer, MAX_ACTIONS, MAX_AGENTS, MAX_COP_DIM, MAX_EGO, MAX_GRU_IN, MAX_HIDDEN,
     MAX_LAYER_IN, MAX_LOP_HIDDEN, MAX_MSG_BYTES, MAX_MSG_ELEMS, MAX_OBS, MAX_Q_HIDDEN, MAX_Q_IN,
-    MAX_UNITS, MAX_Z_LOP, NO_OBS,
+    MAX_UNITS, MAX_Z_LOP, MERGE_NO_OBS,
 };
 
 /// One received message: sender agent id, age in steps (informational: the model has no age
@@ -364,7 +363,7 @@ impl Lens {
 pub struct Agent<'m, 'a, const F: usize = MAX_F32_SCRATCH, const B: usize = MAX_I8_SCRATCH> {
     model: &'m Model<'a>,
     index: u8,
-    h: SVector<f32, MAX_HIDDEN>,
+    h: [f32; MAX_HIDDEN],
     last_action: Option<u8>,
     cop: Cop,
     q: [f32; MAX_ACTIONS],
@@ -463,7 +462,7 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
         Agent {
             model,
             index: 0,
-            h: SVector::zeros(),
+            h: [0.0; MAX_HIDDEN],
             last_action: None,
             cop: Cop::empty(spec.ego_dim as usize, spec.n_units()),
             q: [0.0; MAX_ACTIONS],
@@ -521,8 +520,8 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
         self.check_scratch()?;
         let spec = self.model.spec();
         let hn = spec.hidden as usize;
-        self.h = SVector::zeros();
-        let h = &mut self.h.as_mut_slice()[..hn];
+        self.h = [0.0; MAX_HIDDEN];
+        let h = &mut self.h[..hn];
         let xq = self.lens.bytes(&mut self.b).xq;
         hybrid(self.model.layer(Layer::Init), ego_s0, true, xq, h);
         h.iter_mut().for_each(|v| *v = tanh(*v));
@@ -610,7 +609,7 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
         }
 
         // 2. Attention over the inbox, query from [z_lop, h_{t-1}].
-        sf.feat[l..l + hn].copy_from_slice(&self.h.as_slice()[..hn]);
+        sf.feat[l..l + hn].copy_from_slice(&self.h[..hn]);
         hybrid(
             model.layer(Layer::AttQ),
             &sf.feat[..l + hn],
@@ -618,7 +617,14 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
             sb.xq,
             sf.query,
         );
-        let mut att = OnlineAttention::new(spec.heads as usize, spec.head_dim as usize);
+        let (heads, dh) = (spec.heads as usize, spec.head_dim as usize);
+        // The key and value layers folded into the query and the output when their buffers
+        // hold the folded vectors (`heads * m <= D`, i.e. messages no longer than a head):
+        // per message `2 heads m` float MACs instead of two `D x m` layers (docs/RUNTIME.md).
+        let fold = FoldedAttention::fits(heads, m, sf.k.len().min(sf.v.len()));
+        let (wk, wv) = (model.layer(Layer::AttK), model.layer(Layer::AttV));
+        let mut att = (!fold).then(|| OnlineAttention::new(heads, dh));
+        let mut fatt = FoldedAttention::new(heads, dh, m);
         let mut stats = InboxStats::default();
         let mut senders = 0u32;
         for msg in inbox {
@@ -647,14 +653,28 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
             // K and V read the same message: quantize it once (what each layer would do).
             let mq = m.min(sb.xq.len());
             let s_m = quantize_dynamic(&sf.msg[..mq], &mut sb.xq[..mq]);
-            hybrid_quantized(model.layer(Layer::AttK), &sb.xq[..mq], s_m, sf.k);
-            hybrid_quantized(model.layer(Layer::AttV), &sb.xq[..mq], s_m, sf.v);
-            att.push(&sf.query[..d], &sf.k[..d], &sf.v[..d]);
+            if fold {
+                if fatt.count() == 0 {
+                    fatt.fold_query(wk.weight, wk.scale(), &sf.query[..d], sf.k);
+                }
+                // The message as the hybrid layers see it: `s_m xq`.
+                for (x, &q) in sf.msg[..mq].iter_mut().zip(&sb.xq[..mq]) {
+                    *x = f32::from(q) * s_m;
+                }
+                fatt.push(sf.k, &sf.msg[..mq], sf.v);
+            } else if let Some(att) = att.as_mut() {
+                hybrid_quantized(wk, &sb.xq[..mq], s_m, sf.k);
+                hybrid_quantized(wv, &sb.xq[..mq], s_m, sf.v);
+                att.push(&sf.query[..d], &sf.k[..d], &sf.v[..d]);
+            }
         }
 
         // 3. GRU on [z_lop, z_cop, onehot(a_{t-1})].
         sf.x[..l].copy_from_slice(&sf.feat[..l]);
-        att.finish(&mut sf.x[l..l + d]);
+        match &att {
+            Some(att) => att.finish(&mut sf.x[l..l + d]),
+            None => fatt.finish(wv.weight, wv.scale(), sf.v, &mut sf.x[l..l + d]),
+        }
         let onehot = &mut sf.x[l + d..l + d + a];
         onehot.iter_mut().for_each(|v| *v = 0.0);
         if let Some(prev) = self.last_action.and_then(|p| onehot.get_mut(p as usize)) {
@@ -662,7 +682,7 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
         }
         let gin = spec.gru_in();
         hybrid(model.layer(Layer::GruIh), &sf.x[..gin], true, sb.xq, sf.gi);
-        let h = &mut self.h.as_mut_slice()[..hn];
+        let h = &mut self.h[..hn];
         hybrid(model.layer(Layer::GruHh), h, true, sb.xq, sf.gh);
         gru_update(&sf.gi[..3 * hn], &sf.gh[..3 * hn], h);
 
@@ -678,35 +698,42 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
         let lay = &spec.obs_layout;
         let n_agents = spec.n_agents as usize;
         let me = self.index as usize;
-        // (block start, block width, own?) of unit u in this agent's observation.
-        let block = |u: usize| lay.block(me, u, n_agents);
-        for u in 0..spec.n_units() {
-            let (start, w, own) = block(u);
+        // Per unit: seen this step, and the start of its block in this agent's observation.
+        let mut start_of = [0u8; MAX_UNITS];
+        let mut seen = 0u32;
+        for u in 0..spec.n_units().min(MAX_UNITS) {
+            let (start, w, own) = lay.block(me, u, n_agents);
             let visible = own
                 || obs
                     .get(start..start + w)
                     .is_some_and(|b| b.iter().any(|&x| x != 0.0));
             cop.units[u] = if visible {
+                seen |= 1 << u;
                 Provenance::Seen
             } else {
                 Provenance::Tracked
             };
+            // Block starts are below obs_dim <= MAX_OBS = 128 (validated).
+            start_of[u] = start.min(usize::from(u8::MAX)) as u8;
         }
         let oq = model.act(ActPoint::ObsHat);
-        for (k, e) in spec.merge.iter().enumerate() {
-            let u = e.unit as usize;
-            if cop.units.get(u) != Some(&Provenance::Seen) {
+        let mt = &spec.merge;
+        let entries = mt
+            .units()
+            .iter()
+            .zip(mt.other_offsets().iter().zip(mt.own_offsets()))
+            .zip(mt.scales().iter().zip(cop.values.iter_mut()));
+        for ((&u, (&other, &own)), (&scale, c)) in entries {
+            let u = usize::from(u);
+            if u >= MAX_UNITS || seen & (1 << u) == 0 {
                 continue;
             }
-            let (start, _, own) = block(u);
-            let off = if own { e.own_offset } else { e.other_offset };
-            if off == NO_OBS {
+            let off = if u == me { own } else { other };
+            if off == MERGE_NO_OBS {
                 continue;
             }
-            if let (Some(&q), Some(c)) =
-                (sb.ohat_q.get(start + off as usize), cop.values.get_mut(k))
-            {
-                *c = e.scale * dequantize_i8(q, oq.scale, oq.zero_point);
+            if let Some(&q) = sb.ohat_q.get(usize::from(start_of[u]) + usize::from(off)) {
+                *c = scale * dequantize_i8(q, oq.scale, oq.zero_point);
             }
         }
 
@@ -765,7 +792,7 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
     /// The GRU hidden state (length `hidden`).
     pub fn hidden(&self) -> &[f32] {
         let hn = self.model.spec().hidden as usize;
-        &self.h.as_slice()[..hn]
+        &self.h[..hn]
     }
 
     /// The Q-values of the last step (length `n_actions`).

@@ -466,44 +466,114 @@ fn exp_small(x: f32) -> f32 {
     f32::from_bits((bits & !EXPONENT_MASK) | (((exponent + 127) as u32) << 23))
 }
 
-/// Logistic sigmoid `1 / (1 + e^-x)`, input clamped to [-16, 16] (where it is within 1.2e-7
-/// of 0 or 1). Built from micromath's `exp`; measured error in `docs/RUNTIME.md`.
-#[inline]
-pub fn sigmoid(x: f32) -> f32 {
-    // `clamp(-16, 16)`, NaN to 0, with the common case first.
-    let x = if x >= -16.0 {
-        if x <= 16.0 {
-            x
-        } else {
-            16.0
-        }
-    } else if x < -16.0 {
-        -16.0
-    } else {
-        0.0
-    };
-    // |x| <= 16: `exp`'s inline path.
-    1.0 / (1.0 + exp_small(-x))
+/// Knots of [`SIGMOID_TABLE`] per unit of `x` (step `1/16`).
+const SIG_KNOTS_PER_UNIT: i32 = 16;
+/// Fractional bits between two knots (the interpolation weight's resolution).
+const SIG_FRAC_BITS: u32 = 12;
+/// Number of table segments: `x` in `[-16, 16)`.
+const SIG_SEGMENTS: usize = 32 * SIG_KNOTS_PER_UNIT as usize;
+
+/// `e^x` in f64 at compile time for `|x| <= 16`: `exp(x / 64)` by its Taylor series
+/// (|x / 64| <= 1/4, 24 terms: below f64 rounding), squared six times (relative error about
+/// 64 f64 epsilons, far below the f32 table's rounding).
+const fn exp_f64_const(x: f64) -> f64 {
+    let y = x / 64.0;
+    let mut term = 1.0f64;
+    let mut sum = 1.0f64;
+    let mut k = 1;
+    while k < 24 {
+        term = term * y / k as f64;
+        sum += term;
+        k += 1;
+    }
+    let mut i = 0;
+    while i < 6 {
+        sum *= sum;
+        i += 1;
+    }
+    sum
 }
 
-/// Hyperbolic tangent `sign(x) (1 - e^{-2|x|}) / (1 + e^{-2|x|})`, `|x|` clamped to 9 (where
-/// tanh is 1 to f32 precision). Built from micromath's `exp`; measured error in
-/// `docs/RUNTIME.md`.
+/// `sigmoid(x)` in f64 at compile time.
+const fn sigmoid_f64_const(x: f64) -> f64 {
+    1.0 / (1.0 + exp_f64_const(-x))
+}
+
+/// The sigmoid table: per segment `i` (`x_i = -16 + i / 16`) the value `sigmoid(x_i)` and the
+/// slope per fraction step, `(sigmoid(x_{i+1}) - sigmoid(x_i)) / 2^SIG_FRAC_BITS`, both f32
+/// (`SIG_SEGMENTS` x 8 bytes = 4 KiB of flash), computed at compile time.
+static SIGMOID_TABLE: [[f32; 2]; SIG_SEGMENTS] = {
+    let mut t = [[0.0f32; 2]; SIG_SEGMENTS];
+    let mut i = 0;
+    while i < SIG_SEGMENTS {
+        let x0 = -16.0 + i as f64 / SIG_KNOTS_PER_UNIT as f64;
+        let x1 = x0 + 1.0 / SIG_KNOTS_PER_UNIT as f64;
+        let (v0, v1) = (sigmoid_f64_const(x0), sigmoid_f64_const(x1));
+        t[i] = [v0 as f32, ((v1 - v0) / (1u32 << SIG_FRAC_BITS) as f64) as f32];
+        i += 1;
+    }
+    t
+};
+
+/// `sigmoid(x)` for `x = q / 2^(4 + SIG_FRAC_BITS)`: the table segment of `q`'s integer part
+/// and linear interpolation by its fraction. `q` is saturated to 21 bits (`x` in `[-16, 16)`,
+/// one SSAT on Armv7-M).
+#[inline(always)]
+fn sigmoid_fixed(q: i32) -> f32 {
+    const LIM: i32 = 1 << (8 + SIG_FRAC_BITS);
+    let q = q.clamp(-LIM, LIM - 1);
+    let i = ((q >> SIG_FRAC_BITS) + (SIG_SEGMENTS as i32 / 2)) as usize;
+    let f = (q & ((1 << SIG_FRAC_BITS) - 1)) as f32;
+    // `i` is in 0..SIG_SEGMENTS by the clamp; `get` keeps that free of a panic path.
+    let [v, s] = SIGMOID_TABLE.get(i).copied().unwrap_or([0.5, 0.0]);
+    v + s * f
+}
+
+/// Scale from `x` to [`sigmoid_fixed`]'s fixed-point input.
+const SIG_Q: f32 = (SIG_KNOTS_PER_UNIT << SIG_FRAC_BITS) as f32;
+
+/// Logistic sigmoid `1 / (1 + e^-x)` by table: `x` in fixed point (`x * 2^16` converted with
+/// saturation, NaN to 0), clamped to `[-16, 16)`, the segment of 1/16 found by a shift and
+/// linearly interpolated with 12 fractional bits. About a dozen instructions, no `exp`, no
+/// division. Measured max abs error 4.70e-5 on [-20, 20] (`sigmoid_and_tanh_errors_are_bounded`,
+/// see `docs/RUNTIME.md`); NaN gives 0.5.
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    sigmoid_fixed((x * SIG_Q) as i32)
+}
+
+/// Hyperbolic tangent as `2 sigmoid(2x) - 1` on the same table (`|x|` clamped to 8, where
+/// tanh is 1 within 2.3e-7). Measured max abs error 9.40e-5 on [-20, 20]; `tanh(0) = 0`
+/// exactly, NaN gives 0.
 #[inline]
 pub fn tanh(x: f32) -> f32 {
-    if x.is_nan() {
-        return 0.0;
+    2.0 * sigmoid_fixed((x * (2.0 * SIG_Q)) as i32) - 1.0
+}
+
+/// The sigmoid and tanh of the runtime before the table (from micromath's `exp` with a
+/// division): kept as a reference for tests and comparisons.
+pub mod exp_based {
+    use super::exp_small;
+
+    /// `1 / (1 + e^-x)`, `x` clamped to [-16, 16], NaN to 0.5.
+    pub fn sigmoid(x: f32) -> f32 {
+        let x = if x.is_nan() { 0.0 } else { x.clamp(-16.0, 16.0) };
+        1.0 / (1.0 + exp_small(-x))
     }
-    // `min(9.0)` by comparison (no `fminf` call; `a` is not NaN here).
-    let a = x.abs();
-    let a = if a < 9.0 { a } else { 9.0 };
-    // |2a| <= 18: `exp`'s inline path.
-    let e = exp_small(-2.0 * a);
-    let t = (1.0 - e) / (1.0 + e);
-    if x < 0.0 {
-        -t
-    } else {
-        t
+
+    /// `sign(x) (1 - e^{-2|x|}) / (1 + e^{-2|x|})`, `|x|` clamped to 9, NaN to 0.
+    pub fn tanh(x: f32) -> f32 {
+        if x.is_nan() {
+            return 0.0;
+        }
+        let a = x.abs().min(9.0);
+        let e = exp_small(-2.0 * a);
+        let t = (1.0 - e) / (1.0 + e);
+        if x < 0.0 {
+            -t
+        } else {
+            t
+        }
     }
 }
 
@@ -621,6 +691,146 @@ impl OnlineAttention {
             } else {
                 self.acc[i] / s
             };
+        }
+    }
+}
+
+/// [`OnlineAttention`] with the key and value layers folded into the query and the output,
+/// for bias-free hybrid key/value layers (`AttK`, `AttV`: `k = s_m diag(s_k) W_k xq`, the
+/// same for `v`, `xq` the message quantized with scale `s_m`).
+///
+/// The key layer is linear, so per head `q_h . k = s_m (W_k^T diag(s_k) q)_h . xq`: the
+/// query is folded once per step into `u_h = W_k,h^T diag(s_k,h) q_h / sqrt(Dh)` (`m` floats
+/// per head, [`FoldedAttention::fold_query`]), and a message's score is `u_h . (s_m xq)`.
+/// Likewise `sum_j alpha_j v_j = diag(s_v) W_v (sum_j alpha_j s_m,j xq_j)` per head: the
+/// softmax-weighted sum is kept of the `m`-element dequantized messages (`y_h`) and the value
+/// layer runs once at the end ([`FoldedAttention::finish`]). Per message that is `2 heads m`
+/// float MACs instead of the key and value layers' `2 D m` int8 MACs, their `2 D` epilogues
+/// and `2 D` float MACs; per step `2 D m` float MACs more. The same quantities in real
+/// arithmetic as [`OnlineAttention`] over the hybrid layers' outputs, rounded differently
+/// (`folded_attention_matches_layers_then_attention` bounds the difference).
+///
+/// `u` and `y` are caller buffers of at least `heads * m` floats each; the fold applies when
+/// that fits ([`FoldedAttention::fits`]).
+#[derive(Clone, Debug)]
+pub struct FoldedAttention {
+    heads: usize,
+    head_dim: usize,
+    m: usize,
+    max: [f32; crate::spec::MAX_HEADS],
+    sum: [f32; crate::spec::MAX_HEADS],
+    count: usize,
+}
+
+impl FoldedAttention {
+    /// True when buffers of `cap` floats hold `u` and `y` for `heads` heads and `m`-element
+    /// messages (`heads * m <= cap`), and the heads are within the capacity.
+    pub fn fits(heads: usize, m: usize, cap: usize) -> bool {
+        heads <= crate::spec::MAX_HEADS && heads.saturating_mul(m) <= cap
+    }
+
+    /// Starts an empty attention with `heads` x `head_dim` over `m`-element messages (heads
+    /// and head dim clamped to the capacities, as [`OnlineAttention::new`] does).
+    pub fn new(heads: usize, head_dim: usize, m: usize) -> Self {
+        FoldedAttention {
+            heads: heads.clamp(1, crate::spec::MAX_HEADS),
+            head_dim: head_dim.clamp(1, crate::spec::MAX_HEAD_DIM),
+            m,
+            max: [f32::NEG_INFINITY; crate::spec::MAX_HEADS],
+            sum: [0.0; crate::spec::MAX_HEADS],
+            count: 0,
+        }
+    }
+
+    /// `u[h m + j] = sum_{r in head h} q[r] s_k[r] W_k[r][j] / sqrt(Dh)` for the key layer's
+    /// weights `wk` (`heads * head_dim` rows of `m`) and scales `sk`.
+    pub fn fold_query(&self, wk: &[i8], sk: impl Values<f32>, q: &[f32], u: &mut [f32]) {
+        let (m, dh) = (self.m, self.head_dim);
+        let inv_sqrt_dh = 1.0 / sqrt(dh as f32);
+        let Some(u) = u.get_mut(..self.heads * m) else {
+            return;
+        };
+        u.iter_mut().for_each(|v| *v = 0.0);
+        if m == 0 {
+            return;
+        }
+        for (h, uh) in u.chunks_exact_mut(m).enumerate() {
+            for r in h * dh..(h + 1) * dh {
+                let (Some(&qr), Some(row)) = (q.get(r), wk.get(r * m..(r + 1) * m)) else {
+                    return;
+                };
+                let c = qr * sk.at(r) * inv_sqrt_dh;
+                for (a, &w) in uh.iter_mut().zip(row) {
+                    *a += c * f32::from(w);
+                }
+            }
+        }
+    }
+
+    /// Adds one present sender's dequantized message `xm = s_m xq` (`m` floats), scored
+    /// against the folded query `u`; `y` (`heads * m`) is the running weighted sum.
+    pub fn push(&mut self, u: &[f32], xm: &[f32], y: &mut [f32]) {
+        let m = self.m;
+        let (Some(u), Some(y), Some(xm)) = (
+            u.get(..self.heads * m),
+            y.get_mut(..self.heads * m),
+            xm.get(..m),
+        ) else {
+            return;
+        };
+        if m == 0 {
+            return;
+        }
+        for (h, (uh, yh)) in u.chunks_exact(m).zip(y.chunks_exact_mut(m)).enumerate() {
+            let score = uh.iter().zip(xm).map(|(a, b)| a * b).sum::<f32>();
+            let score = if score.is_finite() { score } else { 0.0 };
+            let weight = if self.max[h] == f32::NEG_INFINITY {
+                // The first message of this head: the sum starts here.
+                yh.iter_mut().for_each(|a| *a = 0.0);
+                self.max[h] = score;
+                1.0
+            } else if score > self.max[h] {
+                // Rescale what was accumulated under the old maximum.
+                let r = exp(self.max[h] - score);
+                self.sum[h] *= r;
+                yh.iter_mut().for_each(|a| *a *= r);
+                self.max[h] = score;
+                1.0
+            } else {
+                exp(score - self.max[h])
+            };
+            self.sum[h] += weight;
+            yh.iter_mut().zip(xm).for_each(|(a, x)| *a += weight * x);
+        }
+        self.count += 1;
+    }
+
+    /// Number of messages pushed.
+    pub fn count(&self) -> usize {
+        self.count
+    }
+
+    /// Writes the `heads * head_dim` output `out[r] = s_v[r] (W_v[r] . y_h) / sum_h` for the
+    /// value layer's weights `wv` and scales `sv` (zero when nothing was pushed).
+    pub fn finish(&self, wv: &[i8], sv: impl Values<f32>, y: &[f32], out: &mut [f32]) {
+        let (m, dh) = (self.m, self.head_dim);
+        for (r, o) in out.iter_mut().enumerate().take(self.heads * dh) {
+            let h = r / dh;
+            let s = self.sum[h];
+            *o = 0.0;
+            if self.count == 0 || s <= 0.0 {
+                continue;
+            }
+            let (Some(row), Some(yh)) = (wv.get(r * m..(r + 1) * m), y.get(h * m..(h + 1) * m))
+            else {
+                continue;
+            };
+            let acc = row
+                .iter()
+                .zip(yh)
+                .map(|(&w, &v)| f32::from(w) * v)
+                .sum::<f32>();
+            *o = sv.at(r) * acc / s;
         }
     }
 }
@@ -915,18 +1125,129 @@ mod tests {
 
     #[test]
     fn sigmoid_and_tanh_errors_are_bounded() {
+        // The numbers in docs/RUNTIME.md come from this measurement: every multiple of 2^-14
+        // on [-20, 20] (655,361 points, 64 per table segment, both ends of every segment).
         let (mut ws, mut wt) = (0.0f64, 0.0f64);
-        let mut x = -20.0f64;
-        while x <= 20.0 {
-            ws = ws.max((sigmoid(x as f32) as f64 - 1.0 / (1.0 + (-x).exp())).abs());
-            wt = wt.max((tanh(x as f32) as f64 - x.tanh()).abs());
-            x += 1e-3;
+        let (mut os, mut ot) = (0.0f64, 0.0f64);
+        for i in -(20i32 << 14)..=(20 << 14) {
+            let x = i as f64 / 16384.0;
+            let (s, t) = (1.0 / (1.0 + (-x).exp()), x.tanh());
+            ws = ws.max((sigmoid(x as f32) as f64 - s).abs());
+            wt = wt.max((tanh(x as f32) as f64 - t).abs());
+            os = os.max((exp_based::sigmoid(x as f32) as f64 - s).abs());
+            ot = ot.max((exp_based::tanh(x as f32) as f64 - t).abs());
         }
-        std::println!("measured max abs error: sigmoid {ws:.3e}, tanh {wt:.3e}");
-        assert!(ws < 1e-3, "sigmoid {ws}");
-        assert!(wt < 2e-3, "tanh {wt}");
+        std::println!(
+            "measured max abs error: sigmoid {ws:.3e}, tanh {wt:.3e} (table); \
+             sigmoid {os:.3e}, tanh {ot:.3e} (exp-based)"
+        );
+        assert!(ws < 5e-5, "sigmoid {ws}");
+        assert!(wt < 1e-4, "tanh {wt}");
         assert_eq!(tanh(0.0), 0.0);
+        assert_eq!(sigmoid(0.0), 0.5);
         assert_eq!(tanh(f32::NAN), 0.0);
+        assert_eq!(sigmoid(f32::NAN), 0.5);
+        for x in [f32::INFINITY, f32::MAX, 1e30, 16.0, 15.999] {
+            assert!((sigmoid(x) - 1.0).abs() < 2e-7 && (sigmoid(-x)).abs() < 2e-7, "{x}");
+            assert!((tanh(x) - 1.0).abs() < 1e-6 && (tanh(-x) + 1.0).abs() < 1e-6, "{x}");
+        }
+        // Monotone (non-decreasing, up to one f32 rounding of the interpolation near 1) over a
+        // sweep of bit patterns, and within [0, 1] / [-1, 1].
+        let mut prev = (f32::NEG_INFINITY, 0.0f32, -1.0f32);
+        let mut bits = 0u32;
+        let mut xs = std::vec::Vec::new();
+        for _ in 0..100_000 {
+            xs.push(f32::from_bits(bits));
+            bits = bits.wrapping_add(0x0000_A5A7);
+        }
+        xs.retain(|x| x.is_finite());
+        xs.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        for &x in &xs {
+            let (s, t) = (sigmoid(x), tanh(x));
+            assert!((0.0..=1.0).contains(&s) && (-1.0..=1.0).contains(&t), "{x}");
+            let ulp = f32::EPSILON;
+            assert!(
+                s >= prev.1 - ulp && t >= prev.2 - 2.0 * ulp,
+                "not monotone at {x} after {}",
+                prev.0
+            );
+            prev = (x, s, t);
+        }
+    }
+
+    #[test]
+    fn sigmoid_table_matches_f64() {
+        for (i, &[v, s]) in SIGMOID_TABLE.iter().enumerate() {
+            let x0 = -16.0 + i as f64 / 16.0;
+            let (v0, v1) = (
+                1.0 / (1.0 + (-x0).exp()),
+                1.0 / (1.0 + (-(x0 + 1.0 / 16.0)).exp()),
+            );
+            assert!(((v as f64) - v0).abs() <= v0 * 1e-7, "{i}");
+            let want = (v1 - v0) / 4096.0;
+            assert!(((s as f64) - want).abs() <= want * 1e-6, "{i}");
+        }
+    }
+
+    #[test]
+    fn folded_attention_matches_layers_then_attention() {
+        // Deterministic pseudo-random weights, scales, query and messages.
+        let mut state = 0x9e37_79b9_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        let mut worst = 0.0f32;
+        for &(heads, dh, m, msgs) in &[
+            (1usize, 32usize, 8usize, 10usize),
+            (4, 32, 32, 10),
+            (2, 5, 3, 1),
+            (1, 4, 4, 0),
+            (3, 8, 8, 15),
+        ] {
+            let d = heads * dh;
+            let wk: std::vec::Vec<i8> = (0..d * m).map(|_| next() as i8).collect();
+            let wv: std::vec::Vec<i8> = (0..d * m).map(|_| next() as i8).collect();
+            let scale = |n: &mut dyn FnMut() -> u32| (n() % 1000) as f32 * 1e-5 + 1e-3;
+            let sk: std::vec::Vec<f32> = (0..d).map(|_| scale(&mut next)).collect();
+            let sv: std::vec::Vec<f32> = (0..d).map(|_| scale(&mut next)).collect();
+            let q: std::vec::Vec<f32> = (0..d)
+                .map(|_| (next() % 2001) as f32 / 500.0 - 2.0)
+                .collect();
+            let mut att = OnlineAttention::new(heads, dh);
+            let mut fatt = FoldedAttention::new(heads, dh, m);
+            let (mut u, mut y) = (std::vec![0.0f32; d], std::vec![f32::NAN; d]);
+            assert!(FoldedAttention::fits(heads, m, d));
+            fatt.fold_query(&wk, &sk[..], &q, &mut u);
+            for _ in 0..msgs {
+                let msg: std::vec::Vec<f32> = (0..m)
+                    .map(|_| (next() % 2001) as f32 / 1000.0 - 1.0)
+                    .collect();
+                let mut xq = std::vec![0i8; m];
+                let s_m = quantize_dynamic(&msg, &mut xq);
+                let (mut k, mut v) = (std::vec![0.0f32; d], std::vec![0.0f32; d]);
+                dense_hybrid_quantized(&wk, m, &xq, s_m, &sk[..], ZeroBias, &mut k);
+                dense_hybrid_quantized(&wv, m, &xq, s_m, &sv[..], ZeroBias, &mut v);
+                att.push(&q, &k, &v);
+                let xm: std::vec::Vec<f32> = xq.iter().map(|&x| f32::from(x) * s_m).collect();
+                fatt.push(&u, &xm, &mut y);
+            }
+            assert_eq!(fatt.count(), att.count());
+            let (mut want, mut got) = (std::vec![1.0f32; d], std::vec![1.0f32; d]);
+            att.finish(&mut want);
+            fatt.finish(&wv, &sv[..], &y, &mut got);
+            for (a, b) in got.iter().zip(&want) {
+                let e = (a - b).abs() / (1.0 + b.abs());
+                worst = worst.max(e);
+                assert!(e < 1e-4, "{heads} {dh} {m}: {got:?} vs {want:?}");
+            }
+            if msgs == 0 {
+                assert!(got.iter().all(|&v| v == 0.0));
+            }
+        }
+        std::println!("folded attention vs layers + attention: max rel difference {worst:.2e}");
     }
 
     #[test]

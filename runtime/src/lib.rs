@@ -8,10 +8,13 @@
 //! Dependencies and what each is used for:
 //! - `heapless`: fixed-capacity vectors and strings in the [`spec::Spec`] (map name, clip
 //!   table, merge table), the inbox ([`agent::Inbox`]) and outgoing payloads.
-//! - `micromath`: `F32Ext::exp` (the base of sigmoid, tanh and softmax) and `sqrt`.
+//! - `micromath`: `F32Ext::exp` (softmax weights; sigmoid and tanh are a table, see
+//!   [`kernels::sigmoid`]) and `sqrt`.
 //! - `postcard` (`heapless-v0_9`, no defaults): the spec section of the model file and COP
 //!   frames ([`agent::Cop::to_frame`]).
-//! - `nalgebra` (no defaults): the agent's GRU hidden state as a fixed-size `SVector`.
+//! - No linear-algebra crate: every vector is a fixed array or a slice of one of the agent's
+//!   arenas, and every product runs through the int8 layer kernel ([`arch::matvec_i8`]);
+//!   `nalgebra` held only the 64-float hidden state and was dropped (`docs/RUNTIME.md`).
 //! - `serde` (no defaults, derive) and `thiserror` (no defaults): the spec's wire form and the
 //!   error enums (`Display` + `core::error::Error`).
 //!

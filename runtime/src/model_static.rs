@@ -17,7 +17,7 @@ use crate::model::{
     for_each_tensor, ActQuant, DenseView, Model, ModelError, TensorSpec, MAX_SPEC_LEN, TENSOR_COUNT,
 };
 use crate::spec::{
-    ActPoint, Layer, MergeEntry, QuantScheme, Spec, MAX_EGO, MAX_MAP_NAME, MAX_MSG_ELEMS,
+    ActPoint, Layer, MergeEntry, MergeTable, QuantScheme, Spec, MAX_MAP_NAME, MAX_MSG_ELEMS,
 };
 
 #[cfg(target_endian = "big")]
@@ -40,9 +40,10 @@ pub const fn clip_table<const M: usize>(clips: [f32; M]) -> Vec<f32, MAX_MSG_ELE
     Vec::from_array(clips)
 }
 
-/// The spec's COP merge table from an array of exactly `S` entries.
-pub const fn merge_table<const S: usize>(entries: [MergeEntry; S]) -> Vec<MergeEntry, MAX_EGO> {
-    Vec::from_array(entries)
+/// The spec's COP merge table from an array of exactly `S` entries (`S <= MAX_EGO`, checked
+/// at compile time).
+pub const fn merge_table<const S: usize>(entries: [MergeEntry; S]) -> MergeTable {
+    MergeTable::from_array(entries)
 }
 
 /// Little-endian bytes of `N` i32 values; `B` must be `4 * N` (checked at compile time when

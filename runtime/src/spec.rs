@@ -156,6 +156,252 @@ pub struct MergeEntry {
     pub scale: f32,
 }
 
+/// [`MergeEntry::other_offset`] / [`MergeEntry::own_offset`] as stored in a [`MergeTable`]:
+/// the offset itself below [`MERGE_OFF_BAD`], [`MERGE_NO_OBS`] for [`NO_OBS`].
+pub const MERGE_NO_OBS: u8 = u8::MAX;
+/// A stored offset that was neither [`NO_OBS`] nor below 254: no valid spec has one (block
+/// widths are at most [`MAX_OBS`]), so [`Spec::validate`] rejects it
+/// ([`SpecError::MergeEntry`]); it serializes as 254.
+pub const MERGE_OFF_BAD: u8 = u8::MAX - 1;
+
+const fn off_to_u8(off: u16) -> u8 {
+    if off == NO_OBS {
+        MERGE_NO_OBS
+    } else if off < MERGE_OFF_BAD as u16 {
+        off as u8
+    } else {
+        MERGE_OFF_BAD
+    }
+}
+
+const fn off_from_u8(off: u8) -> u16 {
+    if off == MERGE_NO_OBS {
+        NO_OBS
+    } else {
+        off as u16
+    }
+}
+
+/// The COP merge table, one [`MergeEntry`] per ego dimension, stored compactly: one byte per
+/// unit and offset, one f32 per scale, in separate arrays (900 bytes at the capacity of
+/// [`MAX_EGO`] entries, against 1,544 for a `heapless::Vec<MergeEntry, MAX_EGO>`: 12 bytes an
+/// entry with padding, plus the length). Valid offsets are below the block widths, so below
+/// [`MAX_OBS`] = 128, and fit a byte; [`NO_OBS`] is stored as [`MERGE_NO_OBS`]; an offset
+/// of 254 or more (never valid) as [`MERGE_OFF_BAD`], which [`Spec::validate`] rejects.
+///
+/// On the wire (serde, postcard) it is exactly a sequence of [`MergeEntry`], the form of a
+/// `heapless::Vec<MergeEntry, MAX_EGO>`: model files are unchanged. Entries are read by value
+/// ([`MergeTable::iter`], [`MergeTable::get`]), or as the raw arrays on the agent's hot path.
+#[derive(Clone)]
+pub struct MergeTable {
+    len: u8,
+    unit: [u8; MAX_EGO],
+    other: [u8; MAX_EGO],
+    own: [u8; MAX_EGO],
+    scale: [f32; MAX_EGO],
+}
+
+impl MergeTable {
+    /// An empty table.
+    pub const fn new() -> Self {
+        MergeTable {
+            len: 0,
+            unit: [0; MAX_EGO],
+            other: [0; MAX_EGO],
+            own: [0; MAX_EGO],
+            scale: [0.0; MAX_EGO],
+        }
+    }
+
+    /// The table of `S <= MAX_EGO` entries (const: the generated models' `static`s). Fails
+    /// to compile (const evaluation panics) if `S > MAX_EGO`.
+    pub const fn from_array<const S: usize>(entries: [MergeEntry; S]) -> Self {
+        assert!(S <= MAX_EGO, "merge table longer than MAX_EGO");
+        let mut t = MergeTable::new();
+        let mut i = 0;
+        while i < S {
+            t.unit[i] = entries[i].unit;
+            t.other[i] = off_to_u8(entries[i].other_offset);
+            t.own[i] = off_to_u8(entries[i].own_offset);
+            t.scale[i] = entries[i].scale;
+            i += 1;
+        }
+        t.len = S as u8;
+        t
+    }
+
+    /// Number of entries.
+    pub const fn len(&self) -> usize {
+        self.len as usize
+    }
+
+    /// True when empty.
+    pub const fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Appends an entry; gives it back when the table is full ([`MAX_EGO`] entries).
+    pub fn push(&mut self, e: MergeEntry) -> Result<(), MergeEntry> {
+        let k = self.len();
+        if k >= MAX_EGO {
+            return Err(e);
+        }
+        self.len += 1;
+        self.set(k, e);
+        Ok(())
+    }
+
+    /// Replaces entry `k` (ignored past the end).
+    pub fn set(&mut self, k: usize, e: MergeEntry) {
+        if k < self.len() {
+            self.unit[k] = e.unit;
+            self.other[k] = off_to_u8(e.other_offset);
+            self.own[k] = off_to_u8(e.own_offset);
+            self.scale[k] = e.scale;
+        }
+    }
+
+    /// Entry `k` (offsets as `u16`, [`NO_OBS`] restored).
+    pub fn get(&self, k: usize) -> Option<MergeEntry> {
+        (k < self.len()).then(|| MergeEntry {
+            unit: self.unit[k],
+            other_offset: off_from_u8(self.other[k]),
+            own_offset: off_from_u8(self.own[k]),
+            scale: self.scale[k],
+        })
+    }
+
+    /// The entries in order, by value.
+    pub fn iter(&self) -> MergeIter<'_> {
+        MergeIter {
+            table: self,
+            range: 0..self.len(),
+        }
+    }
+
+    /// Unit slot per entry.
+    pub fn units(&self) -> &[u8] {
+        &self.unit[..self.len()]
+    }
+
+    /// Other-block offset per entry, as stored ([`MERGE_NO_OBS`] for none).
+    pub fn other_offsets(&self) -> &[u8] {
+        &self.other[..self.len()]
+    }
+
+    /// Own-block offset per entry, as stored ([`MERGE_NO_OBS`] for none).
+    pub fn own_offsets(&self) -> &[u8] {
+        &self.own[..self.len()]
+    }
+
+    /// Scale per entry.
+    pub fn scales(&self) -> &[f32] {
+        &self.scale[..self.len()]
+    }
+}
+
+impl Default for MergeTable {
+    fn default() -> Self {
+        MergeTable::new()
+    }
+}
+
+impl PartialEq for MergeTable {
+    fn eq(&self, other: &Self) -> bool {
+        self.len == other.len && self.iter().eq(other.iter())
+    }
+}
+
+impl core::fmt::Debug for MergeTable {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_list().entries(self.iter()).finish()
+    }
+}
+
+/// Iterator over a [`MergeTable`]'s entries, by value.
+#[derive(Clone, Debug)]
+pub struct MergeIter<'t> {
+    table: &'t MergeTable,
+    range: core::ops::Range<usize>,
+}
+
+impl Iterator for MergeIter<'_> {
+    type Item = MergeEntry;
+    fn next(&mut self) -> Option<MergeEntry> {
+        self.range.next().and_then(|k| self.table.get(k))
+    }
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        self.range.size_hint()
+    }
+}
+
+impl DoubleEndedIterator for MergeIter<'_> {
+    fn next_back(&mut self) -> Option<MergeEntry> {
+        self.range.next_back().and_then(|k| self.table.get(k))
+    }
+}
+
+impl ExactSizeIterator for MergeIter<'_> {}
+
+impl<'t> IntoIterator for &'t MergeTable {
+    type Item = MergeEntry;
+    type IntoIter = MergeIter<'t>;
+    fn into_iter(self) -> MergeIter<'t> {
+        self.iter()
+    }
+}
+
+impl FromIterator<MergeEntry> for MergeTable {
+    /// Collects up to [`MAX_EGO`] entries (the rest are dropped).
+    fn from_iter<I: IntoIterator<Item = MergeEntry>>(iter: I) -> Self {
+        let mut t = MergeTable::new();
+        for e in iter {
+            if t.push(e).is_err() {
+                break;
+            }
+        }
+        t
+    }
+}
+
+impl<const N: usize> From<Vec<MergeEntry, N>> for MergeTable {
+    /// The first [`MAX_EGO`] entries.
+    fn from(v: Vec<MergeEntry, N>) -> Self {
+        v.into_iter().collect()
+    }
+}
+
+impl Serialize for MergeTable {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.collect_seq(self.iter())
+    }
+}
+
+impl<'de> Deserialize<'de> for MergeTable {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = MergeTable;
+            fn expecting(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                write!(f, "a sequence of at most {MAX_EGO} merge entries")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<MergeTable, A::Error> {
+                let mut t = MergeTable::new();
+                while let Some(e) = seq.next_element::<MergeEntry>()? {
+                    if t.push(e).is_err() {
+                        return Err(serde::de::Error::invalid_length(t.len() + 1, &self));
+                    }
+                }
+                Ok(t)
+            }
+        }
+        deserializer.deserialize_seq(V)
+    }
+}
+
 /// Every dimension of one COP model.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Spec {
@@ -193,8 +439,8 @@ pub struct Spec {
     pub msg_clip: Vec<f32, MAX_MSG_ELEMS>,
     /// Where units sit in the observation.
     pub obs_layout: ObsLayout,
-    /// The COP merge table, one entry per ego dimension (length S).
-    pub merge: Vec<MergeEntry, MAX_EGO>,
+    /// The COP merge table, one entry per ego dimension (length S), stored compactly.
+    pub merge: MergeTable,
 }
 
 /// Why a spec is not acceptable. Each variant names the offending field.
@@ -574,7 +820,7 @@ pub fn spec_1o_10b(msg_bytes: u8, bits: MsgBits, clip: f32) -> Spec {
         own_block: 3,
     };
     let sight_over_32 = 9.0 / 32.0;
-    let mut merge = Vec::new();
+    let mut merge = MergeTable::new();
     for u in 0..11u8 {
         let dims = [
             (4, 0, 1.0),                // health
@@ -689,7 +935,9 @@ mod tests {
             Err(SpecError::ClipLen { got: 15, want: 16 })
         ));
         let mut s = spec_1o_10b(8, MsgBits::Eight, 1.0);
-        s.merge[3].unit = 40;
+        let mut e = s.merge.get(3).unwrap();
+        e.unit = 40;
+        s.merge.set(3, e);
         assert_eq!(s.validate(), Err(SpecError::MergeEntry { index: 3 }));
     }
 
