@@ -124,3 +124,142 @@ fn qmix_wstate_gradient_matches_finite_differences() {
 fn cop_gradient_matches_finite_differences() {
     check(&tiny("cop"));
 }
+
+/// The counterfactual-s0 loss term alone (`aux.w_s0_counterfactual = 1`, every other loss
+/// weight 0 and no TD gradient, so the backward is the term's gradient) of a tiny COP network
+/// on real 1o_10b_vs_1r episodes (the loss needs a world map), against central finite
+/// differences of the term: 12 coordinates of each tensor it reaches (`W_init`, the GRU, the
+/// state decoder, the LOP encoder; fewer where a tensor has fewer), distinct, drawn among
+/// those with a gradient above 1e-3 of the tensor's largest; all but at most 3 must pass the
+/// rule of [`check`] with the floor of the tolerance at 1e-3 instead of 1e-2. Every other
+/// tensor's gradient must be exactly zero.
+#[test]
+fn cop_counterfactual_s0_gradient_matches_finite_differences() {
+    use trainer::fused::batch::Batch;
+    use trainer::fused::learner::{AgentNet, AgentTape};
+    use trainer::fused::params::View;
+    let mut cfg = tiny("cop");
+    cfg.map = "1o_10b_vs_1r".into();
+    cfg.aux.w_s0_counterfactual = 1.0;
+    cfg.aux.w_lop = 0.0;
+    cfg.aux.w_cop = 0.0;
+    cfg.aux.w_local = 0.0;
+    let make = trainer::sim::factory(&cfg.map, &cfg.laydown).unwrap();
+    let envs = (0..4).map(|w| make(w).unwrap()).collect();
+    let mut runner = Runner::new(envs).unwrap();
+    let dims = runner.dims();
+    let mut l = FusedLearner::new(dims, &cfg).unwrap();
+    let mut actor = FusedActor::new(&l.nets, &l.params);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let eps: Vec<Episode> = runner
+        .run_actor(
+            &mut actor,
+            &[11, 12, 13, 14],
+            Policy::EpsGreedy(1.0),
+            &mut rng,
+        )
+        .unwrap()
+        .into_iter()
+        .map(|(e, _)| e)
+        .collect();
+    drop(actor);
+    let refs: Vec<&Episode> = eps.iter().collect();
+    let mut bt = Batch::default();
+    bt.fill(dims, &refs);
+    let nets = l.nets.clone();
+    let AgentNet::Cop(net) = &nets.agent else {
+        panic!("a COP network")
+    };
+    let points = net
+        .draw_s0_cf_points(bt.b, &mut ChaCha8Rng::seed_from_u64(4))
+        .expect("the loss is on");
+    let mut tape = nets.new_tape();
+    let mut term = |params: &[f32], grad: Option<&mut Vec<f32>>| -> f64 {
+        let AgentTape::Cop(t) = &mut tape else {
+            unreachable!()
+        };
+        let v = View {
+            layout: &nets.layout,
+            data: params,
+        };
+        net.forward(v, &bt, t, None, None);
+        let loss = net.counterfactual_s0(v, &bt, t, &points).unwrap();
+        if let Some(g) = grad {
+            g.fill(0.0);
+            let dq = vec![0f32; bt.steps() * bt.rows() * dims.n_actions];
+            net.backward(v, &nets.layout, g, &bt, t, &dq, &bt.step_mask());
+        }
+        loss
+    };
+    let mut grad = vec![0f32; l.params.len()];
+    let l0 = term(&l.params, Some(&mut grad));
+    assert!(
+        l0 > 1e-3,
+        "loss {l0}: the mask must select some (agent, enemy) pairs"
+    );
+    let reached = [
+        "agent.init.weight",
+        "agent.init.bias",
+        "agent.gru.w_ih",
+        "agent.gru.w_hh",
+        "agent.gru.b_ih",
+        "agent.gru.b_hh",
+        "agent.state_dec.weight",
+        "agent.state_dec.bias",
+        "agent.lop_e1.weight",
+        "agent.lop_e1.bias",
+        "agent.lop_e2.weight",
+        "agent.lop_e2.bias",
+    ];
+    for e in nets.layout.entries() {
+        let gn = grad[e.offset..e.offset + e.len]
+            .iter()
+            .map(|v| v.abs())
+            .fold(0f32, f32::max);
+        if reached.contains(&e.name.as_str()) {
+            assert!(gn > 0.0, "{}: zero gradient", e.name);
+        } else {
+            assert!(gn == 0.0, "{}: gradient {gn} from the term", e.name);
+        }
+    }
+    let h = 3e-3f32;
+    let (mut pass, mut total) = (0, 0);
+    let mut report = Vec::new();
+    for name in reached {
+        let e = nets.layout.find(name).unwrap().clone();
+        let gmax = grad[e.offset..e.offset + e.len]
+            .iter()
+            .map(|v| v.abs())
+            .fold(0f32, f32::max);
+        let cands: Vec<usize> = (e.offset..e.offset + e.len)
+            .filter(|&k| grad[k].abs() > 1e-3 * gmax)
+            .collect();
+        for c in rand::seq::index::sample(&mut rng, cands.len(), cands.len().min(12)) {
+            let k = cands[c];
+            let p0 = l.params[k];
+            l.params[k] = p0 + h;
+            let up = term(&l.params, None);
+            l.params[k] = p0 - h;
+            let down = term(&l.params, None);
+            l.params[k] = p0;
+            let fd = (up - down) / (2.0 * h as f64);
+            let g = grad[k] as f64;
+            let (left, right) = ((l0 - down) / h as f64, (up - l0) / h as f64);
+            // A floor of 1e-3 (the term's gradients are small): 1e-5 absolute.
+            let tol = g.abs().max(1e-3);
+            let ok = (fd - g).abs() <= 1e-2 * tol
+                || (left - g).abs() <= 3e-2 * tol
+                || (right - g).abs() <= 3e-2 * tol;
+            pass += usize::from(ok);
+            total += 1;
+            report.push(format!(
+                "{name}[{}]: grad {g:.5e} fd {fd:.5e}{}",
+                k - e.offset,
+                if ok { "" } else { " MISS" }
+            ));
+        }
+    }
+    eprintln!("s0_cf loss {l0:.5e}; {pass}/{total}");
+    eprintln!("{}", report.join("\n"));
+    assert!(pass + 3 >= total, "{pass}/{total}\n{}", report.join("\n"));
+}

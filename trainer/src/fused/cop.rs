@@ -150,6 +150,12 @@ struct LocalPlan {
     dy: Vec<usize>,
     inv_sight2: f32,
     n_units: usize,
+    /// Agents (slots `0..n_agents` are allies, the rest enemies).
+    n_agents: usize,
+    /// Sight range (cells) and map size (cells; ego positions are divided by it), for the
+    /// counterfactual-s0 loss.
+    sight: f32,
+    map_size: f32,
 }
 
 /// The network's sizes.
@@ -197,6 +203,7 @@ pub struct CopNet {
     td: TdGradient,
     w_lop: f32,
     w_cop: f32,
+    w_s0_cf: f32,
 }
 
 /// Stacked copies of weight blocks that share an input, so one GEMM computes them all
@@ -301,6 +308,31 @@ pub struct CopTape {
     /// [`CopNet::aux_losses`] for the backward of the same forward (`dloc_ready`).
     dloc: Vec<f32>,
     dloc_ready: bool,
+    /// The counterfactual first step ([`CopNet::counterfactual_s0`]), rows `[B N]`.
+    cf: CfTape,
+}
+
+/// The counterfactual-s0 loss's first step (rows `[B N]`): its `s0_cf`, `h_0`, the GRU's
+/// hidden product, gates and `h_1`, `s'`, and the loss's gradient w.r.t. `s'`; `ready` while
+/// that gradient belongs to the last forward (set by [`CopNet::counterfactual_s0`], consumed
+/// by [`CopNet::backward`]).
+#[derive(Clone, Debug, Default)]
+struct CfTape {
+    s0: Vec<f32>,
+    h0: Vec<f32>,
+    gh: Vec<f32>,
+    h1: Vec<f32>,
+    gr: Vec<f32>,
+    gz: Vec<f32>,
+    gn: Vec<f32>,
+    ghn: Vec<f32>,
+    s: Vec<f32>,
+    ds: Vec<f32>,
+    dh: Vec<f32>,
+    dgi: Vec<f32>,
+    dgh: Vec<f32>,
+    dh0: Vec<f32>,
+    ready: bool,
 }
 
 /// `softplus` with PyTorch's threshold (identity above 20) and its derivative (the message
@@ -457,6 +489,9 @@ impl CopNet {
                         dx: ud.dx,
                         dy: ud.dy,
                         inv_sight2: (ud.pos_scale / ud.sight).powi(2) as f32,
+                        n_agents: ud.n_agents,
+                        sight: ud.sight as f32,
+                        map_size: ud.pos_scale as f32,
                     }
                 }),
             w_local: cfg.aux.w_local as f32,
@@ -468,6 +503,7 @@ impl CopNet {
             td: c.td_gradient,
             w_lop: cfg.aux.w_lop as f32,
             w_cop: cfg.aux.w_cop as f32,
+            w_s0_cf: cfg.aux.w_s0_counterfactual as f32,
         }
     }
 }
@@ -590,6 +626,7 @@ impl CopNet {
         let bnn = b * n * n;
         self.stack(p, &mut tape.w);
         tape.dloc_ready = false;
+        tape.cf.ready = false;
         // Clips.
         reuse(&mut tape.clip, m);
         for (cl, &raw) in tape.clip.iter_mut().zip(p.get(self.clip_raw)) {
@@ -995,7 +1032,208 @@ impl CopNet {
         Some(w as f64 * (seen / zs + unseen / zu))
     }
 
-    /// Adds to `g` the gradients of `sum(dq * q) + aux losses` for the last forward.
+    /// The number of enemy slots the counterfactual-s0 loss draws points for, if the loss is
+    /// on (a world map and `aux.w_s0_counterfactual > 0`).
+    pub fn s0_cf_enemies(&self) -> Option<usize> {
+        match &self.local {
+            Some(lp) if self.w_s0_cf > 0.0 => Some(lp.n_units - lp.n_agents),
+            _ => None,
+        }
+    }
+
+    /// The counterfactual-s0 points of a batch of `b` episodes, `[B, E, 2]` (cells, the tch
+    /// method's layout): coordinate after coordinate (episode, enemy, then x before y),
+    /// `u * map_size` with `u = rng.random::<f32>()` uniform in `[0, 1)`. `None` when the loss
+    /// is off.
+    pub fn draw_s0_cf_points(&self, b: usize, rng: &mut ChaCha8Rng) -> Option<Vec<f32>> {
+        let ne = self.s0_cf_enemies()?;
+        let ms = self.local.as_ref()?.map_size;
+        Some((0..b * ne * 2).map(|_| rng.random::<f32>() * ms).collect())
+    }
+
+    /// The counterfactual-s0 loss `w_s0_counterfactual * L_s0cf` (the tch method's
+    /// [`crate::methods::cop::CopAgent::counterfactual_s0_loss`], same formula, masks and
+    /// normalisation; docs/TRAINER.md) of the batch of the last forward of `tape` (a training
+    /// unroll: started from `s0` with an empty inbox), with enemy `e` of episode `b` moved to
+    /// `points[(b E + e) 2 ..][..2]` (cells, [`CopNet::draw_s0_cf_points`]). `s0_cf` is
+    /// `ego_s0` with every present enemy row's `dx, dy` set to `(p - pos_i) / 32`; the first
+    /// step runs again from `h_0 = tanh(W_init s0_cf + b)` on the recorded step-0 inputs (it
+    /// reuses the forward's step-0 GRU input `gi`: `z_lop`, action and bias; `z_cop = 0`), and
+    /// with its state decoding `s'`,
+    /// `m = alive_0 (1 - vis_0[e]) [s0 health of e > 0] [|p - pos_i| >= sight]`,
+    /// `L = sum m ((s'_dx - dx_cf)^2 + (s'_dy - dy_cf)^2) / max(1, 2 sum m)`.
+    /// Leaves the gradient w.r.t. that `s'` in the tape for [`CopNet::backward`] of the same
+    /// forward. `None` when the loss is off.
+    pub fn counterfactual_s0(
+        &self,
+        p: View<'_>,
+        bt: &Batch,
+        tape: &mut CopTape,
+        points: &[f32],
+    ) -> Option<f64> {
+        let ne = self.s0_cf_enemies()?;
+        let lp = self.local.as_ref()?;
+        let Sizes { n, e, h, .. } = self.sz;
+        let c = self.cols();
+        let r = bt.b * n;
+        let (na, nu) = (lp.n_agents, lp.n_units);
+        assert_eq!(points.len(), bt.b * ne * 2, "points [B, E, 2]");
+        let cf = &mut tape.cf;
+        // s0_cf, the mask and the targets `(p - pos_i) / 32` per (row, enemy).
+        reuse(&mut cf.s0, r * e);
+        cf.s0.copy_from_slice(&bt.ego_s0[..r * e]);
+        let mut targets = Vec::with_capacity(r * ne);
+        let sight2 = lp.sight * lp.sight;
+        for row in 0..r {
+            let bi = row / n;
+            let (x0, y0) = (bt.pos[row * 2], bt.pos[row * 2 + 1]);
+            for en in 0..ne {
+                let u = na + en;
+                let pt = &points[(bi * ne + en) * 2..][..2];
+                let (rx, ry) = (pt[0] - x0, pt[1] - y0);
+                let (tx, ty) = (rx / lp.map_size, ry / lp.map_size);
+                let present = bt.ego_s0[row * e + lp.health[u]] > 0.0;
+                if present {
+                    cf.s0[row * e + lp.dx[u]] = tx;
+                    cf.s0[row * e + lp.dy[u]] = ty;
+                }
+                let far = rx * rx + ry * ry >= sight2;
+                let m = if present && far {
+                    bt.alive[row] * (1.0 - bt.vis[row * nu + u])
+                } else {
+                    0.0
+                };
+                targets.push((m, tx, ty));
+            }
+        }
+        // h_0 = tanh(W_init s0_cf + b), then the first step as the forward runs it.
+        reuse(&mut cf.h0, r * h);
+        self.init.forward(p, Mat::new(&cf.s0, r, e), &mut cf.h0);
+        for v in &mut cf.h0 {
+            *v = v.tanh();
+        }
+        reuse(&mut cf.gh, r * 3 * h);
+        gemm_nt(
+            MatMut::new(&mut cf.gh, r, 3 * h),
+            Mat::new(&cf.h0, r, h),
+            self.gru.whh(p),
+            false,
+        );
+        for v in [&mut cf.h1, &mut cf.gr, &mut cf.gz, &mut cf.gn, &mut cf.ghn] {
+            reuse(v, r * h);
+        }
+        kernels::gru_forward(
+            r,
+            h,
+            &tape.zc[c.zgi..],
+            c.zc,
+            &cf.gh,
+            3 * h,
+            p.get(self.gru.b_hh),
+            &cf.h0,
+            &mut cf.h1,
+            &mut cf.gr,
+            &mut cf.gz,
+            &mut cf.gn,
+            &mut cf.ghn,
+        );
+        reuse(&mut cf.s, r * e);
+        self.state_dec.forward(p, Mat::new(&cf.h1, r, h), &mut cf.s);
+        // The loss and its gradient w.r.t. s'.
+        reuse(&mut cf.ds, r * e);
+        cf.ds.fill(0.0);
+        let (mut num, mut cnt) = (0f64, 0f64);
+        for row in 0..r {
+            for en in 0..ne {
+                let (m, tx, ty) = targets[row * ne + en];
+                if m == 0.0 {
+                    continue;
+                }
+                let u = na + en;
+                let (kx, ky) = (row * e + lp.dx[u], row * e + lp.dy[u]);
+                let (ex, ey) = (cf.s[kx] - tx, cf.s[ky] - ty);
+                num += (m * (ex * ex + ey * ey)) as f64;
+                cnt += m as f64;
+                cf.ds[kx] += 2.0 * m * ex;
+                cf.ds[ky] += 2.0 * m * ey;
+            }
+        }
+        let z = (2.0 * cnt).max(1.0);
+        let k = self.w_s0_cf / z as f32;
+        for v in &mut cf.ds {
+            *v *= k;
+        }
+        cf.ready = true;
+        Some(self.w_s0_cf as f64 * num / z)
+    }
+
+    /// The backward of [`CopNet::counterfactual_s0`] from the gradient it left: the state
+    /// decoder, the GRU step from the counterfactual `h_0` (its `W_hh` product and bias here;
+    /// the input pre-activation's gradient joins step 0's `d gi` in `tape.dzc`, so the batched
+    /// weight-gradient GEMMs of `W_ih`, `b_ih` and `d z_lop` cover it), and `W_init`.
+    fn counterfactual_s0_backward(
+        &self,
+        p: View<'_>,
+        lay: &Layout,
+        g: &mut [f32],
+        tape: &mut CopTape,
+    ) {
+        let Sizes { e, h, .. } = self.sz;
+        let c = self.cols();
+        let cf = &mut tape.cf;
+        let r = cf.h0.len() / h;
+        let ds = Mat::new(&cf.ds, r, e);
+        self.state_dec.grad(lay, g, ds, Mat::new(&cf.h1, r, h));
+        reuse(&mut cf.dh, r * h);
+        self.state_dec
+            .input_grad_block(p, 0, ds, MatMut::new(&mut cf.dh, r, h), false);
+        reuse(&mut cf.dgi, r * 3 * h);
+        reuse(&mut cf.dgh, r * 3 * h);
+        reuse(&mut cf.dh0, r * h);
+        kernels::gru_backward(
+            r,
+            h,
+            &cf.dh,
+            &cf.h0,
+            &cf.gr,
+            &cf.gz,
+            &cf.gn,
+            &cf.ghn,
+            &mut cf.dgi,
+            3 * h,
+            &mut cf.dgh,
+            3 * h,
+            &mut cf.dh0,
+        );
+        gemm_nn(
+            MatMut::new(&mut cf.dh0, r, h),
+            Mat::new(&cf.dgh, r, 3 * h),
+            self.gru.whh(p),
+            true,
+        );
+        gemm_tn(
+            MatMut::new(&mut g[lay.range(self.gru.w_hh)], 3 * h, h),
+            Mat::new(&cf.dgh, r, 3 * h),
+            Mat::new(&cf.h0, r, h),
+            true,
+        );
+        bias_grad(&mut g[lay.range(self.gru.b_hh)], &cf.dgh, r, 3 * h);
+        for row in 0..r {
+            let dst = &mut tape.dzc[row * c.zc + c.zgi..][..3 * h];
+            for (d, &v) in dst.iter_mut().zip(&cf.dgi[row * 3 * h..(row + 1) * 3 * h]) {
+                *d += v;
+            }
+        }
+        for (dv, &hv) in cf.dh0.iter_mut().zip(&cf.h0) {
+            *dv *= 1.0 - hv * hv;
+        }
+        self.init
+            .grad(lay, g, Mat::new(&cf.dh0, r, h), Mat::new(&cf.s0, r, e));
+        cf.ready = false;
+    }
+
+    /// Adds to `g` the gradients of `sum(dq * q) + aux losses` for the last forward (with the
+    /// counterfactual-s0 loss where [`CopNet::counterfactual_s0`] ran after it).
     #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
@@ -1314,6 +1552,11 @@ impl CopNet {
             Mat::new(&tape.carried, r, h),
             Mat::new(&bt.ego_s0, r, e),
         );
+        // The counterfactual-s0 loss's first step, before the weight gradients over all steps
+        // (its d gi joins step 0's).
+        if tape.cf.ready {
+            self.counterfactual_s0_backward(p, lay, g, tape);
+        }
         // Clip.
         if self.learn_clip {
             let gc = &mut g[lay.range(self.clip_raw)];

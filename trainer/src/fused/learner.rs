@@ -26,8 +26,8 @@ pub const FUSED_METHODS: &[&str] = &[
     "qmix-wstate-st",
 ];
 
-/// Why the fused learner cannot train `cfg`, if it cannot: a method it does not implement, or
-/// an option only the tch learner has (the counterfactual-s0 loss).
+/// Why the fused learner cannot train `cfg`, if it cannot: a method it does not implement
+/// (every option of the methods it implements is covered).
 pub fn unsupported(cfg: &TrainConfig) -> Option<String> {
     if !FUSED_METHODS.contains(&cfg.method.as_str()) {
         return Some(format!(
@@ -35,9 +35,6 @@ pub fn unsupported(cfg: &TrainConfig) -> Option<String> {
             cfg.method,
             FUSED_METHODS.join(", ")
         ));
-    }
-    if cfg.method == "cop" && cfg.aux.w_s0_counterfactual > 0.0 {
-        return Some("aux.w_s0_counterfactual > 0 (tch only)".into());
     }
     None
 }
@@ -250,6 +247,9 @@ pub struct FusedLearner {
     /// Wall seconds of the last update: forward (both unrolls, mixers, loss), backward,
     /// clipping + Adam.
     pub last_timing: [f64; 3],
+    /// The counterfactual-s0 points (`[B, E, 2]`, cells) of the next updates instead of the
+    /// draw (tests that compare with the tch learner's points); `None` in training.
+    pub s0_cf_points: Option<Vec<f32>>,
     cfg: TrainConfig,
     batch: Batch,
     online: Workspace,
@@ -310,6 +310,7 @@ impl FusedLearner {
             lr: cfg.learner.lr,
             train_steps: 0,
             last_timing: [0.0; 3],
+            s0_cf_points: None,
             cfg: cfg.clone(),
             batch: Batch::default(),
             online: ws(),
@@ -363,6 +364,19 @@ impl FusedLearner {
         let mut rng = ChaCha8Rng::seed_from_u64(
             stream_seed(self.cfg.seed, "fused-dropout") ^ self.train_steps,
         );
+        // The counterfactual-s0 loss's enemy points: the `fused-s0cf` stream of the run seed
+        // xor the training step (checkpointed, so a resumed run draws the same points).
+        let s0_cf_points = match &nets.agent {
+            AgentNet::Cop(net) if net.s0_cf_enemies().is_some() => {
+                self.s0_cf_points.clone().or_else(|| {
+                    let mut r = ChaCha8Rng::seed_from_u64(
+                        stream_seed(self.cfg.seed, "fused-s0cf") ^ self.train_steps,
+                    );
+                    net.draw_s0_cf_points(b, &mut r)
+                })
+            }
+            _ => None,
+        };
         // Online and target unrolls (the target beside the online one when threads allow).
         {
             let (on, tg) = (&mut self.online, &mut self.target_ws);
@@ -494,6 +508,11 @@ impl FusedLearner {
                 aux.push(("cop".to_string(), cop));
                 if let Some(l) = local {
                     aux.push(("local".to_string(), l));
+                }
+                if let Some(pts) = &s0_cf_points {
+                    if let Some(l) = net.counterfactual_s0(vp, bt, tape, pts) {
+                        aux.push(("s0_cf".to_string(), l));
+                    }
                 }
                 net.backward(vp, &nets.layout, grad, bt, tape, &dq, &mask);
             }
