@@ -19,7 +19,8 @@
 extern "C" {
 #endif
 
-/** Tensors of a model (canonical order of docs/FORMAT.md). */
+/** Most tensors of a model (canonical order of docs/FORMAT.md; the scheme fixes a model's count:
+ *  45 for Int8V1, 43 for Int8V2, COP_MODEL_TENSOR_COUNT in a generated header). */
 #define COP_TENSOR_COUNT 45
 /** Longest message payload in bytes. */
 #define COP_MAX_MSG_BYTES 32
@@ -72,7 +73,7 @@ typedef struct cop_message {
 int32_t cop_model_from_file(cop_model *model, const uint8_t *file, size_t len, char *err,
                             size_t err_cap);
 
-/** Builds `model` from a spec section (postcard bytes) and COP_TENSOR_COUNT tensors, as the
+/** Builds `model` from a spec section (postcard bytes) and its tensors (COP_MODEL_TENSOR_COUNT), as the
  *  generated model header provides them (`cop_model_spec`, `cop_model_tensors`). Checks the
  *  spec, every tensor's length and the value rules; there is no file, header or CRC. */
 int32_t cop_model_from_parts(cop_model *model, const uint8_t *spec, size_t spec_len,

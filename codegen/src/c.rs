@@ -12,7 +12,7 @@
 
 use std::fmt::Write;
 
-use runtime::model::{DType, TensorInfo, ACT_LAYER, TENSOR_COUNT};
+use runtime::model::{DType, TensorInfo, ACT_LAYER};
 use runtime::spec::Layer;
 
 use crate::{rust::tensor_ident, screaming, spec_dims, CodegenError, Loaded};
@@ -100,7 +100,7 @@ fn model_header(l: &Loaded<'_>) -> String {
     );
     let _ = writeln!(
         o,
-        " *      COP_TENSOR_COUNT, err, sizeof err). Include this header in one C file only. */"
+        " *      COP_MODEL_TENSOR_COUNT, err, sizeof err). Include this header in one C file only. */"
     );
     let _ = writeln!(o, "#ifndef COP_MODEL_H");
     let _ = writeln!(o, "#define COP_MODEL_H\n");
@@ -112,6 +112,11 @@ fn model_header(l: &Loaded<'_>) -> String {
         let _ = writeln!(o, "#define COP_{} {}u", d.name, d.value);
     }
     let _ = writeln!(o, "#define COP_WEIGHT_BYTES {}u", spec.weight_bytes());
+    let _ = writeln!(
+        o,
+        "#define COP_MODEL_TENSOR_COUNT {}u",
+        runtime::model::tensor_count(spec)
+    );
     let _ = writeln!(o, "#define COP_MACS_PER_STEP {}u", spec.macs_per_step());
     for (layer, r, c) in spec.layers() {
         let n = screaming(&format!("{layer:?}"));
@@ -188,7 +193,7 @@ fn model_header(l: &Loaded<'_>) -> String {
     );
     let _ = writeln!(
         o,
-        "static const cop_tensor cop_model_tensors[COP_TENSOR_COUNT] = {{"
+        "static const cop_tensor cop_model_tensors[COP_MODEL_TENSOR_COUNT] = {{"
     );
     for t in &tensors {
         let name = lower(t);
@@ -197,7 +202,8 @@ fn model_header(l: &Loaded<'_>) -> String {
     let _ = writeln!(o, "}};");
     let _ = writeln!(
         o,
-        "\n_Static_assert(sizeof cop_model_tensors / sizeof cop_model_tensors[0] == {TENSOR_COUNT}, \"tensor count\");"
+        "\n_Static_assert(sizeof cop_model_tensors / sizeof cop_model_tensors[0] == {}, \"tensor count\");",
+        tensors.len()
     );
     let _ = writeln!(o, "\n#endif /* COP_MODEL_H */");
     o

@@ -22,7 +22,7 @@
 use std::fmt::Write;
 
 use runtime::model::{DType, Part, TensorInfo, ACT_LAYER};
-use runtime::spec::{ActPoint, Layer, MsgBits, QuantScheme, Spec, NO_OBS};
+use runtime::spec::{ActPoint, Layer, LayerPath, MsgBits, QuantScheme, Spec, NO_OBS};
 
 use crate::{screaming, spec_dims, CodegenError, Loaded};
 
@@ -307,6 +307,7 @@ fn spec_const(o: &mut String, spec: &Spec) {
     let _ = writeln!(o, "        msg_bits: MsgBits::{bits},");
     let quant = match spec.quant {
         QuantScheme::Int8V1 => "Int8V1",
+        QuantScheme::Int8V2 => "Int8V2",
     };
     let _ = writeln!(o, "        quant: QuantScheme::{quant},");
     let _ = writeln!(o, "        msg_clip: clip_table([");
@@ -441,17 +442,23 @@ fn tensor_static(o: &mut String, t: &TensorInfo<'_>, layer: Layer, name: &str) {
             let _ = writeln!(o, "    ]);");
         }
         DType::F32 => {
+            let weight = t.spec.id.part == Part::Weight;
+            let (shape, len) = if weight {
+                (
+                    format!("[{name}_ROWS][{name}_COLS], row-major"),
+                    format!("{name}_ROWS * {name}_COLS * 4"),
+                )
+            } else {
+                (format!("[{name}_ROWS]"), format!("{name}_ROWS * 4"))
+            };
             let _ = writeln!(
                 o,
-                "    /// `{layer:?}` {} `[{name}_ROWS]`: f32 values as little-endian bytes.",
+                "    /// `{layer:?}` {} `{shape}`: f32 values as little-endian bytes.",
                 part_name(t.spec.id.part).to_lowercase()
             );
             let _ = writeln!(o, "    #[rustfmt::skip]");
             let _ = writeln!(o, "    #[allow(clippy::approx_constant)]");
-            let _ = writeln!(
-                o,
-                "    pub static {ident}: [u8; {name}_ROWS * 4] = le_f32(&["
-            );
+            let _ = writeln!(o, "    pub static {ident}: [u8; {len}] = le_f32(&[");
             rows(o, f32s(t.bytes).map(f32_lit), 6, "        ");
             let _ = writeln!(o, "    ]);");
         }
@@ -484,9 +491,15 @@ fn model_static(o: &mut String, spec: &Spec, tensors: &[TensorInfo<'_>]) {
                 "&[]".to_string()
             }
         };
+        // An f32 layer (`LayerPath::Float`) keeps its weights as f32 bytes in `weight_f32`.
+        let (weight, weight_f32) = if spec.quant.path(layer) == LayerPath::Float {
+            ("&[]".to_string(), format!("&{name}_WEIGHT"))
+        } else {
+            (format!("&{name}_WEIGHT"), "&[]".to_string())
+        };
         let _ = writeln!(
             o,
-            "        DenseView {{ rows: {name}_ROWS, cols: {name}_COLS, weight: &{name}_WEIGHT, bias: {}, multiplier: {}, shift: {}, scale: {} }},",
+            "        DenseView {{ rows: {name}_ROWS, cols: {name}_COLS, weight: {weight}, weight_f32: {weight_f32}, bias: {}, multiplier: {}, shift: {}, scale: {} }},",
             field(Part::Bias),
             field(Part::Multiplier),
             field(Part::Shift),
@@ -510,6 +523,11 @@ fn agent_type(o: &mut String, spec: &Spec) {
     let _ = writeln!(o, "    pub const SCRATCH_I8: usize = {};", need.i8s);
     let _ = writeln!(
         o,
+        "    /// i16 scratch this model's agent needs (16-bit activation points, `Int8V2`)."
+    );
+    let _ = writeln!(o, "    pub const SCRATCH_I16: usize = {};", need.i16s);
+    let _ = writeln!(
+        o,
         "    /// An agent sized to this model (smaller than the default `Agent`, which holds any"
     );
     let _ = writeln!(
@@ -518,6 +536,6 @@ fn agent_type(o: &mut String, spec: &Spec) {
     );
     let _ = writeln!(
         o,
-        "    pub type CopAgent<'m> = Agent<'m, 'static, SCRATCH_F32, SCRATCH_I8>;"
+        "    pub type CopAgent<'m> = Agent<'m, 'static, SCRATCH_F32, SCRATCH_I8, SCRATCH_I16>;"
     );
 }

@@ -10,18 +10,19 @@ use runtime::spec::{spec_1o_10b, ActPoint, Layer, MsgBits};
 use runtime::testing::build_random_model;
 
 include!("data/small_model.rs");
+include!("data/small_model_v2.rs");
 
 const SMALL_COP: &[u8] = include_bytes!("data/small.cop");
+const SMALL_V2_COP: &[u8] = include_bytes!("data/small_v2.cop");
 
-#[test]
-fn static_model_equals_parsed_file_bit_for_bit() {
-    let parsed = Model::new_checked(SMALL_COP).unwrap();
-    let st = &cop_model::MODEL;
+/// Every tensor view and activation point of a static model equals the parsed file's.
+fn assert_views_equal(st: &Model<'_>, parsed: &Model<'_>) {
     assert_eq!(st.spec(), parsed.spec());
     for l in Layer::ALL {
         let (a, b) = (st.layer(l), parsed.layer(l));
         assert_eq!((a.rows, a.cols), (b.rows, b.cols), "{l:?} dims");
         assert_eq!(a.weight, b.weight, "{l:?} weight");
+        assert_eq!(a.weight_f32, b.weight_f32, "{l:?} f32 weight");
         assert_eq!(a.bias, b.bias, "{l:?} bias");
         assert_eq!(a.multiplier, b.multiplier, "{l:?} multiplier");
         assert_eq!(a.shift, b.shift, "{l:?} shift");
@@ -32,6 +33,19 @@ fn static_model_equals_parsed_file_bit_for_bit() {
         assert_eq!(a.scale.to_bits(), b.scale.to_bits(), "{p:?}");
         assert_eq!(a.zero_point, b.zero_point, "{p:?}");
     }
+}
+
+#[test]
+fn static_model_equals_parsed_file_bit_for_bit() {
+    let parsed = Model::new_checked(SMALL_COP).unwrap();
+    assert_views_equal(&cop_model::MODEL, &parsed);
+    let parsed_v2 = Model::new_checked(SMALL_V2_COP).unwrap();
+    assert_views_equal(&cop_model_v2::MODEL, &parsed_v2);
+    // The Int8V2 fixture's last Q layer is f32: its weights are in `weight_f32`.
+    let q2 = cop_model_v2::MODEL.layer(Layer::Q2);
+    assert!(q2.weight.is_empty());
+    assert_eq!(q2.weight_f32.len(), 4 * q2.rows * q2.cols);
+    assert_eq!(cop_model_v2::TENSOR_BYTES, parsed_v2.tensor_bytes());
     assert_eq!(cop_model::TENSOR_BYTES, parsed.tensor_bytes());
     assert_eq!(cop_model::MODEL_FILE_BYTES, SMALL_COP.len());
     assert_eq!(cop_model::OBS_DIM, parsed.spec().obs_dim as usize);
@@ -48,18 +62,45 @@ fn static_agents_match_parsed_agents() {
         assert_eq!(a.len(), 3 * 25);
         assert_eq!(a, b, "seed {seed}");
         // The agent type sized to the model runs the same steps.
-        let c = common::swarm_sized::<{ cop_model::SCRATCH_F32 }, { cop_model::SCRATCH_I8 }>(
-            &cop_model::MODEL,
-            seed,
-            25,
-        );
+        let c = common::swarm_sized::<
+            { cop_model::SCRATCH_F32 },
+            { cop_model::SCRATCH_I8 },
+            { cop_model::SCRATCH_I16 },
+        >(&cop_model::MODEL, seed, 25);
         assert_eq!(a, c, "seed {seed}, CopAgent");
     }
     let need = runtime::agent::ScratchSizes::of(parsed.spec());
     assert_eq!(
-        (cop_model::SCRATCH_F32, cop_model::SCRATCH_I8),
-        (need.f32s, need.i8s)
+        (
+            cop_model::SCRATCH_F32,
+            cop_model::SCRATCH_I8,
+            cop_model::SCRATCH_I16
+        ),
+        (need.f32s, need.i8s, need.i16s)
     );
+    // The same for the Int8V2 fixture, whose agent uses the i16 arena.
+    let parsed_v2 = Model::new_checked(SMALL_V2_COP).unwrap();
+    let need = runtime::agent::ScratchSizes::of(parsed_v2.spec());
+    assert!(need.i16s > 0);
+    assert_eq!(
+        (
+            cop_model_v2::SCRATCH_F32,
+            cop_model_v2::SCRATCH_I8,
+            cop_model_v2::SCRATCH_I16
+        ),
+        (need.f32s, need.i8s, need.i16s)
+    );
+    for seed in 0..4 {
+        let a = common::swarm(&parsed_v2, seed, 25);
+        let b = common::swarm(&cop_model_v2::MODEL, seed, 25);
+        let c = common::swarm_sized::<
+            { cop_model_v2::SCRATCH_F32 },
+            { cop_model_v2::SCRATCH_I8 },
+            { cop_model_v2::SCRATCH_I16 },
+        >(&cop_model_v2::MODEL, seed, 25);
+        assert_eq!(a, b, "Int8V2 seed {seed}");
+        assert_eq!(a, c, "Int8V2 seed {seed}, CopAgent");
+    }
     assert!(
         core::mem::size_of::<cop_model::CopAgent<'static>>()
             < core::mem::size_of::<runtime::agent::Agent<'static, 'static>>()
@@ -109,13 +150,17 @@ fn generated_source_is_rustfmt_clean() {
         "rustfmt --check failed:\n{}",
         String::from_utf8_lossy(&out.stdout)
     );
-    // The fixture too.
-    let fixture = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/small_model.rs");
-    let st = std::process::Command::new("rustfmt")
-        .args(["--edition", "2021", "--check", fixture])
-        .status()
-        .unwrap();
-    assert!(st.success());
+    // The fixtures too.
+    for fixture in [
+        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/small_model.rs"),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/small_model_v2.rs"),
+    ] {
+        let st = std::process::Command::new("rustfmt")
+            .args(["--edition", "2021", "--check", fixture])
+            .status()
+            .unwrap();
+        assert!(st.success(), "{fixture}");
+    }
 }
 
 #[test]

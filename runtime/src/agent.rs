@@ -6,13 +6,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::codec;
 use crate::kernels::{
-    argmax_available, dense_dequant, dense_hybrid_quantized, dense_hybrid_with, dense_requant,
-    gru_update, quantize_act, quantize_dynamic, tanh, OnlineAttention, ZeroBias,
+    argmax_available, dense_dequant, dense_dequant_with, dense_f32, dense_hybrid_quantized,
+    dense_hybrid_with, dense_requant, dense_requant_with, gru_update, quantize_act,
+    quantize_act16, quantize_dynamic, tanh, OnlineAttention, ZeroBias,
 };
 use crate::model::{DenseView, Model};
 use crate::quant::dequantize_i8;
 use crate::spec::{
-    ActPoint, Layer, MAX_ACTIONS, MAX_AGENTS, MAX_COP_DIM, MAX_EGO, MAX_GRU_IN, MAX_HIDDEN,
+    ActPoint, Layer, QuantScheme, MAX_ACTIONS, MAX_AGENTS, MAX_COP_DIM, MAX_EGO, MAX_GRU_IN, MAX_HIDDEN,
     MAX_LAYER_IN, MAX_LOP_HIDDEN, MAX_MSG_BYTES, MAX_MSG_ELEMS, MAX_OBS, MAX_Q_HIDDEN, MAX_Q_IN,
     MAX_UNITS, MAX_Z_LOP, NO_OBS,
 };
@@ -174,17 +175,21 @@ pub enum AgentError {
     #[error("COP frame buffer too small")]
     FrameBuffer,
     /// Creation or step: the agent type's scratch arenas are smaller than the model needs
-    /// (an `Agent<F, B>` sized for another model; [`ScratchSizes::of`] gives what it needs).
-    #[error("agent scratch holds {have_f32} f32 and {have_i8} i8, the model needs {need_f32} and {need_i8}")]
+    /// (an `Agent<F, B, W>` sized for another model; [`ScratchSizes::of`] gives what it needs).
+    #[error("agent scratch holds {have_f32} f32, {have_i8} i8 and {have_i16} i16, the model needs {need_f32}, {need_i8} and {need_i16}")]
     Scratch {
         /// The agent type's f32 arena (`F`).
         have_f32: usize,
         /// The agent type's i8 arena (`B`).
         have_i8: usize,
+        /// The agent type's i16 arena (`W`).
+        have_i16: usize,
         /// What the model needs ([`ScratchSizes::of`]).
         need_f32: usize,
         /// What the model needs.
         need_i8: usize,
+        /// What the model needs.
+        need_i16: usize,
     },
 }
 
@@ -210,6 +215,11 @@ pub const MAX_F32_SCRATCH: usize =
 pub const MAX_I8_SCRATCH: usize =
     MAX_LAYER_IN + 2 * MAX_OBS + 2 * MAX_LOP_HIDDEN + MAX_Z_LOP + MAX_Q_IN + MAX_Q_HIDDEN;
 
+/// Length of the i16 scratch arena at the maximum capacities (the default `W` of [`Agent`]):
+/// the wide points of [`QuantScheme::Int8V2`], `z_lop` and the Q head input (an `Int8V1`
+/// model needs none).
+pub const MAX_I16_SCRATCH: usize = MAX_Z_LOP + MAX_Q_IN;
+
 /// The scratch one model needs: its buffers' used lengths, laid end to end in two arenas.
 /// An `Agent<'m, 'a, F, B>` with `F >= f32s` and `B >= i8s` runs the model; `cop-codegen`
 /// emits the exact type for a generated model.
@@ -219,6 +229,8 @@ pub struct ScratchSizes {
     pub f32s: usize,
     /// i8 arena length.
     pub i8s: usize,
+    /// i16 arena length.
+    pub i16s: usize,
 }
 
 /// Buffer lengths of one model, in arena order (u16: every capacity is below 2^16; 22 bytes
@@ -238,6 +250,9 @@ struct Lens {
     z: u16,
     qin: u16,
     q1: u16,
+    // i16 arena (wide points of Int8V2).
+    z16: u16,
+    qin16: u16,
 }
 
 impl Lens {
@@ -249,21 +264,29 @@ impl Lens {
         );
         let (l, d, m) = (spec.z_lop as usize, spec.cop_dim(), spec.msg_elems());
         let gin = spec.gru_in();
+        let qh = spec.q_hidden as usize;
         let n = |v: usize| v.min(usize::from(u16::MAX)) as u16;
+        let wide = spec.quant == QuantScheme::Int8V2;
+        // Int8V2: z_lop and the Q head input are int16, Q head 1's f32 output goes to the
+        // first GRU gate buffer (dead by then; widened if the Q head is wider than 3H).
+        let (narrow, wide16) = if wide { (0, 1) } else { (1, 0) };
+        let gates = if wide { (3 * hn).max(qh) } else { 3 * hn };
         Lens {
             feat: n(l + hn),
             cop: n(d),
             msg: n(m),
             x: n(gin),
-            gates: n(3 * hn),
+            gates: n(gates),
             // The widest hybrid-layer input: Init (ego), AttQ and MsgEnc ([z, h]), AttK/AttV
             // (the message), GruIh, GruHh and StateDec (h).
             xq: n((l + hn).max(gin).max(hn).max(s_dim).max(m)),
             obs: n(o),
             lop: spec.lop_hidden,
-            z: n(l),
-            qin: n(s_dim + hn),
-            q1: spec.q_hidden,
+            z: n(narrow * l),
+            qin: n(narrow * (s_dim + hn)),
+            q1: n(narrow * qh),
+            z16: n(wide16 * l),
+            qin16: n(wide16 * (s_dim + hn)),
         }
     }
 
@@ -277,6 +300,7 @@ impl Lens {
                 + u(self.z)
                 + u(self.qin)
                 + u(self.q1),
+            i16s: u(self.z16) + u(self.qin16),
         }
     }
 }
@@ -314,6 +338,12 @@ struct FloatScratch<'x> {
     gh: &'x mut [f32],
 }
 
+/// A step's i16 buffers, cut from the arena.
+struct WideScratch<'x> {
+    z: &'x mut [i16],
+    qin: &'x mut [i16],
+}
+
 /// A step's i8 buffers, cut from the arena.
 struct ByteScratch<'x> {
     xq: &'x mut [i8],
@@ -340,6 +370,13 @@ impl Lens {
         }
     }
 
+    fn wides<'x>(&self, mut w: &'x mut [i16]) -> WideScratch<'x> {
+        WideScratch {
+            z: take(&mut w, usize::from(self.z16)),
+            qin: take(&mut w, usize::from(self.qin16)),
+        }
+    }
+
     fn bytes<'x>(&self, mut b: &'x mut [i8]) -> ByteScratch<'x> {
         ByteScratch {
             xq: take(&mut b, usize::from(self.xq)),
@@ -355,13 +392,20 @@ impl Lens {
 }
 
 /// One agent's whole state: GRU hidden state, last action, COP, last Q-values and the scratch
-/// buffers of a step, in two arenas of `F` f32 and `B` i8. Borrows the model; never
+/// buffers of a step, in arenas of `F` f32, `B` i8 and `W` i16. Borrows the model; never
 /// allocates. The default arenas hold any model within the runtime's capacities
 /// (`size_of::<Agent>()` is pinned by a test, see `docs/RUNTIME.md`); an agent sized to one
-/// model (`F`, `B` = [`ScratchSizes::of`] its spec, what `cop-codegen` emits as `CopAgent`) is
-/// smaller. A model that needs more than `F` or `B` is refused ([`AgentError::Scratch`]).
+/// model (`F`, `B`, `W` = [`ScratchSizes::of`] its spec, what `cop-codegen` emits as
+/// `CopAgent`) is smaller. A model that needs more than `F`, `B` or `W` is refused
+/// ([`AgentError::Scratch`]).
 #[derive(Clone, Debug)]
-pub struct Agent<'m, 'a, const F: usize = MAX_F32_SCRATCH, const B: usize = MAX_I8_SCRATCH> {
+pub struct Agent<
+    'm,
+    'a,
+    const F: usize = MAX_F32_SCRATCH,
+    const B: usize = MAX_I8_SCRATCH,
+    const W: usize = MAX_I16_SCRATCH,
+> {
     model: &'m Model<'a>,
     index: u8,
     h: SVector<f32, MAX_HIDDEN>,
@@ -372,6 +416,7 @@ pub struct Agent<'m, 'a, const F: usize = MAX_F32_SCRATCH, const B: usize = MAX_
     fits: bool,
     f: [f32; F],
     b: [i8; B],
+    w: [i16; W],
 }
 
 fn hybrid(view: &DenseView<'_>, x: &[f32], with_bias: bool, xq: &mut [i8], out: &mut [f32]) {
@@ -398,6 +443,27 @@ fn hybrid_quantized(view: &DenseView<'_>, xq: &[i8], s_x: f32, out: &mut [f32]) 
         s_x,
         view.scale(),
         ZeroBias,
+        &mut out[..rows],
+    );
+}
+
+fn requant_with<X: crate::kernels::QuantInt, Y: crate::kernels::QuantInt>(
+    view: &DenseView<'_>,
+    x: &[X],
+    out_zp: i32,
+    relu: bool,
+    out: &mut [Y],
+) {
+    let rows = view.rows.min(out.len());
+    dense_requant_with(
+        view.weight,
+        view.cols,
+        x,
+        view.bias_i32(),
+        view.multiplier(),
+        view.shift(),
+        out_zp,
+        relu,
         &mut out[..rows],
     );
 }
@@ -441,8 +507,8 @@ impl<'m, 'a> Agent<'m, 'a> {
     }
 }
 
-impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
-    /// [`Agent::new`] for an agent type with arenas of `F` f32 and `B` i8 (e.g. codegen's
+impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B, W> {
+    /// [`Agent::new`] for an agent type with arenas of `F` f32, `B` i8 and `W` i16 (e.g. codegen's
     /// `CopAgent`); fails with [`AgentError::Scratch`] if the model needs more.
     pub fn new_sized(
         model: &'m Model<'a>,
@@ -454,7 +520,7 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
         Ok(agent)
     }
 
-    /// [`Agent::blank`] for an agent type with arenas of `F` f32 and `B` i8. If the model needs
+    /// [`Agent::blank`] for an agent type with arenas of `F` f32, `B` i8 and `W` i16. If the model needs
     /// more, [`Agent::start`] and [`Agent::step`] refuse with [`AgentError::Scratch`].
     pub fn blank_sized(model: &'m Model<'a>) -> Self {
         let spec = model.spec();
@@ -468,9 +534,10 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
             cop: Cop::empty(spec.ego_dim as usize, spec.n_units()),
             q: [0.0; MAX_ACTIONS],
             lens,
-            fits: need.f32s <= F && need.i8s <= B,
+            fits: need.f32s <= F && need.i8s <= B && need.i16s <= W,
             f: [0.0; F],
             b: [0; B],
+            w: [0; W],
         }
     }
 
@@ -482,8 +549,10 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
         Err(AgentError::Scratch {
             have_f32: F,
             have_i8: B,
+            have_i16: W,
             need_f32: need.f32s,
             need_i8: need.i8s,
+            need_i16: need.i16s,
         })
     }
 
@@ -568,6 +637,8 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
         self.check_scratch()?;
         let sf = self.lens.floats(&mut self.f);
         let sb = self.lens.bytes(&mut self.b);
+        let sw = self.lens.wides(&mut self.w);
+        let wide = spec.quant == QuantScheme::Int8V2;
 
         // 1. LOP autoencoder (integer path).
         let aq = model.act(ActPoint::Obs);
@@ -583,20 +654,38 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
             sb.e1,
         );
         let le = spec.lop_hidden as usize;
-        requant(
-            model.layer(Layer::LopEnc2),
-            &sb.e1[..le],
-            zp(ActPoint::ZLop),
-            false,
-            sb.z_q,
-        );
-        requant(
-            model.layer(Layer::LopDec1),
-            &sb.z_q[..l],
-            zp(ActPoint::LopDec1),
-            true,
-            sb.d1,
-        );
+        if wide {
+            // Int8V2: z_lop on the int16 grid.
+            requant_with(
+                model.layer(Layer::LopEnc2),
+                &sb.e1[..le],
+                zp(ActPoint::ZLop),
+                false,
+                sw.z,
+            );
+            requant_with(
+                model.layer(Layer::LopDec1),
+                &sw.z[..l],
+                zp(ActPoint::LopDec1),
+                true,
+                sb.d1,
+            );
+        } else {
+            requant(
+                model.layer(Layer::LopEnc2),
+                &sb.e1[..le],
+                zp(ActPoint::ZLop),
+                false,
+                sb.z_q,
+            );
+            requant(
+                model.layer(Layer::LopDec1),
+                &sb.z_q[..l],
+                zp(ActPoint::LopDec1),
+                true,
+                sb.d1,
+            );
+        }
         requant(
             model.layer(Layer::LopDec2),
             &sb.d1[..le],
@@ -605,8 +694,14 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
             sb.ohat_q,
         );
         let zq = model.act(ActPoint::ZLop);
-        for (f, &q) in sf.feat.iter_mut().zip(&sb.z_q[..l]) {
-            *f = dequantize_i8(q, zq.scale, zq.zero_point);
+        if wide {
+            for (f, &q) in sf.feat.iter_mut().zip(&sw.z[..l]) {
+                *f = (i32::from(q) - zq.zero_point) as f32 * zq.scale;
+            }
+        } else {
+            for (f, &q) in sf.feat.iter_mut().zip(&sb.z_q[..l]) {
+                *f = dequantize_i8(q, zq.scale, zq.zero_point);
+            }
         }
 
         // 2. Attention over the inbox, query from [z_lop, h_{t-1}].
@@ -713,26 +808,52 @@ impl<'m, 'a, const F: usize, const B: usize> Agent<'m, 'a, F, B> {
         // 6. Q head on [cop, h_t] (integer path, f32 Q-values).
         let qi = model.act(ActPoint::QIn);
         let qin = cop.values[..s_dim].iter().chain(&h[..]);
-        for (q, &x) in sb.qin_q.iter_mut().zip(qin) {
-            *q = quantize_act(x, qi.scale, qi.zero_point);
-        }
-        requant(
-            model.layer(Layer::Q1),
-            &sb.qin_q[..s_dim + hn],
-            zp(ActPoint::Q1),
-            true,
-            sb.q1,
-        );
-        let q2 = model.layer(Layer::Q2);
         let qh = spec.q_hidden as usize;
-        dense_dequant(
-            q2.weight,
-            q2.cols,
-            &sb.q1[..qh],
-            q2.bias_i32(),
-            q2.scale(),
-            &mut self.q[..a],
-        );
+        if wide {
+            // Int8V2: int16 input, f32 hidden layer (ReLU in f32), f32 last layer.
+            for (q, &x) in sw.qin.iter_mut().zip(qin) {
+                *q = quantize_act16(x, qi.scale, qi.zero_point);
+            }
+            let q1 = model.layer(Layer::Q1);
+            let hid = &mut sf.gi[..qh];
+            dense_dequant_with(
+                q1.weight,
+                q1.cols,
+                &sw.qin[..s_dim + hn],
+                q1.bias_i32(),
+                q1.scale(),
+                true,
+                hid,
+            );
+            let q2 = model.layer(Layer::Q2);
+            dense_f32(
+                q2.weight_f32(),
+                q2.cols,
+                hid,
+                q2.bias_f32(),
+                &mut self.q[..a],
+            );
+        } else {
+            for (q, &x) in sb.qin_q.iter_mut().zip(qin) {
+                *q = quantize_act(x, qi.scale, qi.zero_point);
+            }
+            requant(
+                model.layer(Layer::Q1),
+                &sb.qin_q[..s_dim + hn],
+                zp(ActPoint::Q1),
+                true,
+                sb.q1,
+            );
+            let q2 = model.layer(Layer::Q2);
+            dense_dequant(
+                q2.weight,
+                q2.cols,
+                &sb.q1[..qh],
+                q2.bias_i32(),
+                q2.scale(),
+                &mut self.q[..a],
+            );
+        }
         let action = argmax_available(&self.q[..a], avail).ok_or(AgentError::NoAvailableAction)?;
 
         // 7. Outgoing message from [z_lop, h_t].

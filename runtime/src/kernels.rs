@@ -6,7 +6,7 @@
 //! identical results on every target. Kernels never panic: mismatched lengths make
 //! them process the common prefix (the model loader guarantees the lengths match).
 
-use crate::arch::matvec_i8;
+use crate::arch::{matvec_i16, matvec_i8, Lane};
 use crate::quant::requantize;
 
 /// Read access to a vector of numbers stored in some layout (a plain slice, or little-endian
@@ -125,18 +125,78 @@ pub fn dense_requant(
     relu: bool,
     out: &mut [i8],
 ) {
+    dense_requant_with(w, cols, x, bias, mult, shift, out_zp, relu, out)
+}
+
+/// The integer type of an integer-path activation: int8, or int16 for the wide points of
+/// [`crate::spec::QuantScheme::Int8V2`].
+pub trait QuantInt: Lane {
+    /// Smallest value.
+    const MIN: i32;
+    /// Largest value.
+    const MAX: i32;
+    /// `v`, which the caller has clamped to `MIN..=MAX`.
+    fn narrow(v: i32) -> Self;
+    /// The matrix-vector product with int8 weights for this input type.
+    fn matvec(w: &[i8], cols: usize, x: &[Self], rows: usize, f: impl FnMut(usize, &[i32]));
+}
+
+impl QuantInt for i8 {
+    const MIN: i32 = -128;
+    const MAX: i32 = 127;
+    #[inline(always)]
+    fn narrow(v: i32) -> Self {
+        v as i8
+    }
+    #[inline(always)]
+    fn matvec(w: &[i8], cols: usize, x: &[i8], rows: usize, f: impl FnMut(usize, &[i32])) {
+        matvec_i8(w, cols, x, rows, f)
+    }
+}
+
+impl QuantInt for i16 {
+    const MIN: i32 = -32768;
+    const MAX: i32 = 32767;
+    #[inline(always)]
+    fn narrow(v: i32) -> Self {
+        v as i16
+    }
+    #[inline(always)]
+    fn matvec(w: &[i8], cols: usize, x: &[i16], rows: usize, f: impl FnMut(usize, &[i32])) {
+        matvec_i16(w, cols, x, rows, f)
+    }
+}
+
+/// [`dense_requant`] for int8 or int16 input `X` and output `Y` (the wide points of
+/// `Int8V2`): the output clamps to `Y`'s range (`lo = out_zp` when `relu`).
+#[allow(clippy::too_many_arguments)]
+pub fn dense_requant_with<X: QuantInt, Y: QuantInt>(
+    w: &[i8],
+    cols: usize,
+    x: &[X],
+    bias: impl Values<i32>,
+    mult: impl Values<i32>,
+    shift: impl Values<i32>,
+    out_zp: i32,
+    relu: bool,
+    out: &mut [Y],
+) {
     if cols == 0 {
         return;
     }
-    let lo = if relu { out_zp.clamp(-128, 127) } else { -128 };
-    // `lo <= 127`, so `max(lo).min(127)` is `clamp(lo, 127)` without its assertion.
-    let row = move |dot: i32, b: i32, m: i32, s: i32| -> i8 {
+    let lo = if relu {
+        out_zp.max(Y::MIN).min(Y::MAX)
+    } else {
+        Y::MIN
+    };
+    // `lo <= Y::MAX`, so `max(lo).min(MAX)` is `clamp(lo, MAX)` without its assertion.
+    let row = move |dot: i32, b: i32, m: i32, s: i32| -> Y {
         let acc = dot.wrapping_add(b);
         let y = requantize_fast(acc, m, s).saturating_add(out_zp);
-        y.max(lo).min(127) as i8
+        Y::narrow(y.max(lo).min(Y::MAX))
     };
     let rows = out.len();
-    matvec_i8(w, cols, x, rows, |first, dots| {
+    X::matvec(w, cols, x, rows, |first, dots| {
         let n = dots.len();
         let Some(out) = out.get_mut(first..first + n) else {
             return;
@@ -204,19 +264,54 @@ pub fn dense_dequant(
     scale: impl Values<f32>,
     out: &mut [f32],
 ) {
+    dense_dequant_with(w, cols, x, bias, scale, false, out)
+}
+
+/// [`dense_dequant`] for an int8 or int16 input, with an optional ReLU on the f32 output
+/// (`max(y, 0)`; Q head 1 of `Int8V2`).
+pub fn dense_dequant_with<X: QuantInt>(
+    w: &[i8],
+    cols: usize,
+    x: &[X],
+    bias: impl Values<i32>,
+    scale: impl Values<f32>,
+    relu: bool,
+    out: &mut [f32],
+) {
     if cols == 0 {
         return;
     }
     let rows = out.len();
-    matvec_i8(w, cols, x, rows, |first, dots| {
+    X::matvec(w, cols, x, rows, |first, dots| {
         let Some(out) = out.get_mut(first..first + dots.len()) else {
             return;
         };
         for (j, (o, &d)) in out.iter_mut().zip(dots).enumerate() {
             let c = first + j;
-            *o = d.wrapping_add(bias.at(c)) as f32 * scale.at(c);
+            let y = d.wrapping_add(bias.at(c)) as f32 * scale.at(c);
+            *o = if relu { y.max(0.0) } else { y };
         }
     });
+}
+
+/// Plain f32 dense layer (Q head 2 of `Int8V2`): `out[c] = bias[c] + sum_j w[c][j] x[j]`,
+/// summed in column order. `w` is row-major `[out.len()][cols]`; missing weights read as 0.
+pub fn dense_f32(
+    w: impl Values<f32>,
+    cols: usize,
+    x: &[f32],
+    bias: impl Values<f32>,
+    out: &mut [f32],
+) {
+    let k = cols.min(x.len());
+    for (c, o) in out.iter_mut().enumerate() {
+        let row = c * cols;
+        let dot = x[..k]
+            .iter()
+            .enumerate()
+            .fold(0.0f32, |acc, (j, &v)| acc + w.at(row + j) * v);
+        *o = dot + bias.at(c);
+    }
 }
 
 /// A bias of zeros: `+ 0.0` is kept in the arithmetic (it turns `-0.0` into `0.0`), so a
@@ -323,6 +418,13 @@ pub fn round_half_away(x: f32) -> i32 {
 #[inline]
 pub fn quantize_act(x: f32, scale: f32, zero_point: i32) -> i8 {
     (round_half_away(x / scale).saturating_add(zero_point)).clamp(-128, 127) as i8
+}
+
+/// [`quantize_act`] onto the int16 grid (a wide point of `Int8V2`):
+/// `clamp(round(x / scale) + zp, -32768, 32767)`.
+#[inline]
+pub fn quantize_act16(x: f32, scale: f32, zero_point: i32) -> i16 {
+    (round_half_away(x / scale).saturating_add(zero_point)).clamp(-32768, 32767) as i16
 }
 
 /// Hybrid dense layer (TFLite's "hybrid" kernels): f32 input quantized per call to int8

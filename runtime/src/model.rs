@@ -21,8 +21,21 @@ pub const ENTRY_LEN: usize = 16;
 pub const ALIGN: usize = 16;
 /// Upper bound on the spec section (postcard bytes).
 pub const MAX_SPEC_LEN: usize = 4096;
-/// Number of tensors a model file holds (fixed by [`QuantScheme::Int8V1`]).
+/// Number of tensors a [`QuantScheme::Int8V1`] model file holds (see [`tensor_count`]).
 pub const TENSOR_COUNT: usize = 45;
+/// Number of tensors a [`QuantScheme::Int8V2`] model file holds (Q head 1 has no
+/// multiplier and shift, Q head 2 no scale).
+pub const TENSOR_COUNT_V2: usize = 43;
+/// The most tensors a model file of any scheme holds.
+pub const MAX_TENSOR_COUNT: usize = TENSOR_COUNT;
+
+/// Number of tensors a model file of `spec` holds (its scheme fixes it).
+pub const fn tensor_count(spec: &Spec) -> usize {
+    match spec.quant {
+        QuantScheme::Int8V1 => TENSOR_COUNT,
+        QuantScheme::Int8V2 => TENSOR_COUNT_V2,
+    }
+}
 /// Layer code of the activation quantization table (it belongs to no dense layer).
 pub const ACT_LAYER: u8 = 0xFF;
 
@@ -121,6 +134,7 @@ fn parts(path: LayerPath) -> &'static [(Part, DType)] {
             (Part::Bias, DType::F32),
         ],
         LayerPath::HybridNoBias => &[(Part::Weight, DType::I8), (Part::Scale, DType::F32)],
+        LayerPath::Float => &[(Part::Weight, DType::F32), (Part::Bias, DType::F32)],
     }
 }
 
@@ -128,7 +142,7 @@ fn parts(path: LayerPath) -> &'static [(Part, DType)] {
 /// their parts, then the activation table. `f` is called once per tensor.
 pub fn for_each_tensor(spec: &Spec, mut f: impl FnMut(TensorSpec)) {
     for (layer, out, inp) in spec.layers() {
-        for &(part, dtype) in parts(layer.path()) {
+        for &(part, dtype) in parts(spec.quant.path(layer)) {
             let dims = if part == Part::Weight {
                 [out as u16, inp as u16]
             } else {
@@ -315,7 +329,7 @@ pub fn model_len(spec: &Spec) -> Option<usize> {
 /// (table offset, file length) for a spec section of `spec_len` bytes.
 fn layout(spec: &Spec, spec_len: usize) -> (usize, usize) {
     let table = align_up(HEADER_LEN + spec_len);
-    let mut at = align_up(table + TENSOR_COUNT * ENTRY_LEN);
+    let mut at = align_up(table + tensor_count(spec) * ENTRY_LEN);
     let mut end = at;
     for_each_tensor(spec, |t| {
         end = at + t.byte_len();
@@ -352,9 +366,9 @@ pub fn write_model<'t>(
     out[12..16].copy_from_slice(&(HEADER_LEN as u32).to_le_bytes());
     out[16..20].copy_from_slice(&(spec_len as u32).to_le_bytes());
     out[20..24].copy_from_slice(&(table as u32).to_le_bytes());
-    out[24..28].copy_from_slice(&(TENSOR_COUNT as u32).to_le_bytes());
+    out[24..28].copy_from_slice(&(tensor_count(spec) as u32).to_le_bytes());
     out[HEADER_LEN..HEADER_LEN + spec_len].copy_from_slice(&spec_buf[..spec_len]);
-    let mut at = align_up(table + TENSOR_COUNT * ENTRY_LEN);
+    let mut at = align_up(table + tensor_count(spec) * ENTRY_LEN);
     let mut index = 0usize;
     let mut failed = None;
     for_each_tensor(spec, |t| {
@@ -394,8 +408,11 @@ pub struct DenseView<'a> {
     pub rows: usize,
     /// Input size.
     pub cols: usize,
-    /// int8 weights `[rows][cols]`.
+    /// int8 weights `[rows][cols]` (empty for an f32 layer).
     pub weight: &'a [i8],
+    /// f32 weight bytes `[rows][cols]`, little-endian (only an f32 layer,
+    /// [`LayerPath::Float`]; empty otherwise).
+    pub weight_f32: &'a [u8],
     /// Bias bytes (i32 or f32 by the layer's path; empty when the layer has none).
     pub bias: &'a [u8],
     /// Multiplier bytes (i32; requant layers).
@@ -414,6 +431,10 @@ impl<'a> DenseView<'a> {
     /// Bias as f32s.
     pub fn bias_f32(&self) -> LeF32<'a> {
         LeF32(self.bias)
+    }
+    /// Weights of an f32 layer.
+    pub fn weight_f32(&self) -> LeF32<'a> {
+        LeF32(self.weight_f32)
     }
     /// Multipliers.
     pub fn multiplier(&self) -> LeI32<'a> {
@@ -445,7 +466,7 @@ pub struct TensorInfo<'a> {
 pub struct ActQuant {
     /// Scale (> 0).
     pub scale: f32,
-    /// Zero point (-128..=127).
+    /// Zero point (-128..=127; -32768..=32767 for a wide point, [`QuantScheme::wide`]).
     pub zero_point: i32,
 }
 
@@ -468,6 +489,7 @@ pub(crate) fn as_i8(b: &[u8]) -> &[i8] {
 /// Checks the values of one tensor (the `index`-th of the table) and stores its slice in
 /// `layers` / `act`: shared by the parser and [`crate::model_static`].
 pub(crate) fn attach_tensor<'a>(
+    quant: QuantScheme,
     index: usize,
     t: &TensorSpec,
     data: &'a [u8],
@@ -478,11 +500,12 @@ pub(crate) fn attach_tensor<'a>(
     let n = t.dims[0] as usize * t.dims[1] as usize;
     if t.id.layer == ACT_LAYER {
         let v = LeF32(data);
-        for (p, slot) in act.iter_mut().enumerate() {
+        for ((p, slot), point) in act.iter_mut().enumerate().zip(ActPoint::ALL) {
             let scale = v.at(2 * p);
             let zp = v.at(2 * p + 1);
             let scale_ok = scale.is_finite() && scale > 0.0;
-            let zp_ok = (-128.0..=127.0).contains(&zp) && zp as i32 as f32 == zp;
+            let (lo, hi) = quant.range(point);
+            let zp_ok = (lo as f32..=hi as f32).contains(&zp) && zp as i32 as f32 == zp;
             if !(scale_ok && zp_ok) {
                 return Err(bad);
             }
@@ -494,16 +517,24 @@ pub(crate) fn attach_tensor<'a>(
         return Ok(());
     }
     let layer = Layer::from_code(t.id.layer).ok_or(bad)?;
-    let path = layer.path();
+    let path = quant.path(layer);
     let view = &mut layers[layer as usize];
+    let finite = |data: &[u8]| (0..data.len() / 4).all(|i| LeF32(data).at(i).is_finite());
     match t.id.part {
         Part::Weight => {
             view.rows = t.dims[0] as usize;
             view.cols = t.dims[1] as usize;
-            view.weight = as_i8(data);
+            if path == LayerPath::Float {
+                if !finite(data) {
+                    return Err(bad);
+                }
+                view.weight_f32 = data;
+            } else {
+                view.weight = as_i8(data);
+            }
         }
         Part::Bias => {
-            if matches!(path, LayerPath::Hybrid) && (0..n).any(|i| !LeF32(data).at(i).is_finite()) {
+            if matches!(path, LayerPath::Hybrid | LayerPath::Float) && !finite(data) {
                 return Err(bad);
             }
             view.bias = data;
@@ -602,17 +633,15 @@ impl<'a> Model<'a> {
             return Err(ModelError::SpecDecode);
         }
         spec.validate().map_err(ModelError::Spec)?;
-        if spec.quant != QuantScheme::Int8V1 {
-            return Err(ModelError::SpecDecode);
-        }
         // Table phase.
-        if count != TENSOR_COUNT {
+        let want_count = tensor_count(&spec);
+        if count != want_count {
             return Err(ModelError::TableCount {
                 got: count,
-                want: TENSOR_COUNT,
+                want: want_count,
             });
         }
-        let table_end = table + TENSOR_COUNT * ENTRY_LEN;
+        let table_end = table + want_count * ENTRY_LEN;
         if table_end > body_end {
             return Err(ModelError::HeaderTruncated {
                 need: table_end + 4,
@@ -660,7 +689,14 @@ impl<'a> Model<'a> {
             }
             prev_end = offset + len;
             let data = &bytes[offset..offset + len];
-            if let Err(e) = attach_tensor(index, &want, data, &mut model.layers, &mut model.act) {
+            if let Err(e) = attach_tensor(
+                spec_copy.quant,
+                index,
+                &want,
+                data,
+                &mut model.layers,
+                &mut model.act,
+            ) {
                 err = Some(e);
             }
             index += 1;
@@ -695,7 +731,7 @@ impl<'a> Model<'a> {
     pub fn tensors(&self) -> impl Iterator<Item = TensorInfo<'a>> + '_ {
         let bytes = self.bytes;
         let table = self.table;
-        let mut list = [None; TENSOR_COUNT];
+        let mut list = [None; MAX_TENSOR_COUNT];
         let mut i = 0;
         for_each_tensor(&self.spec, |t| {
             if let Some(slot) = list.get_mut(i) {
@@ -765,5 +801,13 @@ mod tests {
         let mut n = 0;
         for_each_tensor(&spec, |_| n += 1);
         assert_eq!(n, TENSOR_COUNT);
+        let v2 = Spec {
+            quant: QuantScheme::Int8V2,
+            ..spec
+        };
+        let mut n = 0;
+        for_each_tensor(&v2, |_| n += 1);
+        assert_eq!(n, TENSOR_COUNT_V2);
+        assert_eq!(tensor_count(&v2), TENSOR_COUNT_V2);
     }
 }

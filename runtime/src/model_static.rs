@@ -14,11 +14,9 @@
 use heapless::{String, Vec};
 
 use crate::model::{
-    for_each_tensor, ActQuant, DenseView, Model, ModelError, TensorSpec, MAX_SPEC_LEN, TENSOR_COUNT,
+    for_each_tensor, tensor_count, ActQuant, DenseView, Model, ModelError, TensorSpec, MAX_SPEC_LEN,
 };
-use crate::spec::{
-    ActPoint, Layer, MergeEntry, QuantScheme, Spec, MAX_EGO, MAX_MAP_NAME, MAX_MSG_ELEMS,
-};
+use crate::spec::{ActPoint, Layer, MergeEntry, Spec, MAX_EGO, MAX_MAP_NAME, MAX_MSG_ELEMS};
 
 #[cfg(target_endian = "big")]
 compile_error!("model tensors are little-endian; static models assume a little-endian target");
@@ -91,24 +89,24 @@ pub fn decode_spec(bytes: &[u8]) -> Result<Spec, ModelError> {
         return Err(ModelError::SpecDecode);
     }
     spec.validate().map_err(ModelError::Spec)?;
-    if spec.quant != QuantScheme::Int8V1 {
-        return Err(ModelError::SpecDecode);
-    }
     Ok(spec)
 }
 
-/// Builds a checked model from a spec and its [`TENSOR_COUNT`] tensors in canonical order
-/// ([`for_each_tensor`]), each the little-endian payload the file would hold. Every tensor's
-/// length must match its dims (`ModelError::TableEntry { index }`) and its values must pass
-/// the value rules (`ModelError::Value { index }`); the spec is validated first.
-pub fn from_parts<'a>(
-    spec: Spec,
-    tensors: &[&'a [u8]; TENSOR_COUNT],
-) -> Result<Model<'a>, ModelError> {
+/// Builds a checked model from a spec and its tensors in canonical order
+/// ([`for_each_tensor`]; [`tensor_count`] of them, `ModelError::TableCount` otherwise), each
+/// the little-endian payload the file would hold. Every tensor's length must match its dims
+/// (`ModelError::TableEntry { index }`) and its values must pass the value rules
+/// (`ModelError::Value { index }`); the spec is validated first.
+pub fn from_parts<'a>(spec: Spec, tensors: &[&'a [u8]]) -> Result<Model<'a>, ModelError> {
     spec.validate().map_err(ModelError::Spec)?;
-    if spec.quant != QuantScheme::Int8V1 {
-        return Err(ModelError::SpecDecode);
+    let want = tensor_count(&spec);
+    if tensors.len() != want {
+        return Err(ModelError::TableCount {
+            got: tensors.len(),
+            want,
+        });
     }
+    let quant = spec.quant;
     let mut layers = [DenseView::default(); Layer::COUNT];
     let mut act = [ActQuant {
         scale: 1.0,
@@ -119,7 +117,7 @@ pub fn from_parts<'a>(
     for_each_tensor(&spec, |t| {
         if err.is_none() {
             let data = tensors.get(index).copied().unwrap_or(&[]);
-            if let Err(e) = check_part(index, &t, data, &mut layers, &mut act) {
+            if let Err(e) = check_part(quant, index, &t, data, &mut layers, &mut act) {
                 err = Some(e);
             }
         }
@@ -132,6 +130,7 @@ pub fn from_parts<'a>(
 }
 
 fn check_part<'a>(
+    quant: crate::spec::QuantScheme,
     index: usize,
     t: &TensorSpec,
     data: &'a [u8],
@@ -141,7 +140,7 @@ fn check_part<'a>(
     if data.len() != t.byte_len() {
         return Err(ModelError::TableEntry { index });
     }
-    crate::model::attach_tensor(index, t, data, layers, act)
+    crate::model::attach_tensor(quant, index, t, data, layers, act)
 }
 
 #[cfg(test)]
@@ -168,7 +167,7 @@ mod tests {
         let (bytes, _) = build_random_model(&spec, 7);
         let parsed = Model::new_checked(&bytes).unwrap();
         let parts: StdVec<&[u8]> = parsed.tensors().map(|t| t.bytes).collect();
-        let arr: [&[u8]; TENSOR_COUNT] = parts.clone().try_into().unwrap();
+        let arr: [&[u8]; crate::model::TENSOR_COUNT] = parts.clone().try_into().unwrap();
         let spec_bytes =
             &bytes[32..32 + u32::from_le_bytes(bytes[16..20].try_into().unwrap()) as usize];
         let decoded = decode_spec(spec_bytes).unwrap();

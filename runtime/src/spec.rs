@@ -91,14 +91,58 @@ impl MsgBits {
 
 /// The quantization scheme of a model file. One per format revision; each layer's path is fixed
 /// by the scheme (see `docs/RUNTIME.md`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum QuantScheme {
     /// int8 symmetric per-output-channel weights everywhere. Integer path (int8 activations with
     /// per-tensor scale and zero point, Q31 requantization): LOP encoder and decoder, Q head
     /// (its last layer dequantizes the int32 accumulators to f32 Q-values). Hybrid path (f32
     /// activations, quantized to int8 on the fly per call, int8 weights): attention q/k/v, GRU,
     /// initial-state encoder, state decoder, message encoder.
+    #[default]
     Int8V1,
+    /// [`QuantScheme::Int8V1`] with a wide Q head and a wide `z_lop` (what `cop-train export`
+    /// writes by default; `docs/RUNTIME.md` has the measurements behind it): the points
+    /// [`ActPoint::ZLop`] and [`ActPoint::QIn`] are int16 (scale and zero point on the int16
+    /// grid; LOP encoder 2 requantizes to int16, LOP decoder 1 and Q head 1 read int16 inputs
+    /// against int8 weights with int32 accumulation), Q head 1 dequantizes its accumulators to
+    /// f32 (ReLU in f32; the point [`ActPoint::Q1`] is unused and stored as scale 1, zero
+    /// point 0), and Q head 2 is a plain f32 layer (f32 weights and bias: 4 bytes per weight
+    /// for its `actions x q_hidden` weights). The rest is as in `Int8V1`.
+    Int8V2,
+}
+
+impl QuantScheme {
+    /// The numeric path of `layer` under this scheme.
+    pub const fn path(self, layer: Layer) -> LayerPath {
+        match (self, layer) {
+            (QuantScheme::Int8V2, Layer::Q1) => LayerPath::Dequant,
+            (QuantScheme::Int8V2, Layer::Q2) => LayerPath::Float,
+            _ => layer.path(),
+        }
+    }
+
+    /// True when activation point `p` is int16 under this scheme (else int8).
+    pub const fn wide(self, p: ActPoint) -> bool {
+        matches!(
+            (self, p),
+            (QuantScheme::Int8V2, ActPoint::ZLop | ActPoint::QIn)
+        )
+    }
+
+    /// True when activation point `p` is computed under this scheme (`Int8V2` has no `Q1`
+    /// point: Q head 1 outputs f32).
+    pub const fn uses(self, p: ActPoint) -> bool {
+        !matches!((self, p), (QuantScheme::Int8V2, ActPoint::Q1))
+    }
+
+    /// The integer range of point `p`: `(-128, 127)` or, for a wide point, `(-32768, 32767)`.
+    pub const fn range(self, p: ActPoint) -> (i32, i32) {
+        if self.wide(p) {
+            (i16::MIN as i32, i16::MAX as i32)
+        } else {
+            (i8::MIN as i32, i8::MAX as i32)
+        }
+    }
 }
 
 /// Where a unit's observation block lives, in SMAC's layout (enemies, other allies, own).
@@ -405,9 +449,16 @@ impl Spec {
         ]
     }
 
-    /// int8 weight bytes of all layers (biases and scales not included).
+    /// Weight bytes of all layers (int8, 4 per weight of an f32 layer; biases and scales not
+    /// included).
     pub fn weight_bytes(&self) -> usize {
-        self.layers().iter().map(|(_, o, i)| o * i).sum()
+        self.layers()
+            .iter()
+            .map(|&(l, o, i)| match self.quant.path(l) {
+                LayerPath::Float => 4 * o * i,
+                _ => o * i,
+            })
+            .sum()
     }
 
     /// Multiply-accumulates of one step with a full inbox (`n_agents - 1` messages): every
@@ -471,7 +522,7 @@ pub enum Layer {
     MsgEnc = 13,
 }
 
-/// How a layer's numbers are computed (fixed per layer by [`QuantScheme::Int8V1`]).
+/// How a layer's numbers are computed (fixed per layer by the scheme, [`QuantScheme::path`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LayerPath {
     /// int8 in, int8 out: tensors weight, bias (i32), multiplier, shift.
@@ -482,6 +533,8 @@ pub enum LayerPath {
     Hybrid,
     /// Like `Hybrid` with no bias tensor.
     HybridNoBias,
+    /// f32 in, f32 out, f32 weights and bias (Q head 2 of [`QuantScheme::Int8V2`]).
+    Float,
 }
 
 impl Layer {
@@ -508,7 +561,8 @@ impl Layer {
     pub fn from_code(code: u8) -> Option<Layer> {
         Layer::ALL.get(code as usize).copied()
     }
-    /// The numeric path of this layer.
+    /// The numeric path of this layer under [`QuantScheme::Int8V1`] (see
+    /// [`QuantScheme::path`] for any scheme).
     pub const fn path(self) -> LayerPath {
         match self {
             Layer::LopEnc1 | Layer::LopEnc2 | Layer::LopDec1 | Layer::LopDec2 | Layer::Q1 => {

@@ -7,16 +7,26 @@
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use runtime::model::{Model, ModelError, HEADER_LEN};
-use runtime::spec::{spec_1o_10b, MsgBits};
+use runtime::spec::{spec_1o_10b, MsgBits, QuantScheme, Spec};
 use runtime::testing::build_random_model;
 use runtime::testing::fuzz::{check_codec, repair_and_run, repair_model, STEPS};
 
+/// Random models of both quantization schemes (`Int8V1`, and `Int8V2` with its 16-bit points
+/// and f32 last Q layer).
 fn models() -> Vec<Vec<u8>> {
-    [(8, MsgBits::Eight, 1.0), (4, MsgBits::Four, 2.5)]
-        .into_iter()
-        .enumerate()
-        .map(|(i, (bytes, bits, clip))| {
-            let (m, _) = build_random_model(&spec_1o_10b(bytes, bits, clip), 11 + i as u64);
+    [
+        (8, MsgBits::Eight, 1.0, QuantScheme::Int8V1),
+        (4, MsgBits::Four, 2.5, QuantScheme::Int8V1),
+        (8, MsgBits::Eight, 1.0, QuantScheme::Int8V2),
+    ]
+    .into_iter()
+    .enumerate()
+    .map(|(i, (bytes, bits, clip, quant))| {
+            let spec = Spec {
+                quant,
+                ..spec_1o_10b(bytes, bits, clip)
+            };
+            let (m, _) = build_random_model(&spec, 11 + i as u64);
             Model::new_checked(&m).expect("the random model validates");
             m
         })

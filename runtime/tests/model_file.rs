@@ -263,10 +263,28 @@ fn sizes_of_the_1o_10b_model() {
         "documented in docs/RUNTIME.md"
     );
     assert!(agent_size <= 8 * 1024);
+    // The same network under Int8V2 (the default export): the f32 last Q layer adds 3 bytes per
+    // weight (7 x 64), still within 64 KiB; two tensors fewer.
+    let v2 = runtime::spec::Spec {
+        quant: runtime::spec::QuantScheme::Int8V2,
+        ..spec
+    };
+    let (bytes_v2, _) = build_random_model(&v2, 1);
+    let model_v2 = Model::new_checked(&bytes_v2).unwrap();
+    println!(
+        "1o_10b Int8V2: weight bytes {} tensor bytes {} file bytes {} i16 scratch {}",
+        v2.weight_bytes(),
+        model_v2.tensor_bytes(),
+        bytes_v2.len(),
+        runtime::agent::ScratchSizes::of(&v2).i16s
+    );
+    assert_eq!(v2.weight_bytes(), 63_296 + 3 * 7 * 64);
+    assert!(v2.weight_bytes() <= 64 * 1024);
+    assert_eq!(model_v2.tensors().count(), runtime::model::TENSOR_COUNT_V2);
 }
 
 #[cfg(target_pointer_width = "64")]
-const AGENT_SIZE_64BIT: usize = 6328;
+const AGENT_SIZE_64BIT: usize = 6776;
 #[cfg(not(target_pointer_width = "64"))]
 const AGENT_SIZE_64BIT: usize = core::mem::size_of::<Agent>();
 
@@ -284,7 +302,8 @@ fn an_agent_sized_to_the_model_steps_like_the_full_one() {
         need,
         ScratchSizes {
             f32s: 655,
-            i8s: 623
+            i8s: 623,
+            i16s: 0
         }
     );
     let s0: Vec<f32> = (0..spec.ego_dim).map(|i| (i % 7) as f32 / 7.0).collect();
@@ -312,8 +331,10 @@ fn an_agent_sized_to_the_model_steps_like_the_full_one() {
     let want = AgentError::Scratch {
         have_f32: 654,
         have_i8: 623,
+        have_i16: runtime::agent::MAX_I16_SCRATCH,
         need_f32: 655,
         need_i8: 623,
+        need_i16: 0,
     };
     assert_eq!(
         Agent::<654, 623>::new_sized(&model, 2, &s0).err(),

@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use runtime::agent::{Agent, Received};
 use runtime::host::FloatAgent;
 use runtime::model::Model;
-use runtime::spec::{spec_1o_10b, MsgBits, Spec};
+use runtime::spec::{spec_1o_10b, MsgBits, QuantScheme, Spec};
 use runtime::testing::{build_random_model, random_avail, random_ego, random_inbox, random_obs};
 
 struct Stats {
@@ -136,6 +136,30 @@ fn agent_step_parity_16_bytes_4_bit_4_heads() {
     );
 }
 
+/// The `Int8V2` pipeline (int16 `z_lop` and Q head input, f32 Q head output layers) on the
+/// same weights and inputs as `Int8V1`: within the same limits, and closer to the float
+/// reference (the reason it exists, docs/RUNTIME.md).
+#[test]
+fn agent_step_parity_int8v2_is_closer_than_int8v1() {
+    let v1 = spec_1o_10b(8, MsgBits::Eight, 2.0);
+    let v2 = Spec {
+        quant: QuantScheme::Int8V2,
+        ..v1.clone()
+    };
+    let (a, b) = (run(&v1, 7, 22, 10), run(&v2, 7, 22, 10));
+    report("1o_10b 8B/8bit Int8V1", &v1, &a);
+    report("1o_10b 8B/8bit Int8V2", &v2, &b);
+    assert_eq!(b.seen_equal, b.units);
+    assert!(b.agree as f64 / b.steps as f64 >= 0.95);
+    assert!(b.agree >= a.agree, "agreement {} vs {}", b.agree, a.agree);
+    assert!(
+        b.q_err_sum < 0.8 * a.q_err_sum,
+        "mean Q error Int8V2 {} vs Int8V1 {}",
+        b.q_err_sum,
+        a.q_err_sum
+    );
+}
+
 #[test]
 fn dense_kernels_match_float() {
     use runtime::kernels::{dense_dequant, dense_hybrid, dense_requant};
@@ -250,14 +274,22 @@ fn gru_kernel_matches_float() {
 /// reference does: it imitates the rounding steps that matter.
 #[test]
 fn fake_quant_emulation_tracks_the_quantized_agent() {
+    emulation_tracks(QuantScheme::Int8V1);
+    emulation_tracks(QuantScheme::Int8V2);
+}
+
+fn emulation_tracks(scheme: QuantScheme) {
     use runtime::host::{export_model, FakeQuant, FloatWeights};
     use runtime::testing::calibrate;
-    let spec = spec_1o_10b(8, MsgBits::Eight, 2.0);
+    let spec = Spec {
+        quant: scheme,
+        ..spec_1o_10b(8, MsgBits::Eight, 2.0)
+    };
     let w = FloatWeights::random(&spec, 19);
     let cal = calibrate(&spec, &w, 19 ^ 0x5eed, 24);
     let bytes = export_model(&spec, &w, &cal).unwrap();
     let model = Model::new_checked(&bytes).unwrap();
-    let wq = w.int8_rounded();
+    let wq = w.int8_rounded_in(scheme);
     let mut rng = ChaCha8Rng::seed_from_u64(20);
     let (mut e_plain, mut e_emul, mut n) = (0.0f64, 0.0f64, 0usize);
     for ep in 0..12 {
@@ -265,7 +297,8 @@ fn fake_quant_emulation_tracks_the_quantized_agent() {
         let s0 = random_ego(&spec, &mut rng);
         let mut qa = Agent::new(&model, idx, &s0).unwrap();
         let mut fa = FloatAgent::new(&spec, &w, idx, &s0);
-        let mut ea = FloatAgent::with_fake_quant(&spec, &wq, idx, &s0, FakeQuant::all(&cal));
+        let mut ea =
+            FloatAgent::with_fake_quant(&spec, &wq, idx, &s0, FakeQuant::all_in(&cal, scheme));
         for _ in 0..10 {
             let obs = random_obs(&spec, &mut rng);
             let avail = random_avail(&spec, &mut rng);
@@ -283,7 +316,7 @@ fn fake_quant_emulation_tracks_the_quantized_agent() {
         }
     }
     let (e_plain, e_emul) = (e_plain / n as f64, e_emul / n as f64);
-    println!("mean |Q - Q_quant|: plain float {e_plain:.6}, emulation {e_emul:.6}");
+    println!("{scheme:?} mean |Q - Q_quant|: plain float {e_plain:.6}, emulation {e_emul:.6}");
     assert!(
         e_emul < 0.5 * e_plain,
         "emulation {e_emul} vs plain {e_plain}"

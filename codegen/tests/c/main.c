@@ -74,7 +74,7 @@ int main(int argc, char **argv) {
   if (argc < 4) return 2;
   if (cop_model_size() > sizeof(cop_model) || cop_agent_size() > sizeof(cop_agent)) return 3;
   if (cop_model_from_parts(&models[0], cop_model_spec, sizeof cop_model_spec, cop_model_tensors,
-                           COP_TENSOR_COUNT, err, sizeof err) != COP_OK) {
+                           COP_MODEL_TENSOR_COUNT, err, sizeof err) != COP_OK) {
     fprintf(stderr, "from_parts: %s\n", err);
     return 4;
   }

@@ -10,6 +10,19 @@ use runtime::testing::{random_avail, random_ego, random_obs};
 
 /// Seed of the checked-in small fixture (`tests/data/small.cop`).
 pub const SMALL_SEED: u64 = 0x5A11;
+/// Seed of the checked-in `Int8V2` fixture (`tests/data/small_v2.cop`).
+pub const SMALL_V2_SEED: u64 = 0x5A12;
+/// Module name of the `Int8V2` fixture's generated source (`tests/data/small_model_v2.rs`).
+pub const SMALL_V2_MODULE: &str = "cop_model_v2";
+
+/// [`small_spec`] under [`QuantScheme::Int8V2`] (16-bit `z_lop` and Q head input, f32 Q head
+/// layer 2): the fixture that covers the generated `weight_f32` views and `SCRATCH_I16`.
+pub fn small_spec_v2() -> Spec {
+    Spec {
+        quant: QuantScheme::Int8V2,
+        ..small_spec()
+    }
+}
 
 /// The small fixture's spec: 3 agents, 1 enemy, obs 13, ego 12, 4 actions, 4-byte 8-bit
 /// messages, 2 attention heads.
@@ -71,13 +84,16 @@ pub struct StepRecord {
 /// Runs all agents of `model` for `steps` steps on random inputs from `seed`, every payload
 /// delivered to every teammate the next step, and records everything.
 pub fn swarm(model: &Model<'_>, seed: u64, steps: usize) -> Vec<StepRecord> {
-    swarm_sized::<{ runtime::agent::MAX_F32_SCRATCH }, { runtime::agent::MAX_I8_SCRATCH }>(
-        model, seed, steps,
-    )
+    swarm_sized::<
+        { runtime::agent::MAX_F32_SCRATCH },
+        { runtime::agent::MAX_I8_SCRATCH },
+        { runtime::agent::MAX_I16_SCRATCH },
+    >(model, seed, steps)
 }
 
-/// [`swarm`] with agents of arenas `F` (f32) and `B` (i8), e.g. codegen's `CopAgent`.
-pub fn swarm_sized<const F: usize, const B: usize>(
+/// [`swarm`] with agents of arenas `F` (f32), `B` (i8) and `W` (i16), e.g. codegen's
+/// `CopAgent`.
+pub fn swarm_sized<const F: usize, const B: usize, const W: usize>(
     model: &Model<'_>,
     seed: u64,
     steps: usize,
@@ -85,7 +101,7 @@ pub fn swarm_sized<const F: usize, const B: usize>(
     let spec = model.spec().clone();
     let n = spec.n_agents as usize;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut agents: Vec<Agent<'_, '_, F, B>> = (0..n)
+    let mut agents: Vec<Agent<'_, '_, F, B, W>> = (0..n)
         .map(|i| Agent::new_sized(model, i, &random_ego(&spec, &mut rng)).unwrap())
         .collect();
     let mut last: Vec<Option<Payload>> = vec![None; n];

@@ -513,27 +513,29 @@ pub mod cop_model {
     /// The model view over the static tensors (in flash; no parsing at boot).
     #[rustfmt::skip]
     pub static MODEL: Model<'static> = Model::from_static_parts(SPEC, [
-        DenseView { rows: LOP_ENC1_ROWS, cols: LOP_ENC1_COLS, weight: &LOP_ENC1_WEIGHT, bias: &LOP_ENC1_BIAS, multiplier: &LOP_ENC1_MULTIPLIER, shift: &LOP_ENC1_SHIFT, scale: &[] },
-        DenseView { rows: LOP_ENC2_ROWS, cols: LOP_ENC2_COLS, weight: &LOP_ENC2_WEIGHT, bias: &LOP_ENC2_BIAS, multiplier: &LOP_ENC2_MULTIPLIER, shift: &LOP_ENC2_SHIFT, scale: &[] },
-        DenseView { rows: LOP_DEC1_ROWS, cols: LOP_DEC1_COLS, weight: &LOP_DEC1_WEIGHT, bias: &LOP_DEC1_BIAS, multiplier: &LOP_DEC1_MULTIPLIER, shift: &LOP_DEC1_SHIFT, scale: &[] },
-        DenseView { rows: LOP_DEC2_ROWS, cols: LOP_DEC2_COLS, weight: &LOP_DEC2_WEIGHT, bias: &LOP_DEC2_BIAS, multiplier: &LOP_DEC2_MULTIPLIER, shift: &LOP_DEC2_SHIFT, scale: &[] },
-        DenseView { rows: Q1_ROWS, cols: Q1_COLS, weight: &Q1_WEIGHT, bias: &Q1_BIAS, multiplier: &Q1_MULTIPLIER, shift: &Q1_SHIFT, scale: &[] },
-        DenseView { rows: Q2_ROWS, cols: Q2_COLS, weight: &Q2_WEIGHT, bias: &Q2_BIAS, multiplier: &[], shift: &[], scale: &Q2_SCALE },
-        DenseView { rows: ATT_Q_ROWS, cols: ATT_Q_COLS, weight: &ATT_Q_WEIGHT, bias: &[], multiplier: &[], shift: &[], scale: &ATT_Q_SCALE },
-        DenseView { rows: ATT_K_ROWS, cols: ATT_K_COLS, weight: &ATT_K_WEIGHT, bias: &[], multiplier: &[], shift: &[], scale: &ATT_K_SCALE },
-        DenseView { rows: ATT_V_ROWS, cols: ATT_V_COLS, weight: &ATT_V_WEIGHT, bias: &[], multiplier: &[], shift: &[], scale: &ATT_V_SCALE },
-        DenseView { rows: GRU_IH_ROWS, cols: GRU_IH_COLS, weight: &GRU_IH_WEIGHT, bias: &GRU_IH_BIAS, multiplier: &[], shift: &[], scale: &GRU_IH_SCALE },
-        DenseView { rows: GRU_HH_ROWS, cols: GRU_HH_COLS, weight: &GRU_HH_WEIGHT, bias: &GRU_HH_BIAS, multiplier: &[], shift: &[], scale: &GRU_HH_SCALE },
-        DenseView { rows: INIT_ROWS, cols: INIT_COLS, weight: &INIT_WEIGHT, bias: &INIT_BIAS, multiplier: &[], shift: &[], scale: &INIT_SCALE },
-        DenseView { rows: STATE_DEC_ROWS, cols: STATE_DEC_COLS, weight: &STATE_DEC_WEIGHT, bias: &STATE_DEC_BIAS, multiplier: &[], shift: &[], scale: &STATE_DEC_SCALE },
-        DenseView { rows: MSG_ENC_ROWS, cols: MSG_ENC_COLS, weight: &MSG_ENC_WEIGHT, bias: &MSG_ENC_BIAS, multiplier: &[], shift: &[], scale: &MSG_ENC_SCALE },
+        DenseView { rows: LOP_ENC1_ROWS, cols: LOP_ENC1_COLS, weight: &LOP_ENC1_WEIGHT, weight_f32: &[], bias: &LOP_ENC1_BIAS, multiplier: &LOP_ENC1_MULTIPLIER, shift: &LOP_ENC1_SHIFT, scale: &[] },
+        DenseView { rows: LOP_ENC2_ROWS, cols: LOP_ENC2_COLS, weight: &LOP_ENC2_WEIGHT, weight_f32: &[], bias: &LOP_ENC2_BIAS, multiplier: &LOP_ENC2_MULTIPLIER, shift: &LOP_ENC2_SHIFT, scale: &[] },
+        DenseView { rows: LOP_DEC1_ROWS, cols: LOP_DEC1_COLS, weight: &LOP_DEC1_WEIGHT, weight_f32: &[], bias: &LOP_DEC1_BIAS, multiplier: &LOP_DEC1_MULTIPLIER, shift: &LOP_DEC1_SHIFT, scale: &[] },
+        DenseView { rows: LOP_DEC2_ROWS, cols: LOP_DEC2_COLS, weight: &LOP_DEC2_WEIGHT, weight_f32: &[], bias: &LOP_DEC2_BIAS, multiplier: &LOP_DEC2_MULTIPLIER, shift: &LOP_DEC2_SHIFT, scale: &[] },
+        DenseView { rows: Q1_ROWS, cols: Q1_COLS, weight: &Q1_WEIGHT, weight_f32: &[], bias: &Q1_BIAS, multiplier: &Q1_MULTIPLIER, shift: &Q1_SHIFT, scale: &[] },
+        DenseView { rows: Q2_ROWS, cols: Q2_COLS, weight: &Q2_WEIGHT, weight_f32: &[], bias: &Q2_BIAS, multiplier: &[], shift: &[], scale: &Q2_SCALE },
+        DenseView { rows: ATT_Q_ROWS, cols: ATT_Q_COLS, weight: &ATT_Q_WEIGHT, weight_f32: &[], bias: &[], multiplier: &[], shift: &[], scale: &ATT_Q_SCALE },
+        DenseView { rows: ATT_K_ROWS, cols: ATT_K_COLS, weight: &ATT_K_WEIGHT, weight_f32: &[], bias: &[], multiplier: &[], shift: &[], scale: &ATT_K_SCALE },
+        DenseView { rows: ATT_V_ROWS, cols: ATT_V_COLS, weight: &ATT_V_WEIGHT, weight_f32: &[], bias: &[], multiplier: &[], shift: &[], scale: &ATT_V_SCALE },
+        DenseView { rows: GRU_IH_ROWS, cols: GRU_IH_COLS, weight: &GRU_IH_WEIGHT, weight_f32: &[], bias: &GRU_IH_BIAS, multiplier: &[], shift: &[], scale: &GRU_IH_SCALE },
+        DenseView { rows: GRU_HH_ROWS, cols: GRU_HH_COLS, weight: &GRU_HH_WEIGHT, weight_f32: &[], bias: &GRU_HH_BIAS, multiplier: &[], shift: &[], scale: &GRU_HH_SCALE },
+        DenseView { rows: INIT_ROWS, cols: INIT_COLS, weight: &INIT_WEIGHT, weight_f32: &[], bias: &INIT_BIAS, multiplier: &[], shift: &[], scale: &INIT_SCALE },
+        DenseView { rows: STATE_DEC_ROWS, cols: STATE_DEC_COLS, weight: &STATE_DEC_WEIGHT, weight_f32: &[], bias: &STATE_DEC_BIAS, multiplier: &[], shift: &[], scale: &STATE_DEC_SCALE },
+        DenseView { rows: MSG_ENC_ROWS, cols: MSG_ENC_COLS, weight: &MSG_ENC_WEIGHT, weight_f32: &[], bias: &MSG_ENC_BIAS, multiplier: &[], shift: &[], scale: &MSG_ENC_SCALE },
     ], ACT);
 
     /// f32 scratch this model's agent needs (`runtime::agent::ScratchSizes::of(&SPEC)`).
     pub const SCRATCH_F32: usize = 96;
     /// i8 scratch this model's agent needs.
     pub const SCRATCH_I8: usize = 88;
+    /// i16 scratch this model's agent needs (16-bit activation points, `Int8V2`).
+    pub const SCRATCH_I16: usize = 0;
     /// An agent sized to this model (smaller than the default `Agent`, which holds any
     /// model): `CopAgent::new_sized(&MODEL, index, ego_s0)` or `CopAgent::blank_sized(&MODEL)`.
-    pub type CopAgent<'m> = Agent<'m, 'static, SCRATCH_F32, SCRATCH_I8>;
+    pub type CopAgent<'m> = Agent<'m, 'static, SCRATCH_F32, SCRATCH_I8, SCRATCH_I16>;
 }

@@ -19,7 +19,7 @@ use core::ffi::c_char;
 use core::mem::{align_of, size_of};
 
 use runtime::agent::{Agent, Inbox, Payload, Received};
-use runtime::model::{Model, TENSOR_COUNT};
+use runtime::model::{Model, MAX_TENSOR_COUNT};
 use runtime::model_static;
 use runtime::spec::MAX_ACTIONS;
 
@@ -201,7 +201,7 @@ pub unsafe extern "C" fn cop_model_from_parts(
     err: *mut c_char,
     err_cap: usize,
 ) -> i32 {
-    if count != TENSOR_COUNT {
+    if count > MAX_TENSOR_COUNT {
         write_err(err, err_cap, "wrong tensor count");
         return COP_ERR_ARG;
     }
@@ -211,7 +211,8 @@ pub unsafe extern "C" fn cop_model_from_parts(
     }) else {
         return COP_ERR_ARG;
     };
-    let mut parts: [&'static [u8]; TENSOR_COUNT] = [&[]; TENSOR_COUNT];
+    // The spec's scheme fixes the count; `from_parts` refuses any other.
+    let mut parts: [&'static [u8]; MAX_TENSOR_COUNT] = [&[]; MAX_TENSOR_COUNT];
     for (p, t) in parts.iter_mut().zip(table) {
         // SAFETY: caller contract: `len` bytes at `data`.
         match unsafe { slice(t.data, t.len as usize) } {
@@ -220,7 +221,7 @@ pub unsafe extern "C" fn cop_model_from_parts(
         }
     }
     let built = model_static::decode_spec(spec_bytes)
-        .and_then(|spec| model_static::from_parts(spec, &parts));
+        .and_then(|spec| model_static::from_parts(spec, &parts[..count]));
     match built {
         // SAFETY: caller contract on `model`.
         Ok(m) => unsafe { put_model(model, m) },

@@ -72,8 +72,8 @@ fn main() -> ! {
     let run = fw_common::image::run_episodes(&meter, &probe, kernels, loaded, EPISODE_BIN);
     #[cfg(feature = "generated")]
     let run = {
-        use generated::cop_model::{SCRATCH_F32, SCRATCH_I8};
-        fw_common::image::run_episodes_sized::<_, SCRATCH_F32, SCRATCH_I8>(
+        use generated::cop_model::{SCRATCH_F32, SCRATCH_I16, SCRATCH_I8};
+        fw_common::image::run_episodes_sized::<_, SCRATCH_F32, SCRATCH_I8, SCRATCH_I16>(
             &meter,
             &probe,
             kernels,

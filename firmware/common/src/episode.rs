@@ -108,14 +108,17 @@ pub fn run_model<C: Counter>(
     model: &Model<'_>,
     episode: &[u8],
 ) -> EpisodeRun {
-    run_model_sized::<C, { runtime::agent::MAX_F32_SCRATCH }, { runtime::agent::MAX_I8_SCRATCH }>(
-        meter, probe, model, episode,
-    )
+    run_model_sized::<
+        C,
+        { runtime::agent::MAX_F32_SCRATCH },
+        { runtime::agent::MAX_I8_SCRATCH },
+        { runtime::agent::MAX_I16_SCRATCH },
+    >(meter, probe, model, episode)
 }
 
-/// [`run_model`] with an agent of scratch arenas `F` (f32) and `B` (i8): a generated model's
-/// `CopAgent` (`SCRATCH_F32`, `SCRATCH_I8`).
-pub fn run_model_sized<C: Counter, const F: usize, const B: usize>(
+/// [`run_model`] with an agent of scratch arenas `F` (f32), `B` (i8) and `W` (i16): a generated
+/// model's `CopAgent` (`SCRATCH_F32`, `SCRATCH_I8`, `SCRATCH_I16`).
+pub fn run_model_sized<C: Counter, const F: usize, const B: usize, const W: usize>(
     meter: &Meter<'_, C>,
     probe: &impl StackProbe,
     model: &Model<'_>,
@@ -146,7 +149,7 @@ pub fn run_model_sized<C: Counter, const F: usize, const B: usize>(
     let mut avail = [false; MAX_ACTIONS];
     let mut s0 = [0.0f32; MAX_EGO];
     let mut inbox = Inbox::new();
-    let mut agent = Agent::<F, B>::blank_sized(model);
+    let mut agent = Agent::<F, B, W>::blank_sized(model);
     for _ in 0..h.records {
         let Some(index) = r.u8() else { return out };
         for v in s0.iter_mut().take(s) {
@@ -198,9 +201,9 @@ pub fn run_model_sized<C: Counter, const F: usize, const B: usize>(
 
 /// `size_of` of one agent with arenas `F`, `B` (its whole state, scratch included) and of the
 /// parsed model view.
-pub fn sizes<const F: usize, const B: usize>() -> (usize, usize) {
+pub fn sizes<const F: usize, const B: usize, const W: usize>() -> (usize, usize) {
     (
-        core::mem::size_of::<Agent<'static, 'static, F, B>>(),
+        core::mem::size_of::<Agent<'static, 'static, F, B, W>>(),
         core::mem::size_of::<Model<'static>>(),
     )
 }

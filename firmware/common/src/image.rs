@@ -92,7 +92,12 @@ pub fn run_episodes<C: Counter>(
     loaded: LoadedModel<'_, '_>,
     episode_bin: &[u8],
 ) -> ImageRun {
-    run_episodes_sized::<C, { runtime::agent::MAX_F32_SCRATCH }, { runtime::agent::MAX_I8_SCRATCH }>(
+    run_episodes_sized::<
+        C,
+        { runtime::agent::MAX_F32_SCRATCH },
+        { runtime::agent::MAX_I8_SCRATCH },
+        { runtime::agent::MAX_I16_SCRATCH },
+    >(
         meter,
         probe,
         kernels,
@@ -101,9 +106,9 @@ pub fn run_episodes<C: Counter>(
     )
 }
 
-/// [`run_episodes`] with an agent of scratch arenas `F` (f32) and `B` (i8): the generated
-/// model's `CopAgent` (`SCRATCH_F32`, `SCRATCH_I8`).
-pub fn run_episodes_sized<C: Counter, const F: usize, const B: usize>(
+/// [`run_episodes`] with an agent of scratch arenas `F` (f32), `B` (i8) and `W` (i16): the
+/// generated model's `CopAgent` (`SCRATCH_F32`, `SCRATCH_I8`, `SCRATCH_I16`).
+pub fn run_episodes_sized<C: Counter, const F: usize, const B: usize, const W: usize>(
     meter: &Meter<'_, C>,
     probe: &impl StackProbe,
     kernels: Kernels,
@@ -111,10 +116,10 @@ pub fn run_episodes_sized<C: Counter, const F: usize, const B: usize>(
     episode_bin: &[u8],
 ) -> ImageRun {
     let ep = match loaded.model {
-        Some(m) => episode::run_model_sized::<C, F, B>(meter, probe, m, episode_bin),
+        Some(m) => episode::run_model_sized::<C, F, B, W>(meter, probe, m, episode_bin),
         None => EpisodeRun::default(),
     };
-    let (agent_bytes, model_view_bytes) = episode::sizes::<F, B>();
+    let (agent_bytes, model_view_bytes) = episode::sizes::<F, B, W>();
     let io_bytes = IoBytes {
         inbox: core::mem::size_of::<runtime::agent::Inbox>(),
         payload: core::mem::size_of::<runtime::agent::Payload>(),

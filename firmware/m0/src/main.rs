@@ -50,8 +50,8 @@ fn main() -> ! {
         load_instr,
     };
     // The agent sized to the model (`CopAgent`).
-    use generated::cop_model::{SCRATCH_F32, SCRATCH_I8};
-    let run = fw_common::image::run_episodes_sized::<_, SCRATCH_F32, SCRATCH_I8>(
+    use generated::cop_model::{SCRATCH_F32, SCRATCH_I16, SCRATCH_I8};
+    let run = fw_common::image::run_episodes_sized::<_, SCRATCH_F32, SCRATCH_I8, SCRATCH_I16>(
         &meter,
         &probe,
         kernels,

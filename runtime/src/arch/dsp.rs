@@ -212,6 +212,29 @@ impl Packed {
     }
 }
 
+impl Packed {
+    /// [`Packed::fill`] for an int16 input (at most `MATVEC_MAX_COLS` values; longer input
+    /// is cut): the same word order, halfwords taken as they are. Returns the groups written.
+    #[inline]
+    fn fill_i16(&mut self, x: &[i16]) -> usize {
+        let n = x.len().min(super::MATVEC_MAX_COLS);
+        let x = &x[..n];
+        let base = self.words.as_mut_ptr() as *mut u32;
+        let groups = n.div_ceil(4);
+        let at = |i: usize| x.get(i).map_or(0, |&v| u32::from(v as u16));
+        for g in 0..groups {
+            let c = 4 * g;
+            // SAFETY: `g < ceil(n / 4) <= MATVEC_MAX_COLS / 4` rounded up, so `2 * g + 1 <
+            // PACKED_WORDS`: both writes are inside the buffer.
+            unsafe {
+                base.add(2 * g).write(at(c) | (at(c + 2) << 16));
+                base.add(2 * g + 1).write(at(c + 1) | (at(c + 3) << 16));
+            }
+        }
+        groups
+    }
+}
+
 /// Two rows at `pw` and `pw + stride` against `groups` packed 4-column groups at `px`:
 /// returns `(acc0 + dot(row0), acc1 + dot(row1))` over `4 * groups` columns.
 ///
@@ -302,13 +325,13 @@ unsafe fn single(pw: *const i8, px: *const u32, groups: usize, mut acc: i32) -> 
 /// Scalar products of the row starting at `w[start]` and `x` over columns
 /// `from..x.len()`, added to `acc`.
 #[inline(always)]
-fn tail(w: &[i8], start: usize, x: &[i8], from: usize, acc: i32) -> i32 {
+fn tail<X: super::Lane>(w: &[i8], start: usize, x: &[X], from: usize, acc: i32) -> i32 {
     let (Some(r), Some(v)) = (w.get(start + from..start + x.len()), x.get(from..)) else {
         return acc;
     };
     r.iter()
         .zip(v)
-        .fold(acc, |a, (&p, &q)| a.wrapping_add(p as i32 * q as i32))
+        .fold(acc, |a, (&p, &q)| a.wrapping_add(p as i32 * q.wide()))
 }
 
 // Not inlined: the packed input and the block of sums live in this frame only while a
@@ -319,21 +342,46 @@ pub(super) fn matvec_i8(
     cols: usize,
     x: &[i8],
     rows: usize,
+    f: impl FnMut(usize, &[i32]),
+) {
+    matvec_packed(w, cols, x, rows, f, Packed::fill)
+}
+
+/// [`matvec_i8`] for an int16 input: the same kernels, the input packed from halfwords
+/// (no sign extension needed), so each MAC costs what it costs with an int8 input.
+#[inline(never)]
+pub(super) fn matvec_i16(
+    w: &[i8],
+    cols: usize,
+    x: &[i16],
+    rows: usize,
+    f: impl FnMut(usize, &[i32]),
+) {
+    matvec_packed(w, cols, x, rows, f, Packed::fill_i16)
+}
+
+#[inline(always)]
+fn matvec_packed<X: super::Lane>(
+    w: &[i8],
+    cols: usize,
+    x: &[X],
+    rows: usize,
     mut f: impl FnMut(usize, &[i32]),
+    fill: impl FnOnce(&mut Packed, &[X]) -> usize,
 ) {
     if cols == 0 {
         return;
     }
     let k = cols.min(x.len());
     if k > super::MATVEC_MAX_COLS {
-        return super::matvec_i8_portable(w, cols, x, rows, f);
+        return super::matvec_portable(w, cols, x, rows, f);
     }
     let rows = rows.min(w.len() / cols);
     let x = x.get(..k).unwrap_or(&[]);
     let mut packed = Packed {
         words: MaybeUninit::uninit(),
     };
-    let groups = packed.fill(x);
+    let groups = fill(&mut packed, x);
     // Not zeroed: `dots` writes every element of the block it is given.
     let mut acc = [MaybeUninit::<i32>::uninit(); super::MATVEC_BLOCK];
     let mut first = 0;
@@ -598,10 +646,10 @@ unsafe fn pairs_kernel(
 /// input longer than the rows, or `groups != ceil(x.len() / 4)`). `packed` holds `groups`
 /// initialized groups of `x`.
 #[inline(never)]
-fn dots(
+fn dots<X: super::Lane>(
     w: &[i8],
     cols: usize,
-    x: &[i8],
+    x: &[X],
     packed: &Packed,
     groups: usize,
     first: usize,

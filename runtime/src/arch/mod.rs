@@ -67,6 +67,42 @@ pub fn matvec_i8(w: &[i8], cols: usize, x: &[i8], rows: usize, f: impl FnMut(usi
     }
 }
 
+/// An input element of the int8-weight matrix-vector products: int8 or int16.
+pub trait Lane: Copy + 'static {
+    /// The value as i32.
+    fn wide(self) -> i32;
+}
+
+impl Lane for i8 {
+    #[inline(always)]
+    fn wide(self) -> i32 {
+        i32::from(self)
+    }
+}
+
+impl Lane for i16 {
+    #[inline(always)]
+    fn wide(self) -> i32 {
+        i32::from(self)
+    }
+}
+
+/// [`matvec_i8`] for an int16 input (int8 weights, int32 accumulation, wrapping): the wide
+/// points of [`crate::spec::QuantScheme::Int8V2`]. Same blocks and results on every target;
+/// the DSP build packs the halfwords into the same kernels, so a MAC costs what it costs with
+/// an int8 input.
+#[inline]
+pub fn matvec_i16(w: &[i8], cols: usize, x: &[i16], rows: usize, f: impl FnMut(usize, &[i32])) {
+    #[cfg(cop_arm_dsp)]
+    {
+        dsp::matvec_i16(w, cols, x, rows, f)
+    }
+    #[cfg(not(cop_arm_dsp))]
+    {
+        matvec_portable(w, cols, x, rows, f)
+    }
+}
+
 /// Portable matrix-vector product: the reference definition of [`matvec_i8`] (one
 /// [`dot_i8_portable`] per row, the same blocks).
 #[inline]
@@ -74,6 +110,18 @@ pub fn matvec_i8_portable(
     w: &[i8],
     cols: usize,
     x: &[i8],
+    rows: usize,
+    f: impl FnMut(usize, &[i32]),
+) {
+    matvec_portable(w, cols, x, rows, f)
+}
+
+/// [`matvec_i8_portable`] for any [`Lane`] input.
+#[inline]
+pub fn matvec_portable<X: Lane>(
+    w: &[i8],
+    cols: usize,
+    x: &[X],
     rows: usize,
     mut f: impl FnMut(usize, &[i32]),
 ) {
@@ -88,9 +136,11 @@ pub fn matvec_i8_portable(
         let block = &mut acc[..n];
         for (j, a) in block.iter_mut().enumerate() {
             let r = first + j;
-            *a = w
-                .get(r * cols..(r + 1) * cols)
-                .map_or(0, |row| dot_i8_portable(row, x));
+            *a = w.get(r * cols..(r + 1) * cols).map_or(0, |row| {
+                row.iter()
+                    .zip(x)
+                    .fold(0i32, |acc, (&p, &q)| acc.wrapping_add(i32::from(p) * q.wide()))
+            });
         }
         f(first, block);
         first += n;
@@ -189,6 +239,40 @@ mod tests {
             }
         }
         assert!(matvec_all(&w, 0, &x, 10).is_empty());
+    }
+
+    #[test]
+    fn matvec_i16_matches_row_dots() {
+        let w = pattern(300, 53, 9);
+        let mut x = [0i16; 300];
+        for (k, v) in x.iter_mut().enumerate() {
+            *v = ((k * 7919 + 13) % 65536) as u16 as i16;
+        }
+        x[0] = i16::MIN;
+        x[1] = i16::MAX;
+        for cols in [1usize, 2, 3, 4, 5, 7, 8, 9, 16, 17, 33, 64, 71, 135] {
+            let avail = 300 / cols;
+            for rows in [0, 1, 2, 3, 5, avail.min(40), avail] {
+                for k in [cols, cols.saturating_sub(1)] {
+                    let mut got = std::vec::Vec::new();
+                    matvec_i16(&w, cols, &x[..k], rows, |first, s| {
+                        assert_eq!(first, got.len());
+                        got.extend_from_slice(s)
+                    });
+                    let want: std::vec::Vec<i32> = w
+                        .chunks_exact(cols)
+                        .take(rows)
+                        .map(|row| {
+                            row.iter()
+                                .zip(&x[..k])
+                                .map(|(&a, &b)| a as i64 * b as i64)
+                                .sum::<i64>() as i32
+                        })
+                        .collect();
+                    assert_eq!(got, want, "cols {cols} rows {rows} k {k}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! Calibration and int8 export: activation ranges observed by the float reference
 //! ([`Calibration`]) and the quantization of float weights into a model file
-//! ([`export_model`], scheme `Int8V1`, layout in `docs/FORMAT.md`).
+//! ([`export_model`], schemes `Int8V1` and `Int8V2` by the spec, layout in `docs/FORMAT.md`).
 
 use std::vec;
 use std::vec::Vec;
@@ -8,7 +8,7 @@ use std::vec::Vec;
 use super::float::{FloatLayer, FloatWeights};
 use crate::model::{for_each_tensor, write_model, Part, TensorSpec, ACT_LAYER};
 use crate::quant::quantize_multiplier;
-use crate::spec::{ActPoint, Layer, LayerPath, Spec};
+use crate::spec::{ActPoint, Layer, LayerPath, QuantScheme, Spec};
 
 /// Activation range `(min, max)` of each integer-path point, by [`ActPoint`].
 #[derive(Clone, Debug, PartialEq)]
@@ -33,6 +33,23 @@ impl Calibration {
         let (lo, hi) = (lo.min(0.0), hi.max(0.0));
         let scale = ((hi - lo) / 255.0).max(1e-6);
         let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
+        (scale, zp)
+    }
+
+    /// `(scale, zero point)` of point `p` under `scheme`: [`Calibration::quant`] for an int8
+    /// point, the same range on the int16 grid (65,535 steps) for a wide one, and `(1, 0)`
+    /// for a point the scheme does not use.
+    pub fn quant_in(&self, scheme: QuantScheme, p: ActPoint) -> (f32, i32) {
+        if !scheme.uses(p) {
+            return (1.0, 0);
+        }
+        if !scheme.wide(p) {
+            return self.quant(p);
+        }
+        let (lo, hi) = self.ranges[p as usize];
+        let (lo, hi) = (lo.min(0.0), hi.max(0.0));
+        let scale = ((hi - lo) / 65535.0).max(1e-9);
+        let zp = (-32768.0 - lo / scale).round().clamp(-32768.0, 32767.0) as i32;
         (scale, zp)
     }
 }
@@ -121,7 +138,7 @@ pub fn export_model_with(
         if t.id.layer == ACT_LAYER {
             let mut v = Vec::new();
             for point in ActPoint::ALL {
-                let (s, zp) = cal.quant(point);
+                let (s, zp) = cal.quant_in(spec.quant, point);
                 v.push(s);
                 v.push(zp as f32);
             }
@@ -134,17 +151,26 @@ pub fn export_model_with(
             });
         };
         let fl = w.layer(layer);
+        let path = spec.quant.path(layer);
+        if path == LayerPath::Float {
+            // f32 weights and bias as they are: nothing to round.
+            tensors.push(match t.id.part {
+                Part::Weight => le_f32(&fl.w),
+                _ => le_f32(&fl.b),
+            });
+            continue;
+        }
         let (wq, sw) = &*rounded[layer as usize].get_or_insert_with(|| round(layer, fl));
         if wq.len() != fl.rows * fl.cols || sw.len() != fl.rows {
             return Err(crate::model::WriteError::Tensor {
                 index: tensors.len(),
             });
         }
-        let bytes = match (layer.path(), t.id.part) {
+        let bytes = match (path, t.id.part) {
             (_, Part::Weight) => wq.iter().map(|&x| x as u8).collect(),
             (LayerPath::Requant | LayerPath::Dequant, part) => {
                 let (pin, pout) = io_points(layer);
-                let (s_in, zp_in) = cal.quant(pin);
+                let (s_in, zp_in) = cal.quant_in(spec.quant, pin);
                 match part {
                     Part::Bias => {
                         let b: Vec<i32> = (0..fl.rows)
@@ -161,7 +187,7 @@ pub fn export_model_with(
                     }
                     Part::Scale => le_f32(&sw.iter().map(|s| s * s_in).collect::<Vec<_>>()),
                     Part::Multiplier | Part::Shift => {
-                        let s_out = pout.map_or(1.0, |p| cal.quant(p).0);
+                        let s_out = pout.map_or(1.0, |p| cal.quant_in(spec.quant, p).0);
                         let ms: Vec<(i32, i32)> = sw
                             .iter()
                             .map(|s| quantize_multiplier(s_in as f64 * *s as f64 / s_out as f64))

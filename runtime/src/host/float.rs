@@ -9,7 +9,7 @@ use std::vec::Vec;
 
 use super::export::{dequantize_rows, round_rows, Calibration};
 use crate::codec;
-use crate::spec::{ActPoint, Layer, Spec, NO_OBS};
+use crate::spec::{ActPoint, Layer, LayerPath, QuantScheme, Spec, NO_OBS};
 
 /// One float dense layer, row-major `w[out][in]`.
 #[derive(Clone, Debug, PartialEq)]
@@ -55,6 +55,12 @@ impl FloatWeights {
         self.int8_rounded_where(|_| true)
     }
 
+    /// [`FloatWeights::int8_rounded`] for the layers `scheme` stores as int8 (an f32 layer,
+    /// Q head 2 of `Int8V2`, keeps its weights).
+    pub fn int8_rounded_in(&self, scheme: QuantScheme) -> Self {
+        self.int8_rounded_where(|l| scheme.path(l) != LayerPath::Float)
+    }
+
     /// Like [`FloatWeights::int8_rounded`] for the layers where `pick` is true only.
     pub fn int8_rounded_where(&self, pick: impl Fn(Layer) -> bool) -> Self {
         FloatWeights {
@@ -85,9 +91,12 @@ fn sigmoid(x: f32) -> f32 {
 /// the weights: use [`FloatWeights::int8_rounded`].
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct FakeQuant {
-    /// Integer-path activation points rounded to their calibrated int8 grid
-    /// `(point, (scale, zero point))`, as [`Calibration::quant`] gives them.
+    /// Integer-path activation points rounded to their calibrated grid
+    /// `(point, (scale, zero point))`, as [`Calibration::quant_in`] gives them (int8, or int16
+    /// for the points `scheme` makes wide).
     pub points: Vec<(ActPoint, (f32, i32))>,
+    /// The scheme whose grids `points` are on (which points are int16).
+    pub scheme: QuantScheme,
     /// Activation points rounded like hybrid-layer inputs (one symmetric per-call scale)
     /// instead of to a calibrated grid: a what-if for moving a layer to the hybrid path.
     pub dynamic_points: Vec<ActPoint>,
@@ -103,8 +112,19 @@ impl FakeQuant {
     /// Every integer-path point of `cal` rounded, plus hybrid inputs and runtime math: the
     /// whole deployed pipeline in float arithmetic.
     pub fn all(cal: &Calibration) -> Self {
+        Self::all_in(cal, QuantScheme::Int8V1)
+    }
+
+    /// [`FakeQuant::all`] for the pipeline of `scheme`: its points on their grids (int16 for
+    /// the wide ones), the points it does not use left alone.
+    pub fn all_in(cal: &Calibration, scheme: QuantScheme) -> Self {
         FakeQuant {
-            points: ActPoint::ALL.iter().map(|&p| (p, cal.quant(p))).collect(),
+            points: ActPoint::ALL
+                .iter()
+                .filter(|&&p| scheme.uses(p))
+                .map(|&p| (p, cal.quant_in(scheme, p)))
+                .collect(),
+            scheme,
             dynamic_points: Vec::new(),
             hybrid_inputs: true,
             runtime_math: true,
@@ -118,9 +138,14 @@ impl FakeQuant {
             return;
         }
         if let Some(&(_, (s, zp))) = self.points.iter().find(|(q, _)| *q == p) {
+            let wide = self.scheme.wide(p);
             for v in x.iter_mut() {
-                let q = crate::kernels::quantize_act(*v, s, zp);
-                *v = (i32::from(q) - zp) as f32 * s;
+                let q = if wide {
+                    i32::from(crate::kernels::quantize_act16(*v, s, zp))
+                } else {
+                    i32::from(crate::kernels::quantize_act(*v, s, zp))
+                };
+                *v = (q - zp) as f32 * s;
             }
         }
     }

@@ -1,8 +1,8 @@
 //! The bodies of the fuzz targets (`fuzz/fuzz_targets/`), shared with the deterministic tests
 //! (`runtime/tests/fuzz_paths.rs`) so CI runs the same paths without a fuzzer.
 //!
-//! - [`repair_model`]: rewrites the fixed header fields (magic, version, offsets, tensor count,
-//!   `file_len`) and the CRC-32 trailer so arbitrary bytes get past the header and integrity
+//! - [`repair_model`]: rewrites the fixed header fields (magic, version, offsets, tensor count
+//!   as the spec's scheme fixes it, `file_len`) and the CRC-32 trailer so arbitrary bytes get past the header and integrity
 //!   phases into the spec, table and value checks (see `docs/FORMAT.md`). Valid models come out
 //!   unchanged, so a corpus seeded with model files starts deep.
 //! - [`run_agent`]: a model that validated must run: `Agent::new` and a few steps with NaN/Inf
@@ -18,8 +18,10 @@ use std::vec::Vec;
 use crate::agent::{Agent, AgentError, Received};
 use crate::codec;
 use crate::model::{
-    crc32, Model, ModelError, ALIGN, FORMAT_VERSION, HEADER_LEN, MAGIC, MAX_SPEC_LEN, TENSOR_COUNT,
+    crc32, tensor_count, Model, ModelError, ALIGN, FORMAT_VERSION, HEADER_LEN, MAGIC, MAX_SPEC_LEN,
+    TENSOR_COUNT,
 };
+use crate::model_static::decode_spec;
 use crate::spec::{MsgBits, MAX_AGENTS, MAX_MSG_BYTES, MAX_MSG_CLIP, MAX_MSG_ELEMS};
 
 /// Env steps [`run_agent`] takes.
@@ -136,7 +138,13 @@ pub fn repair_model(data: &[u8]) -> (Vec<u8>, &[u8]) {
         20,
         (HEADER_LEN + spec_len).next_multiple_of(ALIGN) as u32,
     );
-    wr_u32(&mut b, 24, TENSOR_COUNT as u32);
+    // The tensor count follows the spec's quantization scheme when the spec decodes (so
+    // `Int8V2` files get past the table phase too), else the `Int8V1` count.
+    let count = b
+        .get(HEADER_LEN..HEADER_LEN + spec_len)
+        .and_then(|s| decode_spec(s).ok())
+        .map_or(TENSOR_COUNT, |spec| tensor_count(&spec));
+    wr_u32(&mut b, 24, count as u32);
     wr_u32(&mut b, 28, 0);
     let body_end = file_len - 4;
     let crc = crc32(&b[..body_end]);

@@ -257,6 +257,18 @@ struct ExportArgs {
     /// inputs; docs/TRAINER.md) or `nearest` (each weight to its nearest int8 step).
     #[arg(long, value_name = "ROUNDING", value_enum, default_value_t = RoundingArg::Gptq)]
     rounding: RoundingArg,
+    /// Quantization scheme of the file: `v2` (int16 z_lop and Q head input, an f32 last Q
+    /// layer: the closest to the float policy) or `v1` (all-int8 integer path, the smallest
+    /// step; docs/RUNTIME.md and docs/FORMAT.md compare them).
+    #[arg(long, value_name = "SCHEME", value_enum, default_value_t = SchemeArg::V2)]
+    scheme: SchemeArg,
+}
+
+/// `--scheme` values.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum SchemeArg {
+    V1,
+    V2,
 }
 
 /// `--rounding` values.
@@ -710,6 +722,10 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
             RoundingArg::Gptq => trainer::export::Rounding::Gptq,
             RoundingArg::Nearest => trainer::export::Rounding::Nearest,
         },
+        scheme: match a.scheme {
+            SchemeArg::V1 => runtime::spec::QuantScheme::Int8V1,
+            SchemeArg::V2 => runtime::spec::QuantScheme::Int8V2,
+        },
     };
     let device = device_arg(&a.device);
     if a.compare_episodes > 0 {
@@ -717,7 +733,7 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
     }
     let r = export_run(&a.run, &a.out, &opts)?;
     println!(
-        "wrote {} ({} bytes, int8 weights {} bytes); learned clips {:?}",
+        "wrote {} ({} bytes, weights {} bytes); learned clips {:?}",
         r.path.display(),
         r.bytes,
         r.weight_bytes,

@@ -39,7 +39,7 @@ use runtime::agent::AgentError;
 use runtime::codec::CodecError;
 use runtime::host::{export_model, export_model_with, Calibration, FloatLayer, FloatWeights};
 use runtime::model::{Model, ModelError, WriteError};
-use runtime::spec::{Layer, Spec, SpecError};
+use runtime::spec::{Layer, LayerPath, QuantScheme, Spec, SpecError};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 #[cfg(feature = "torch")]
@@ -400,6 +400,9 @@ pub struct ExportOptions {
     pub attribute: bool,
     /// Weight rounding. Default [`Rounding::Gptq`].
     pub rounding: Rounding,
+    /// The model file's quantization scheme. Default [`QuantScheme::Int8V2`] (int16 `z_lop`
+    /// and Q head input, f32 Q head output layers; `Int8V1` is the all-int8 integer path).
+    pub scheme: QuantScheme,
 }
 
 /// How [`export_run`] rounds the weights to int8 (per-row symmetric scales either way).
@@ -420,6 +423,7 @@ impl Default for ExportOptions {
             seed: 7,
             attribute: false,
             rounding: Rounding::default(),
+            scheme: QuantScheme::Int8V2,
         }
     }
 }
@@ -463,7 +467,14 @@ pub fn build_model_gptq(
     let rows = crate::gptq::round_all(weights, grams);
     let bytes = export_model_with(spec, weights, cal, |l, _| rows[l as usize].clone())?;
     Model::new_checked(&bytes)?;
-    Ok((bytes, crate::gptq::rounded_weights(weights, &rows)))
+    let mut rounded = crate::gptq::rounded_weights(weights, &rows);
+    // A layer the scheme stores in f32 keeps its float weights.
+    for l in Layer::ALL {
+        if spec.quant.path(l) == LayerPath::Float {
+            rounded.layers[l as usize] = weights.layers[l as usize].clone();
+        }
+    }
+    Ok((bytes, rounded))
 }
 
 /// [`runtime::host::write_atomic`] with the export error type.
@@ -480,7 +491,8 @@ pub fn export_run(
     out: &Path,
     opts: &ExportOptions,
 ) -> Result<ExportReport, ExportError> {
-    let run = load_run(run_dir)?;
+    let mut run = load_run(run_dir)?;
+    run.spec.quant = opts.scheme;
     let lay = Arc::new(Laydown::resolve(run.map, &run.cfg.laydown)?);
     let range = run.cfg.cop.comm_range;
     let (cal, grams) = record_in_world(
@@ -494,7 +506,7 @@ pub fn export_run(
     let (bytes, rounded) = match opts.rounding {
         Rounding::Nearest => (
             build_model(&run.spec, &run.weights, &cal)?,
-            run.weights.int8_rounded(),
+            run.weights.int8_rounded_in(run.spec.quant),
         ),
         Rounding::Gptq => build_model_gptq(&run.spec, &run.weights, &cal, &grams)?,
     };

@@ -14,7 +14,7 @@ use firmware_sim::world::MapId;
 use rayon::prelude::*;
 use runtime::host::{Calibration, FakeQuant, FloatWeights};
 use runtime::model::Model;
-use runtime::spec::{ActPoint, Layer, Spec};
+use runtime::spec::{ActPoint, Layer, LayerPath, QuantScheme, Spec};
 use std::sync::Arc;
 
 /// Episode seeds of a named stream (`episode_seed(seed, stream, 0, i)`).
@@ -275,8 +275,12 @@ pub fn parity_attribution(
     episode_seeds: &[u64],
 ) -> Result<Vec<(String, Parity)>, ExportError> {
     let wq = rounded;
+    let scheme = spec.quant;
+    let mut q2_float = wq.clone();
+    q2_float.layers[Layer::Q2 as usize] = w.layers[Layer::Q2 as usize].clone();
     let per_layer: Vec<(Layer, FloatWeights)> = Layer::ALL
         .iter()
+        .filter(|&&l| scheme.path(l) != LayerPath::Float)
         .map(|&l| {
             let mut one = w.clone();
             one.layers[l as usize] = rounded.layers[l as usize].clone();
@@ -305,33 +309,44 @@ pub fn parity_attribution(
     for (l, lw) in &per_layer {
         variants.push((format!("int8 weights of {l:?}"), lw, FakeQuant::default()));
     }
-    for p in ActPoint::ALL {
+    let all = FakeQuant::all_in(cal, scheme);
+    for p in ActPoint::ALL.into_iter().filter(|&p| scheme.uses(p)) {
+        let bits = if scheme.wide(p) { 16 } else { 8 };
         variants.push((
-            format!("act point {p:?}"),
+            format!("act point {p:?} ({bits}-bit)"),
             w,
             FakeQuant {
-                points: vec![(p, cal.quant(p))],
+                points: vec![(p, cal.quant_in(scheme, p))],
+                scheme,
                 ..FakeQuant::default()
             },
         ));
     }
-    variants.push(("all of the above".into(), wq, FakeQuant::all(cal)));
+    variants.push(("all of the above".into(), wq, all.clone()));
     variants.push((
-        "all, Q head on the hybrid path (what-if)".into(),
+        "all, no activation point rounded (what-if: weights, hybrid inputs and math only)".into(),
         wq,
         FakeQuant {
-            dynamic_points: vec![ActPoint::QIn, ActPoint::Q1],
-            ..FakeQuant::all(cal)
+            points: Vec::new(),
+            ..all.clone()
         },
     ));
-    variants.push((
-        "all, LOP and Q head on the hybrid path (what-if)".into(),
-        wq,
-        FakeQuant {
-            dynamic_points: ActPoint::ALL.to_vec(),
-            ..FakeQuant::all(cal)
-        },
-    ));
+    if scheme == QuantScheme::Int8V1 {
+        // What Int8V2 changes, imitated on the Int8V1 pipeline.
+        variants.push((
+            "all, as Int8V2 would: Q2 in f32, ZLop/QIn/Q1 unrounded (what-if)".into(),
+            &q2_float,
+            FakeQuant {
+                points: all
+                    .points
+                    .iter()
+                    .filter(|(p, _)| !matches!(p, ActPoint::ZLop | ActPoint::QIn | ActPoint::Q1))
+                    .copied()
+                    .collect(),
+                ..all.clone()
+            },
+        ));
+    }
     variants
         .into_iter()
         .map(|(name, vw, fq)| {

@@ -579,6 +579,7 @@ pub fn process(
                     RoundingSpec::Gptq => crate::export::Rounding::Gptq,
                     RoundingSpec::Nearest => crate::export::Rounding::Nearest,
                 },
+                ..crate::export::ExportOptions::default()
             };
             let report = crate::export::export_run(&run.dir, &model, &opts)
                 .map_err(|e| fail(format!("export: {e}")))?;
