@@ -6,7 +6,7 @@
 //! identical results on every target. Kernels never panic: mismatched lengths make
 //! them process the common prefix (the model loader guarantees the lengths match).
 
-use crate::arch::matvec_i8;
+use crate::arch::{matvec_i16, matvec_i8, Lane};
 use crate::quant::requantize;
 
 /// Read access to a vector of numbers stored in some layout (a plain slice, or little-endian
@@ -125,18 +125,78 @@ pub fn dense_requant(
     relu: bool,
     out: &mut [i8],
 ) {
+    dense_requant_with(w, cols, x, bias, mult, shift, out_zp, relu, out)
+}
+
+/// The integer type of an integer-path activation: int8, or int16 for the wide points of
+/// [`crate::spec::QuantScheme::Int8V2`].
+pub trait QuantInt: Lane {
+    /// Smallest value.
+    const MIN: i32;
+    /// Largest value.
+    const MAX: i32;
+    /// `v`, which the caller has clamped to `MIN..=MAX`.
+    fn narrow(v: i32) -> Self;
+    /// The matrix-vector product with int8 weights for this input type.
+    fn matvec(w: &[i8], cols: usize, x: &[Self], rows: usize, f: impl FnMut(usize, &[i32]));
+}
+
+impl QuantInt for i8 {
+    const MIN: i32 = -128;
+    const MAX: i32 = 127;
+    #[inline(always)]
+    fn narrow(v: i32) -> Self {
+        v as i8
+    }
+    #[inline(always)]
+    fn matvec(w: &[i8], cols: usize, x: &[i8], rows: usize, f: impl FnMut(usize, &[i32])) {
+        matvec_i8(w, cols, x, rows, f)
+    }
+}
+
+impl QuantInt for i16 {
+    const MIN: i32 = -32768;
+    const MAX: i32 = 32767;
+    #[inline(always)]
+    fn narrow(v: i32) -> Self {
+        v as i16
+    }
+    #[inline(always)]
+    fn matvec(w: &[i8], cols: usize, x: &[i16], rows: usize, f: impl FnMut(usize, &[i32])) {
+        matvec_i16(w, cols, x, rows, f)
+    }
+}
+
+/// [`dense_requant`] for int8 or int16 input `X` and output `Y` (the wide points of
+/// `Int8V2`): the output clamps to `Y`'s range (`lo = out_zp` when `relu`).
+#[allow(clippy::too_many_arguments)]
+pub fn dense_requant_with<X: QuantInt, Y: QuantInt>(
+    w: &[i8],
+    cols: usize,
+    x: &[X],
+    bias: impl Values<i32>,
+    mult: impl Values<i32>,
+    shift: impl Values<i32>,
+    out_zp: i32,
+    relu: bool,
+    out: &mut [Y],
+) {
     if cols == 0 {
         return;
     }
-    let lo = if relu { out_zp.clamp(-128, 127) } else { -128 };
-    // `lo <= 127`, so `max(lo).min(127)` is `clamp(lo, 127)` without its assertion.
-    let row = move |dot: i32, b: i32, m: i32, s: i32| -> i8 {
+    let lo = if relu {
+        out_zp.max(Y::MIN).min(Y::MAX)
+    } else {
+        Y::MIN
+    };
+    // `lo <= Y::MAX`, so `max(lo).min(MAX)` is `clamp(lo, MAX)` without its assertion.
+    let row = move |dot: i32, b: i32, m: i32, s: i32| -> Y {
         let acc = dot.wrapping_add(b);
         let y = requantize_fast(acc, m, s).saturating_add(out_zp);
-        y.max(lo).min(127) as i8
+        Y::narrow(y.max(lo).min(Y::MAX))
     };
     let rows = out.len();
-    matvec_i8(w, cols, x, rows, |first, dots| {
+    X::matvec(w, cols, x, rows, |first, dots| {
         let n = dots.len();
         let Some(out) = out.get_mut(first..first + n) else {
             return;
@@ -204,19 +264,86 @@ pub fn dense_dequant(
     scale: impl Values<f32>,
     out: &mut [f32],
 ) {
+    dense_dequant_with(w, cols, x, bias, scale, false, out)
+}
+
+/// [`dense_dequant`] for an int8 or int16 input, with an optional ReLU on the f32 output
+/// (`max(y, 0)`; Q head 1 of `Int8V2`).
+pub fn dense_dequant_with<X: QuantInt>(
+    w: &[i8],
+    cols: usize,
+    x: &[X],
+    bias: impl Values<i32>,
+    scale: impl Values<f32>,
+    relu: bool,
+    out: &mut [f32],
+) {
     if cols == 0 {
         return;
     }
     let rows = out.len();
-    matvec_i8(w, cols, x, rows, |first, dots| {
-        let Some(out) = out.get_mut(first..first + dots.len()) else {
+    // ReLU as a comparison (no `fmaxf` call): `max(y, 0)` for every `y` but -0.0, which gives
+    // 0.0 here (and NaN gives 0.0 like `max`).
+    let act = move |y: f32| if relu && !(y > 0.0) { 0.0 } else { y };
+    X::matvec(w, cols, x, rows, |first, dots| {
+        let n = dots.len();
+        let Some(out) = out.get_mut(first..first + n) else {
             return;
         };
-        for (j, (o, &d)) in out.iter_mut().zip(dots).enumerate() {
-            let c = first + j;
-            *o = d.wrapping_add(bias.at(c)) as f32 * scale.at(c);
+        if let (Some(bw), Some(sw)) = (bias.words(first, n), scale.words(first, n)) {
+            // One slice check per block, a word load per parameter (same values as `at`).
+            if let Some(sf) = as_f32s(sw) {
+                for ((o, &d), (b, &sc)) in out.iter_mut().zip(dots).zip(bw.iter().zip(sf)) {
+                    *o = act(d.wrapping_add(i32::from_le_bytes(*b)) as f32 * sc);
+                }
+            } else {
+                for ((o, &d), (b, sc)) in out.iter_mut().zip(dots).zip(bw.iter().zip(sw)) {
+                    let sc = f32::from_le_bytes(*sc);
+                    *o = act(d.wrapping_add(i32::from_le_bytes(*b)) as f32 * sc);
+                }
+            }
+        } else {
+            for (j, (o, &d)) in out.iter_mut().zip(dots).enumerate() {
+                let c = first + j;
+                *o = act(d.wrapping_add(bias.at(c)) as f32 * scale.at(c));
+            }
         }
     });
+}
+
+/// Plain f32 dense layer (Q head 2 of `Int8V2`): `out[c] = bias[c] + sum_j w[c][j] x[j]`,
+/// summed in column order. `w` is row-major `[out.len()][cols]`; missing weights read as 0.
+pub fn dense_f32(
+    w: impl Values<f32>,
+    cols: usize,
+    x: &[f32],
+    bias: impl Values<f32>,
+    out: &mut [f32],
+) {
+    let k = cols.min(x.len());
+    let rows = out.len();
+    // Fast path: every weight in range and the words aligned, read as one `&[f32]` (the same
+    // values and the same summation order as the element reads below).
+    let all = rows.checked_mul(cols);
+    let fast = all.filter(|_| cols > 0).and_then(|n| w.words(0, n));
+    if let Some(wf) = fast.and_then(as_f32s) {
+        for ((o, row), c) in out.iter_mut().zip(wf.chunks_exact(cols)).zip(0..) {
+            let dot = row[..k]
+                .iter()
+                .zip(&x[..k])
+                .fold(0.0f32, |acc, (&wv, &v)| acc + wv * v);
+            *o = dot + bias.at(c);
+        }
+        return;
+    }
+    for (c, o) in out.iter_mut().enumerate() {
+        let row = c * cols;
+        let dot = x[..k]
+            .iter()
+            .enumerate()
+            .fold(0.0f32, |acc, (j, &v)| acc + w.at(row + j) * v);
+        *o = dot + bias.at(c);
+    }
 }
 
 /// A bias of zeros: `+ 0.0` is kept in the arithmetic (it turns `-0.0` into `0.0`), so a
@@ -308,7 +435,9 @@ pub fn quantize_dynamic(x: &[f32], xq: &mut [i8]) -> f32 {
             *q = round_half_away(v * inv).clamp(-127, 127) as i8;
         }
     }
-    amax / 127.0
+    // `amax / 127` as a multiply by the constant reciprocal (within an ulp of the quotient;
+    // the layers multiply by this scale, so nothing needs the exact quotient).
+    amax * (1.0 / 127.0)
 }
 
 /// [`crate::quant::round_i32`] (round half away from zero, saturating, NaN to 0) computed
@@ -323,6 +452,42 @@ pub fn round_half_away(x: f32) -> i32 {
 #[inline]
 pub fn quantize_act(x: f32, scale: f32, zero_point: i32) -> i8 {
     (round_half_away(x / scale).saturating_add(zero_point)).clamp(-128, 127) as i8
+}
+
+/// [`quantize_act`] onto the int16 grid (a wide point of `Int8V2`):
+/// `clamp(round(x / scale) + zp, -32768, 32767)`.
+#[inline]
+pub fn quantize_act16(x: f32, scale: f32, zero_point: i32) -> i16 {
+    (round_half_away(x / scale).saturating_add(zero_point)).clamp(-32768, 32767) as i16
+}
+
+/// [`quantize_act`] by a reciprocal: `clamp(round(x * inv_scale) + zp, -128, 127)` with
+/// `inv_scale = 1 / scale` computed once per activation point ([`recip`]), so a vector costs
+/// one division instead of one per element (a division is 14 cycles on a Cortex-M4 FPU and a
+/// soft-float call on cores without one). `x * (1 / scale)` can differ from `x / scale` by an
+/// ulp or two, which moves the rounded value by one step only when `x / scale` lies within a
+/// few ulps of a rounding boundary (`quantize_by_reciprocal_is_within_one_step` measures it).
+#[inline]
+pub fn quantize_act_recip(x: f32, inv_scale: f32, zero_point: i32) -> i8 {
+    (round_half_away(x * inv_scale).saturating_add(zero_point)).clamp(-128, 127) as i8
+}
+
+/// [`quantize_act16`] by a reciprocal, like [`quantize_act_recip`].
+#[inline]
+pub fn quantize_act16_recip(x: f32, inv_scale: f32, zero_point: i32) -> i16 {
+    (round_half_away(x * inv_scale).saturating_add(zero_point)).clamp(-32768, 32767) as i16
+}
+
+/// `1 / scale` for [`quantize_act_recip`] (0 for a zero or non-finite scale, which no
+/// validated model has; then every value quantizes to the zero point).
+#[inline]
+pub fn recip(scale: f32) -> f32 {
+    let r = 1.0 / scale;
+    if r.is_finite() {
+        r
+    } else {
+        0.0
+    }
 }
 
 /// Hybrid dense layer (TFLite's "hybrid" kernels): f32 input quantized per call to int8
@@ -814,6 +979,11 @@ impl FoldedAttention {
     /// value layer's weights `wv` and scales `sv` (zero when nothing was pushed).
     pub fn finish(&self, wv: &[i8], sv: impl Values<f32>, y: &[f32], out: &mut [f32]) {
         let (m, dh) = (self.m, self.head_dim);
+        // One reciprocal per head instead of a division per output.
+        let mut inv = [0.0f32; crate::spec::MAX_HEADS];
+        for (i, &s) in inv.iter_mut().zip(&self.sum) {
+            *i = if s > 0.0 { 1.0 / s } else { 0.0 };
+        }
         for (r, o) in out.iter_mut().enumerate().take(self.heads * dh) {
             let h = r / dh;
             let s = self.sum[h];
@@ -830,7 +1000,7 @@ impl FoldedAttention {
                 .zip(yh)
                 .map(|(&w, &v)| f32::from(w) * v)
                 .sum::<f32>();
-            *o = sv.at(r) * acc / s;
+            *o = sv.at(r) * acc * inv[h];
         }
     }
 }
@@ -1049,6 +1219,47 @@ mod tests {
                 assert_eq!(quantize_act(x, scale, zp), quantize_i8(x, scale, zp));
             }
         }
+    }
+
+    #[test]
+    fn quantize_by_reciprocal_is_within_one_step() {
+        // Dense sweeps of x/scale over the whole int8 and int16 grids (every thousandth and
+        // every eighth of a step: many exact ties), for scales of every magnitude the
+        // exporter writes. The two forms may differ only where x/scale (exactly, in f64) is
+        // within a few ulps of a rounding boundary, and then by one step.
+        let mut differ = 0usize;
+        let mut total = 0usize;
+        let near_tie = |x: f32, scale: f32| {
+            let t = (f64::from(x) / f64::from(scale)).abs();
+            (t.fract() - 0.5).abs() <= 4.0 * f64::from(f32::EPSILON) * t.max(1.0)
+        };
+        for scale in [0.03f32, 1.0, 2.5e-4, 7.0, 0.0123457, 3.3e-6, 0.1, 1.0 / 3.0] {
+            let inv = recip(scale);
+            for zp in [-5i32, 0, 127, -128] {
+                for i in -300_000i32..=300_000 {
+                    let x = (i as f32 / 1000.0) * scale;
+                    let (a, b) = (quantize_act(x, scale, zp), quantize_act_recip(x, inv, zp));
+                    assert!((i32::from(a) - i32::from(b)).abs() <= 1, "{x} {scale}");
+                    assert!(a == b || near_tie(x, scale), "{x} {scale}");
+                    let x16 = (i as f32 / 8.0) * scale;
+                    let (c, d) = (
+                        quantize_act16(x16, scale, zp),
+                        quantize_act16_recip(x16, inv, zp),
+                    );
+                    assert!((i32::from(c) - i32::from(d)).abs() <= 1, "{x16} {scale}");
+                    assert!(c == d || near_tie(x16, scale), "{x16} {scale}");
+                    differ += usize::from(a != b) + usize::from(c != d);
+                    total += 2;
+                }
+            }
+        }
+        std::println!("quantize by reciprocal: {differ} of {total} values one step off (ties)");
+        for x in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.0] {
+            assert_eq!(quantize_act_recip(x, recip(0.03), 3), quantize_act(x, 0.03, 3));
+        }
+        assert_eq!(recip(0.0), 0.0);
+        assert_eq!(recip(f32::NAN), 0.0);
+        assert_eq!(quantize_act_recip(1.0, recip(0.0), 9), 9);
     }
 
     fn same_exp_bits(x: f32) -> bool {

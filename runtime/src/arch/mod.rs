@@ -67,6 +67,42 @@ pub fn matvec_i8(w: &[i8], cols: usize, x: &[i8], rows: usize, f: impl FnMut(usi
     }
 }
 
+/// An input element of the int8-weight matrix-vector products: int8 or int16.
+pub trait Lane: Copy + 'static {
+    /// The value as i32.
+    fn wide(self) -> i32;
+}
+
+impl Lane for i8 {
+    #[inline(always)]
+    fn wide(self) -> i32 {
+        i32::from(self)
+    }
+}
+
+impl Lane for i16 {
+    #[inline(always)]
+    fn wide(self) -> i32 {
+        i32::from(self)
+    }
+}
+
+/// [`matvec_i8`] for an int16 input (int8 weights, int32 accumulation, wrapping): the wide
+/// points of [`crate::spec::QuantScheme::Int8V2`]. Same blocks and results on every target;
+/// the DSP build packs the halfwords into the same kernels, so a MAC costs what it costs with
+/// an int8 input.
+#[inline]
+pub fn matvec_i16(w: &[i8], cols: usize, x: &[i16], rows: usize, f: impl FnMut(usize, &[i32])) {
+    #[cfg(cop_arm_dsp)]
+    {
+        dsp::matvec_i16(w, cols, x, rows, f)
+    }
+    #[cfg(not(cop_arm_dsp))]
+    {
+        matvec_portable(w, cols, x, rows, f)
+    }
+}
+
 /// Portable matrix-vector product: the reference definition of [`matvec_i8`] (one
 /// [`dot_i8_portable`] per row, the same blocks).
 #[inline]
@@ -74,6 +110,25 @@ pub fn matvec_i8_portable(
     w: &[i8],
     cols: usize,
     x: &[i8],
+    rows: usize,
+    f: impl FnMut(usize, &[i32]),
+) {
+    matvec_portable(w, cols, x, rows, f)
+}
+
+/// [`matvec_i8_portable`] for any [`Lane`] input: the kernel of cores without DSP
+/// instructions (Cortex-M0, RISC-V rv32imac), four rows at a time.
+///
+/// Each input element is loaded once per four rows and the four row sums stay in registers
+/// (one weight load, one multiply and one add per MAC); the last one to three rows of a block
+/// take the same loop one row at a time. The sums are the same as one dot product per row
+/// (int32 modulo 2^32 does not depend on the order): `matvec_matches_row_dots_for_all_shapes`,
+/// `matvec_i16_matches_row_dots`.
+#[inline]
+pub fn matvec_portable<X: Lane>(
+    w: &[i8],
+    cols: usize,
+    x: &[X],
     rows: usize,
     mut f: impl FnMut(usize, &[i32]),
 ) {
@@ -83,14 +138,36 @@ pub fn matvec_i8_portable(
     let mut acc = [0i32; MATVEC_BLOCK];
     let mut first = 0;
     let rows = rows.min(w.len() / cols);
+    // Columns that take part: a shorter input multiplies the rest of each row by nothing.
+    let k = cols.min(x.len());
+    let x = &x[..k];
     while first < rows {
         let n = (rows - first).min(MATVEC_BLOCK);
         let block = &mut acc[..n];
-        for (j, a) in block.iter_mut().enumerate() {
-            let r = first + j;
-            *a = w
-                .get(r * cols..(r + 1) * cols)
-                .map_or(0, |row| dot_i8_portable(row, x));
+        let wb = &w[first * cols..(first + n) * cols];
+        let quads = n / 4;
+        let (wq, wt) = wb.split_at(quads * 4 * cols);
+        let (aq, at) = block.split_at_mut(quads * 4);
+        for (quad, a4) in wq.chunks_exact(4 * cols).zip(aq.chunks_exact_mut(4)) {
+            let (r0, rest) = quad.split_at(cols);
+            let (r1, rest) = rest.split_at(cols);
+            let (r2, r3) = rest.split_at(cols);
+            let (r0, r1, r2, r3) = (&r0[..k], &r1[..k], &r2[..k], &r3[..k]);
+            let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
+            for j in 0..k {
+                let v = x[j].wide();
+                s0 = s0.wrapping_add(i32::from(r0[j]) * v);
+                s1 = s1.wrapping_add(i32::from(r1[j]) * v);
+                s2 = s2.wrapping_add(i32::from(r2[j]) * v);
+                s3 = s3.wrapping_add(i32::from(r3[j]) * v);
+            }
+            a4.copy_from_slice(&[s0, s1, s2, s3]);
+        }
+        for (row, a) in wt.chunks_exact(cols).zip(at.iter_mut()) {
+            *a = row
+                .iter()
+                .zip(x)
+                .fold(0i32, |s, (&p, &q)| s.wrapping_add(i32::from(p) * q.wide()));
         }
         f(first, block);
         first += n;
@@ -189,6 +266,40 @@ mod tests {
             }
         }
         assert!(matvec_all(&w, 0, &x, 10).is_empty());
+    }
+
+    #[test]
+    fn matvec_i16_matches_row_dots() {
+        let w = pattern(300, 53, 9);
+        let mut x = [0i16; 300];
+        for (k, v) in x.iter_mut().enumerate() {
+            *v = ((k * 7919 + 13) % 65536) as u16 as i16;
+        }
+        x[0] = i16::MIN;
+        x[1] = i16::MAX;
+        for cols in [1usize, 2, 3, 4, 5, 7, 8, 9, 16, 17, 33, 64, 71, 135] {
+            let avail = 300 / cols;
+            for rows in [0, 1, 2, 3, 5, avail.min(40), avail] {
+                for k in [cols, cols.saturating_sub(1)] {
+                    let mut got = std::vec::Vec::new();
+                    matvec_i16(&w, cols, &x[..k], rows, |first, s| {
+                        assert_eq!(first, got.len());
+                        got.extend_from_slice(s)
+                    });
+                    let want: std::vec::Vec<i32> = w
+                        .chunks_exact(cols)
+                        .take(rows)
+                        .map(|row| {
+                            row.iter()
+                                .zip(&x[..k])
+                                .map(|(&a, &b)| a as i64 * b as i64)
+                                .sum::<i64>() as i32
+                        })
+                        .collect();
+                    assert_eq!(got, want, "cols {cols} rows {rows} k {k}");
+                }
+            }
+        }
     }
 
     #[test]
