@@ -940,6 +940,85 @@ mod tests {
     use super::*;
 
     #[test]
+    fn merge_table_keeps_the_vec_wire_form_and_every_entry() {
+        // Every offset class: in range, NO_OBS, the largest stored, and too large for a byte.
+        let entries = [
+            (0u8, 0u16, 0u16, 1.0f32),
+            (3, 7, NO_OBS, 0.25),
+            (10, NO_OBS, NO_OBS, -2.5),
+            (1, 253, 2, 9.0 / 32.0),
+            (2, 254, 300, 1e-3),
+            (4, NO_OBS, 5, f32::MIN_POSITIVE),
+        ]
+        .map(|(unit, other_offset, own_offset, scale)| MergeEntry {
+            unit,
+            other_offset,
+            own_offset,
+            scale,
+        });
+        let mut v: Vec<MergeEntry, MAX_EGO> = Vec::new();
+        let mut t = MergeTable::new();
+        for e in entries {
+            v.push(e).unwrap();
+            t.push(e).unwrap();
+        }
+        assert_eq!(t, MergeTable::from_array(entries));
+        assert_eq!(t, MergeTable::from(v.clone()));
+        let mut a = [0u8; 256];
+        let mut b = [0u8; 256];
+        let wire_vec = postcard::to_slice(&v, &mut a).unwrap();
+        let wire_table = postcard::to_slice(&t, &mut b).unwrap();
+        // Offsets that fit a byte keep their value; a bad one (>= 254) becomes 254, which
+        // validation rejects. Only those entries serialize differently.
+        let kept: Vec<MergeEntry, MAX_EGO> = v
+            .iter()
+            .map(|e| {
+                let fix = |o: u16| if o == NO_OBS || o < 254 { o } else { 254 };
+                MergeEntry {
+                    other_offset: fix(e.other_offset),
+                    own_offset: fix(e.own_offset),
+                    ..*e
+                }
+            })
+            .collect();
+        let mut c = [0u8; 256];
+        assert_eq!(wire_table, postcard::to_slice(&kept, &mut c).unwrap());
+        let back: MergeTable = postcard::from_bytes(wire_vec).unwrap();
+        assert!(back.iter().eq(kept.iter().copied()));
+        for (k, e) in kept.iter().enumerate() {
+            assert_eq!(t.get(k), Some(*e));
+        }
+        assert_eq!(t.get(entries.len()), None);
+        assert_eq!(t.units(), &[0, 3, 10, 1, 2, 4]);
+        assert_eq!(t.other_offsets(), &[0, 7, MERGE_NO_OBS, 253, MERGE_OFF_BAD, MERGE_NO_OBS]);
+        assert_eq!(t.own_offsets(), &[0, MERGE_NO_OBS, MERGE_NO_OBS, 2, MERGE_OFF_BAD, 5]);
+        // The capacity: MAX_EGO entries, then the entry comes back; postcard refuses more.
+        let mut full = MergeTable::new();
+        let mut long: std::vec::Vec<MergeEntry> = std::vec::Vec::new();
+        for k in 0..=MAX_EGO {
+            let e = MergeEntry {
+                unit: (k % 11) as u8,
+                other_offset: (k % 5) as u16,
+                own_offset: NO_OBS,
+                scale: k as f32,
+            };
+            assert_eq!(full.push(e).is_ok(), k < MAX_EGO);
+            long.push(e);
+        }
+        assert_eq!(full.len(), MAX_EGO);
+        let mut big = [0u8; 4096];
+        let wire = postcard::to_slice(long.as_slice(), &mut big).unwrap();
+        assert!(postcard::from_bytes::<MergeTable>(wire).is_err());
+        // The shipped spec validates, and a bad offset through the table is still rejected.
+        let mut s = spec_1o_10b(8, MsgBits::Eight, 1.0);
+        assert_eq!(s.validate(), Ok(()));
+        let mut e = s.merge.get(5).unwrap();
+        e.other_offset = 1000;
+        s.merge.set(5, e);
+        assert_eq!(s.validate(), Err(SpecError::MergeEntry { index: 5 }));
+    }
+
+    #[test]
     fn the_block_rule_skips_the_agent_itself_among_the_allies() {
         let lay = ObsLayout {
             enemy_start: 4,
