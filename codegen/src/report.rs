@@ -8,13 +8,14 @@
 //!   `codegen/README.md`). The runtime's code does not depend on the model's dims.
 //! - RAM of one agent is `size_of::<Agent>()` on the machine running codegen (on a 64-bit host
 //!   an upper bound for 32-bit targets, whose pointers are smaller) plus [`STEP_STACK_BYTES`],
-//!   the measured stack of one `Agent::step` on the Cortex-M4F image rounded up.
+//!   the measured stack of one `Agent::step` on the Cortex-M4F image rounded up; the agent
+//!   sized to the model (`CopAgent`, what generated source uses) is [`sized_agent_bytes`].
 //! - The static model view (`Model`, spec included) is [`model_view_bytes`]: in flash for
 //!   generated source, in RAM when the file is parsed at boot.
 
-use runtime::agent::Agent;
+use runtime::agent::{Agent, ScratchSizes};
 use runtime::model::Model;
-use runtime::spec::Layer;
+use runtime::spec::{Layer, Spec};
 use serde::Serialize;
 
 use crate::{CodegenError, Loaded};
@@ -41,6 +42,31 @@ pub fn model_view_bytes() -> usize {
 /// `size_of::<Agent>()` on this machine: one agent's whole state, scratch included.
 pub fn agent_state_bytes() -> usize {
     core::mem::size_of::<Agent<'static, 'static>>()
+}
+
+/// `size_of` of the agent sized to `spec` on this machine (what `cop-codegen rust` emits as
+/// `CopAgent`: arenas of [`ScratchSizes::of`] the spec). Rust lays struct fields out by
+/// decreasing alignment, so the size is the sum of the field sizes rounded up to the
+/// alignment: the fields of the agent without arenas (its size less its tail padding, found by
+/// growing the i8 arena until the size changes) plus `4 f32s + i8s + 2 i16s` bytes
+/// (`sized_agent_bytes_is_size_of` checks it against `size_of` of two sized types).
+pub fn sized_agent_bytes(spec: &Spec) -> usize {
+    type Bare = Agent<'static, 'static, 0, 0, 0>;
+    let bare = core::mem::size_of::<Bare>();
+    // Tail padding of the bare agent: the largest i8 arena that still fits in it.
+    let grown = [
+        core::mem::size_of::<Agent<'static, 'static, 0, 1, 0>>(),
+        core::mem::size_of::<Agent<'static, 'static, 0, 2, 0>>(),
+        core::mem::size_of::<Agent<'static, 'static, 0, 3, 0>>(),
+        core::mem::size_of::<Agent<'static, 'static, 0, 4, 0>>(),
+        core::mem::size_of::<Agent<'static, 'static, 0, 5, 0>>(),
+        core::mem::size_of::<Agent<'static, 'static, 0, 6, 0>>(),
+        core::mem::size_of::<Agent<'static, 'static, 0, 7, 0>>(),
+    ];
+    let pad = grown.iter().take_while(|&&n| n == bare).count();
+    let s = ScratchSizes::of(spec);
+    let fields = bare - pad + 4 * s.f32s + s.i8s + 2 * s.i16s;
+    fields.next_multiple_of(core::mem::align_of::<Bare>())
 }
 
 /// A named target chip.
@@ -107,6 +133,10 @@ pub struct Ram {
     pub parsed_view_bytes: usize,
     /// One agent with a parsed model: `one_agent + parsed_view_bytes`.
     pub one_agent_parsed: usize,
+    /// The agent sized to this model ([`sized_agent_bytes`], codegen's `CopAgent`).
+    pub sized_agent_bytes: usize,
+    /// One sized agent: `sized_agent_bytes + step_stack_bytes` (generated source).
+    pub one_sized_agent: usize,
 }
 
 /// MACs of one layer per step.
@@ -215,6 +245,8 @@ impl Report {
             one_agent: one,
             parsed_view_bytes: view,
             one_agent_parsed: one + view,
+            sized_agent_bytes: sized_agent_bytes(spec),
+            one_sized_agent: sized_agent_bytes(spec) + STEP_STACK_BYTES,
         };
         let msgs = spec.n_agents as usize - 1;
         let d = spec.cop_dim();
@@ -318,6 +350,8 @@ impl Report {
         let _ = writeln!(o, "  one agent, generated    {:>9}", r.one_agent);
         let _ = writeln!(o, "  parsed model view       {:>9}", r.parsed_view_bytes);
         let _ = writeln!(o, "  one agent, parsed file  {:>9}", r.one_agent_parsed);
+        let _ = writeln!(o, "  CopAgent (sized)        {:>9}", r.sized_agent_bytes);
+        let _ = writeln!(o, "  one CopAgent + stack    {:>9}", r.one_sized_agent);
         let _ = writeln!(o, "\nMACs per step (full inbox)");
         for l in &self.macs.by_layer {
             let note = if l.per_episode > 0 {
@@ -358,5 +392,31 @@ impl Report {
             );
         }
         o
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use runtime::spec::{spec_1o_10b, MsgBits, QuantScheme};
+
+    #[test]
+    fn sized_agent_bytes_is_size_of() {
+        let mut spec = spec_1o_10b(8, MsgBits::Eight, 1.0);
+        assert_eq!(spec.quant, QuantScheme::Int8V1);
+        let s = ScratchSizes::of(&spec);
+        assert_eq!((s.f32s, s.i8s, s.i16s), (655, 623, 0));
+        assert_eq!(
+            sized_agent_bytes(&spec),
+            core::mem::size_of::<Agent<'static, 'static, 655, 623, 0>>()
+        );
+        spec.quant = QuantScheme::Int8V2;
+        let s = ScratchSizes::of(&spec);
+        assert_eq!((s.f32s, s.i8s, s.i16s), (655, 392, 167));
+        assert_eq!(
+            sized_agent_bytes(&spec),
+            core::mem::size_of::<Agent<'static, 'static, 655, 392, 167>>()
+        );
+        assert!(sized_agent_bytes(&spec) < agent_state_bytes());
     }
 }
