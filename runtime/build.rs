@@ -7,15 +7,23 @@
 //!
 //! Emits `cfg(cop_arm_dsp)` when the DSP kernels are selected. `COP_NO_DSP=1` forces the
 //! portable kernels everywhere (used to measure the portable path on the same image).
+//! Emits `cfg(cop_thumb1)` on Armv6-M / Armv8-M Baseline (`thumbv6m-*`, `thumbv8m.base-*`),
+//! where the portable kernel runs two rows per pass (eight low registers).
 
 fn main() {
     println!("cargo::rustc-check-cfg=cfg(cop_arm_dsp)");
+    println!("cargo::rustc-check-cfg=cfg(cop_thumb1)");
     println!("cargo::rerun-if-changed=build.rs");
     println!("cargo::rerun-if-env-changed=COP_NO_DSP");
     let target = std::env::var("TARGET").unwrap_or_default();
     let forced_off = std::env::var("COP_NO_DSP").is_ok_and(|v| !v.is_empty() && v != "0");
     if has_dsp_extension(&target) && !forced_off {
         println!("cargo::rustc-cfg=cop_arm_dsp");
+    }
+    // Armv6-M and Armv8-M Baseline (Cortex-M0/M0+/M23): most instructions reach only r0-r7,
+    // so the portable layer kernel takes two rows per pass there instead of four.
+    if target.starts_with("thumbv6m-") || target.starts_with("thumbv8m.base-") {
+        println!("cargo::rustc-cfg=cop_thumb1");
     }
 }
 

@@ -446,6 +446,103 @@ fn hybrid_quantized(view: &DenseView<'_>, xq: &[i8], s_x: f32, out: &mut [f32]) 
     );
 }
 
+/// Whether inbox message `msg` takes part in attention (sender valid, not the agent itself,
+/// not seen before this step, payload of the model's length); decodes it into `out` when it
+/// does and counts what happened in `stats`.
+#[inline(always)]
+fn accept(
+    spec: &crate::spec::Spec,
+    index: usize,
+    msg: &Received,
+    senders: &mut u32,
+    stats: &mut InboxStats,
+    out: &mut [f32],
+) -> bool {
+    let s = msg.sender as usize;
+    if s >= spec.n_agents as usize || s == index {
+        stats.bad_sender = stats.bad_sender.saturating_add(1);
+        return false;
+    }
+    if *senders & (1 << s) != 0 {
+        stats.duplicate = stats.duplicate.saturating_add(1);
+        return false;
+    }
+    if codec::decode(&msg.payload, &spec.msg_clip, spec.msg_bits, out).is_err() {
+        stats.wrong_len = stats.wrong_len.saturating_add(1);
+        return false;
+    }
+    *senders |= 1 << s;
+    stats.accepted = stats.accepted.saturating_add(1);
+    true
+}
+
+/// Attention over the inbox with the key and value layers folded ([`FoldedAttention`]):
+/// `sf.k` holds the folded query, `sf.v` the weighted message sum; the output goes to
+/// `sf.x[l..l + d]`. The caller checked [`FoldedAttention::fits`].
+#[inline(always)]
+fn attend_folded(
+    model: &Model<'_>,
+    index: usize,
+    inbox: &[Received],
+    sf: &mut FloatScratch<'_>,
+    sb: &mut ByteScratch<'_>,
+) -> InboxStats {
+    let spec = model.spec();
+    let (l, d, m) = (spec.z_lop as usize, spec.cop_dim(), spec.msg_elems());
+    let (wk, wv) = (model.layer(Layer::AttK), model.layer(Layer::AttV));
+    let mut att = FoldedAttention::new(spec.heads as usize, spec.head_dim as usize, m);
+    let mut stats = InboxStats::default();
+    let mut senders = 0u32;
+    for msg in inbox {
+        if !accept(spec, index, msg, &mut senders, &mut stats, &mut sf.msg[..m]) {
+            continue;
+        }
+        // The message as the key and value layers see it: `s_m xq`.
+        let mq = m.min(sb.xq.len());
+        let s_m = quantize_dynamic(&sf.msg[..mq], &mut sb.xq[..mq]);
+        for (x, &q) in sf.msg[..mq].iter_mut().zip(&sb.xq[..mq]) {
+            *x = f32::from(q) * s_m;
+        }
+        if att.count() == 0 {
+            att.fold_query(wk.weight, wk.scale(), &sf.query[..d], sf.k);
+        }
+        att.push(sf.k, &sf.msg[..mq], sf.v);
+    }
+    att.finish(wv.weight, wv.scale(), sf.v, &mut sf.x[l..l + d]);
+    stats
+}
+
+/// Attention over the inbox through the key and value layers ([`OnlineAttention`]), for
+/// specs whose messages are longer than a head; the output goes to `sf.x[l..l + d]`.
+#[inline(never)]
+fn attend_unfolded(
+    model: &Model<'_>,
+    index: usize,
+    inbox: &[Received],
+    sf: &mut FloatScratch<'_>,
+    sb: &mut ByteScratch<'_>,
+) -> InboxStats {
+    let spec = model.spec();
+    let (l, d, m) = (spec.z_lop as usize, spec.cop_dim(), spec.msg_elems());
+    let (wk, wv) = (model.layer(Layer::AttK), model.layer(Layer::AttV));
+    let mut att = OnlineAttention::new(spec.heads as usize, spec.head_dim as usize);
+    let mut stats = InboxStats::default();
+    let mut senders = 0u32;
+    for msg in inbox {
+        if !accept(spec, index, msg, &mut senders, &mut stats, &mut sf.msg[..m]) {
+            continue;
+        }
+        // K and V read the same message: quantize it once (what each layer would do).
+        let mq = m.min(sb.xq.len());
+        let s_m = quantize_dynamic(&sf.msg[..mq], &mut sb.xq[..mq]);
+        hybrid_quantized(wk, &sb.xq[..mq], s_m, sf.k);
+        hybrid_quantized(wv, &sb.xq[..mq], s_m, sf.v);
+        att.push(&sf.query[..d], &sf.k[..d], &sf.v[..d]);
+    }
+    att.finish(&mut sf.x[l..l + d]);
+    stats
+}
+
 fn requant_with<X: crate::kernels::QuantInt, Y: crate::kernels::QuantInt>(
     view: &DenseView<'_>,
     x: &[X],
@@ -634,8 +731,8 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             return Err(AgentError::NoAvailableAction);
         }
         self.check_scratch()?;
-        let sf = self.lens.floats(&mut self.f);
-        let sb = self.lens.bytes(&mut self.b);
+        let mut sf = self.lens.floats(&mut self.f);
+        let mut sb = self.lens.bytes(&mut self.b);
         let sw = self.lens.wides(&mut self.w);
         let wide = spec.quant == QuantScheme::Int8V2;
 
@@ -714,64 +811,22 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             sb.xq,
             sf.query,
         );
-        let (heads, dh) = (spec.heads as usize, spec.head_dim as usize);
-        // The key and value layers folded into the query and the output when their buffers
-        // hold the folded vectors (`heads * m <= D`, i.e. messages no longer than a head):
-        // per message `2 heads m` float MACs instead of two `D x m` layers (docs/RUNTIME.md).
-        let fold = FoldedAttention::fits(heads, m, sf.k.len().min(sf.v.len()));
-        let (wk, wv) = (model.layer(Layer::AttK), model.layer(Layer::AttV));
-        let mut att = (!fold).then(|| OnlineAttention::new(heads, dh));
-        let mut fatt = FoldedAttention::new(heads, dh, m);
-        let mut stats = InboxStats::default();
-        let mut senders = 0u32;
-        for msg in inbox {
-            let s = msg.sender as usize;
-            if s >= spec.n_agents as usize || s == self.index as usize {
-                stats.bad_sender = stats.bad_sender.saturating_add(1);
-                continue;
-            }
-            if senders & (1 << s) != 0 {
-                stats.duplicate = stats.duplicate.saturating_add(1);
-                continue;
-            }
-            if codec::decode(
-                &msg.payload,
-                &spec.msg_clip,
-                spec.msg_bits,
-                &mut sf.msg[..m],
-            )
-            .is_err()
-            {
-                stats.wrong_len = stats.wrong_len.saturating_add(1);
-                continue;
-            }
-            senders |= 1 << s;
-            stats.accepted = stats.accepted.saturating_add(1);
-            // K and V read the same message: quantize it once (what each layer would do).
-            let mq = m.min(sb.xq.len());
-            let s_m = quantize_dynamic(&sf.msg[..mq], &mut sb.xq[..mq]);
-            if fold {
-                if fatt.count() == 0 {
-                    fatt.fold_query(wk.weight, wk.scale(), &sf.query[..d], sf.k);
-                }
-                // The message as the hybrid layers see it: `s_m xq`.
-                for (x, &q) in sf.msg[..mq].iter_mut().zip(&sb.xq[..mq]) {
-                    *x = f32::from(q) * s_m;
-                }
-                fatt.push(sf.k, &sf.msg[..mq], sf.v);
-            } else if let Some(att) = att.as_mut() {
-                hybrid_quantized(wk, &sb.xq[..mq], s_m, sf.k);
-                hybrid_quantized(wv, &sb.xq[..mq], s_m, sf.v);
-                att.push(&sf.query[..d], &sf.k[..d], &sf.v[..d]);
-            }
-        }
+        // Attention output into the GRU input `x[l..l + d]`. The key and value layers are
+        // folded into the query and the output when their buffers hold the folded vectors
+        // (`heads * m <= D`, i.e. messages no longer than a head): per message `2 heads m`
+        // float MACs instead of two `D x m` layers (docs/RUNTIME.md). The unfolded form is
+        // a separate function so that its accumulator (`OnlineAttention`, `MAX_COP_DIM`
+        // floats) is on the stack only for models that need it.
+        let index = self.index as usize;
+        let heads = spec.heads as usize;
+        let stats = if FoldedAttention::fits(heads, m, sf.k.len().min(sf.v.len())) {
+            attend_folded(model, index, inbox, &mut sf, &mut sb)
+        } else {
+            attend_unfolded(model, index, inbox, &mut sf, &mut sb)
+        };
 
         // 3. GRU on [z_lop, z_cop, onehot(a_{t-1})].
         sf.x[..l].copy_from_slice(&sf.feat[..l]);
-        match &att {
-            Some(att) => att.finish(&mut sf.x[l..l + d]),
-            None => fatt.finish(wv.weight, wv.scale(), sf.v, &mut sf.x[l..l + d]),
-        }
         let onehot = &mut sf.x[l + d..l + d + a];
         onehot.iter_mut().for_each(|v| *v = 0.0);
         if let Some(prev) = self.last_action.and_then(|p| onehot.get_mut(p as usize)) {

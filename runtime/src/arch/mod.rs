@@ -71,12 +71,22 @@ pub fn matvec_i8(w: &[i8], cols: usize, x: &[i8], rows: usize, f: impl FnMut(usi
 pub trait Lane: Copy + 'static {
     /// The value as i32.
     fn wide(self) -> i32;
+    /// The slice as `&[i8]` when the lane type is `i8` (the kernels with an int8-only form).
+    #[inline(always)]
+    fn as_i8(x: &[Self]) -> Option<&[i8]> {
+        let _ = x;
+        None
+    }
 }
 
 impl Lane for i8 {
     #[inline(always)]
     fn wide(self) -> i32 {
         i32::from(self)
+    }
+    #[inline(always)]
+    fn as_i8(x: &[i8]) -> Option<&[i8]> {
+        Some(x)
     }
 }
 
@@ -116,11 +126,60 @@ pub fn matvec_i8_portable(
     matvec_portable(w, cols, x, rows, f)
 }
 
+/// Rows per pass of the portable kernel: four, or two on Armv6-M / Armv8-M Baseline
+/// (`cfg(cop_thumb1)`: eight low registers, where four rows spill their row pointers).
+#[cfg(not(cop_thumb1))]
+const PASS_ROWS: usize = 4;
+#[cfg(cop_thumb1)]
+const PASS_ROWS: usize = 2;
+
+/// Sums of `PASS_ROWS` consecutive rows of `pass` (`cols` each, the first `x.len()` columns)
+/// with `x`, into `sums` (`PASS_ROWS` entries): each input element loaded once per pass.
+#[inline(always)]
+fn rows_pass<X: Lane>(pass: &[i8], cols: usize, x: &[X], sums: &mut [i32]) {
+    let k = x.len();
+    #[cfg(not(cop_thumb1))]
+    {
+        let (r0, rest) = pass.split_at(cols);
+        let (r1, rest) = rest.split_at(cols);
+        let (r2, r3) = rest.split_at(cols);
+        let (r0, r1, r2, r3) = (&r0[..k], &r1[..k], &r2[..k], &r3[..k]);
+        let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
+        for j in 0..k {
+            let v = x[j].wide();
+            s0 = s0.wrapping_add(i32::from(r0[j]) * v);
+            s1 = s1.wrapping_add(i32::from(r1[j]) * v);
+            s2 = s2.wrapping_add(i32::from(r2[j]) * v);
+            s3 = s3.wrapping_add(i32::from(r3[j]) * v);
+        }
+        sums.copy_from_slice(&[s0, s1, s2, s3]);
+    }
+    #[cfg(cop_thumb1)]
+    {
+        let (r0, r1) = pass.split_at(cols);
+        let (s0, s1) = match X::as_i8(x) {
+            // int8 input: the Thumb-1 asm loop (4.5 instructions per MAC).
+            Some(x8) => thumb1::pair(r0, r1, x8),
+            None => {
+                let (r0, r1) = (&r0[..k], &r1[..k]);
+                let (mut s0, mut s1) = (0i32, 0i32);
+                for j in 0..k {
+                    let v = x[j].wide();
+                    s0 = s0.wrapping_add(i32::from(r0[j]) * v);
+                    s1 = s1.wrapping_add(i32::from(r1[j]) * v);
+                }
+                (s0, s1)
+            }
+        };
+        sums.copy_from_slice(&[s0, s1]);
+    }
+}
+
 /// [`matvec_i8_portable`] for any [`Lane`] input: the kernel of cores without DSP
-/// instructions (Cortex-M0, RISC-V rv32imac), four rows at a time.
+/// instructions (Cortex-M0, RISC-V rv32imac), [`PASS_ROWS`] rows at a time.
 ///
-/// Each input element is loaded once per four rows and the four row sums stay in registers
-/// (one weight load, one multiply and one add per MAC); the last one to three rows of a block
+/// Each input element is loaded once per pass and the row sums stay in registers (one weight
+/// load, one multiply and one add per MAC); the last rows of a block that do not fill a pass
 /// take the same loop one row at a time. The sums are the same as one dot product per row
 /// (int32 modulo 2^32 does not depend on the order): `matvec_matches_row_dots_for_all_shapes`,
 /// `matvec_i16_matches_row_dots`.
@@ -145,23 +204,11 @@ pub fn matvec_portable<X: Lane>(
         let n = (rows - first).min(MATVEC_BLOCK);
         let block = &mut acc[..n];
         let wb = &w[first * cols..(first + n) * cols];
-        let quads = n / 4;
-        let (wq, wt) = wb.split_at(quads * 4 * cols);
-        let (aq, at) = block.split_at_mut(quads * 4);
-        for (quad, a4) in wq.chunks_exact(4 * cols).zip(aq.chunks_exact_mut(4)) {
-            let (r0, rest) = quad.split_at(cols);
-            let (r1, rest) = rest.split_at(cols);
-            let (r2, r3) = rest.split_at(cols);
-            let (r0, r1, r2, r3) = (&r0[..k], &r1[..k], &r2[..k], &r3[..k]);
-            let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
-            for j in 0..k {
-                let v = x[j].wide();
-                s0 = s0.wrapping_add(i32::from(r0[j]) * v);
-                s1 = s1.wrapping_add(i32::from(r1[j]) * v);
-                s2 = s2.wrapping_add(i32::from(r2[j]) * v);
-                s3 = s3.wrapping_add(i32::from(r3[j]) * v);
-            }
-            a4.copy_from_slice(&[s0, s1, s2, s3]);
+        let passes = n / PASS_ROWS;
+        let (wq, wt) = wb.split_at(passes * PASS_ROWS * cols);
+        let (aq, at) = block.split_at_mut(passes * PASS_ROWS);
+        for (pass, sums) in wq.chunks_exact(PASS_ROWS * cols).zip(aq.chunks_exact_mut(PASS_ROWS)) {
+            rows_pass(pass, cols, x, sums);
         }
         for (row, a) in wt.chunks_exact(cols).zip(at.iter_mut()) {
             *a = row
@@ -177,6 +224,10 @@ pub fn matvec_portable<X: Lane>(
 // The SXTB16 + SMLAD kernels behind `dot_i8` and `matvec_i8` on DSP-capable Arm targets.
 #[cfg(cop_arm_dsp)]
 mod dsp;
+
+// The two-row asm loop of the portable kernel on Armv6-M / Armv8-M Baseline.
+#[cfg(cop_thumb1)]
+mod thumb1;
 
 #[cfg(test)]
 mod tests {
