@@ -232,8 +232,19 @@ pub fn dense_requant_with<X: QuantInt, Y: QuantInt>(
 /// [hm < 0]`. That is `(hm + 2^(e-1) - [hm < 0]) >> e` for `e >= 1`, and floors of powers of
 /// two compose, so the result is `(x m + 2^30 + (2^(e-1) - [hm < 0]) 2^31) >> (31 + e)`.
 /// The one input where `hm` wraps in 32 bits (`x == m == i32::MIN`) goes to `requantize`.
+///
+/// The common case of a layer epilogue, a right shift by 1 to 30 of an input below 2^30 in
+/// magnitude, takes a shorter path: `hm = (2 val m + 2^31) >> 32` (the same `hm`: `2 val`
+/// does not overflow, and `floor((2 v m + 2^31) / 2^32) = floor((v m + 2^30) / 2^31)`; one
+/// rounding high multiply) and `(hm + 2^(e-1) - [hm < 0]) >> e`, the rounding divide with
+/// `[hm < 0]` as `hm >> 31` (`|hm| <= 2^30` and `2^(e-1) <= 2^29`: the sum cannot overflow).
 #[inline(always)]
 pub fn requantize_fast(val: i32, multiplier: i32, shift: i32) -> i32 {
+    if (-30..0).contains(&shift) && multiplier != i32::MIN && val.wrapping_shl(1) >> 1 == val {
+        let e = shift.unsigned_abs();
+        let hm = ((i64::from(val << 1) * i64::from(multiplier) + (1 << 31)) >> 32) as i32;
+        return (hm + (1i32 << (e - 1)) + (hm >> 31)) >> e;
+    }
     if multiplier == i32::MIN {
         return requantize(val, multiplier, shift);
     }
@@ -290,17 +301,12 @@ pub fn dense_dequant_with<X: QuantInt>(
         let Some(out) = out.get_mut(first..first + n) else {
             return;
         };
-        if let (Some(bw), Some(sw)) = (bias.words(first, n), scale.words(first, n)) {
-            // One slice check per block, a word load per parameter (same values as `at`).
-            if let Some(sf) = as_f32s(sw) {
-                for ((o, &d), (b, &sc)) in out.iter_mut().zip(dots).zip(bw.iter().zip(sf)) {
-                    *o = act(d.wrapping_add(i32::from_le_bytes(*b)) as f32 * sc);
-                }
-            } else {
-                for ((o, &d), (b, sc)) in out.iter_mut().zip(dots).zip(bw.iter().zip(sw)) {
-                    let sc = f32::from_le_bytes(*sc);
-                    *o = act(d.wrapping_add(i32::from_le_bytes(*b)) as f32 * sc);
-                }
+        let words = bias.words(first, n).zip(scale.words(first, n).and_then(as_f32s));
+        if let Some((bw, sf)) = words {
+            // Aligned scales: one slice check per block, a word load per parameter (the same
+            // values as `at`).
+            for ((o, &d), (b, &sc)) in out.iter_mut().zip(dots).zip(bw.iter().zip(sf)) {
+                *o = act(d.wrapping_add(i32::from_le_bytes(*b)) as f32 * sc);
             }
         } else {
             for (j, (o, &d)) in out.iter_mut().zip(dots).enumerate() {
@@ -1148,7 +1154,7 @@ mod tests {
             state ^= state << 5;
             state as i32
         };
-        for shift in -40..=40 {
+        for shift in (-40..=40).chain([i32::MIN, i32::MIN + 1, -1000, 1000, i32::MAX]) {
             for &m in &mults {
                 for &v in &vals {
                     assert_eq!(
