@@ -301,7 +301,9 @@ pub fn dense_dequant_with<X: QuantInt>(
         let Some(out) = out.get_mut(first..first + n) else {
             return;
         };
-        let words = bias.words(first, n).zip(scale.words(first, n).and_then(as_f32s));
+        let words = bias
+            .words(first, n)
+            .zip(scale.words(first, n).and_then(as_f32s));
         if let Some((bw, sf)) = words {
             // Aligned scales: one slice check per block, a word load per parameter (the same
             // values as `at`).
@@ -680,7 +682,10 @@ static SIGMOID_TABLE: [[f32; 2]; SIG_SEGMENTS] = {
         let x0 = -16.0 + i as f64 / SIG_KNOTS_PER_UNIT as f64;
         let x1 = x0 + 1.0 / SIG_KNOTS_PER_UNIT as f64;
         let (v0, v1) = (sigmoid_f64_const(x0), sigmoid_f64_const(x1));
-        t[i] = [v0 as f32, ((v1 - v0) / (1u32 << SIG_FRAC_BITS) as f64) as f32];
+        t[i] = [
+            v0 as f32,
+            ((v1 - v0) / (1u32 << SIG_FRAC_BITS) as f64) as f32,
+        ];
         i += 1;
     }
     t
@@ -728,7 +733,11 @@ pub mod exp_based {
 
     /// `1 / (1 + e^-x)`, `x` clamped to [-16, 16], NaN to 0.5.
     pub fn sigmoid(x: f32) -> f32 {
-        let x = if x.is_nan() { 0.0 } else { x.clamp(-16.0, 16.0) };
+        let x = if x.is_nan() {
+            0.0
+        } else {
+            x.clamp(-16.0, 16.0)
+        };
         1.0 / (1.0 + exp_small(-x))
     }
 
@@ -1261,7 +1270,10 @@ mod tests {
         }
         std::println!("quantize by reciprocal: {differ} of {total} values one step off (ties)");
         for x in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.0] {
-            assert_eq!(quantize_act_recip(x, recip(0.03), 3), quantize_act(x, 0.03, 3));
+            assert_eq!(
+                quantize_act_recip(x, recip(0.03), 3),
+                quantize_act(x, 0.03, 3)
+            );
         }
         assert_eq!(recip(0.0), 0.0);
         assert_eq!(recip(f32::NAN), 0.0);
@@ -1365,8 +1377,14 @@ mod tests {
         assert_eq!(tanh(f32::NAN), 0.0);
         assert_eq!(sigmoid(f32::NAN), 0.5);
         for x in [f32::INFINITY, f32::MAX, 1e30, 16.0, 15.999] {
-            assert!((sigmoid(x) - 1.0).abs() < 2e-7 && (sigmoid(-x)).abs() < 2e-7, "{x}");
-            assert!((tanh(x) - 1.0).abs() < 1e-6 && (tanh(-x) + 1.0).abs() < 1e-6, "{x}");
+            assert!(
+                (sigmoid(x) - 1.0).abs() < 2e-7 && (sigmoid(-x)).abs() < 2e-7,
+                "{x}"
+            );
+            assert!(
+                (tanh(x) - 1.0).abs() < 1e-6 && (tanh(-x) + 1.0).abs() < 1e-6,
+                "{x}"
+            );
         }
         // Monotone (non-decreasing, up to one f32 rounding of the interpolation near 1) over a
         // sweep of bit patterns, and within [0, 1] / [-1, 1].

@@ -990,8 +990,14 @@ mod tests {
         }
         assert_eq!(t.get(entries.len()), None);
         assert_eq!(t.units(), &[0, 3, 10, 1, 2, 4]);
-        assert_eq!(t.other_offsets(), &[0, 7, MERGE_NO_OBS, 253, MERGE_OFF_BAD, MERGE_NO_OBS]);
-        assert_eq!(t.own_offsets(), &[0, MERGE_NO_OBS, MERGE_NO_OBS, 2, MERGE_OFF_BAD, 5]);
+        assert_eq!(
+            t.other_offsets(),
+            &[0, 7, MERGE_NO_OBS, 253, MERGE_OFF_BAD, MERGE_NO_OBS]
+        );
+        assert_eq!(
+            t.own_offsets(),
+            &[0, MERGE_NO_OBS, MERGE_NO_OBS, 2, MERGE_OFF_BAD, 5]
+        );
         // The capacity: MAX_EGO entries, then the entry comes back; postcard refuses more.
         let mut full = MergeTable::new();
         let mut long: std::vec::Vec<MergeEntry> = std::vec::Vec::new();

@@ -207,7 +207,10 @@ pub fn matvec_portable<X: Lane>(
         let passes = n / PASS_ROWS;
         let (wq, wt) = wb.split_at(passes * PASS_ROWS * cols);
         let (aq, at) = block.split_at_mut(passes * PASS_ROWS);
-        for (pass, sums) in wq.chunks_exact(PASS_ROWS * cols).zip(aq.chunks_exact_mut(PASS_ROWS)) {
+        for (pass, sums) in wq
+            .chunks_exact(PASS_ROWS * cols)
+            .zip(aq.chunks_exact_mut(PASS_ROWS))
+        {
             rows_pass(pass, cols, x, sums);
         }
         for (row, a) in wt.chunks_exact(cols).zip(at.iter_mut()) {
