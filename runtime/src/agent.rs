@@ -7,15 +7,15 @@ use serde::{Deserialize, Serialize};
 use crate::codec;
 use crate::kernels::{
     argmax_available, dense_dequant, dense_dequant_with, dense_f32, dense_hybrid_quantized,
-    dense_hybrid_with, dense_requant, dense_requant_with, gru_update, quantize_act,
-    quantize_act16, quantize_dynamic, tanh, OnlineAttention, ZeroBias,
+    dense_hybrid_with, dense_requant, dense_requant_with, gru_update, quantize_act, quantize_act16,
+    quantize_dynamic, tanh, OnlineAttention, ZeroBias,
 };
 use crate::model::{DenseView, Model};
 use crate::quant::dequantize_i8;
 use crate::spec::{
-    ActPoint, Layer, QuantScheme, MAX_ACTIONS, MAX_AGENTS, MAX_COP_DIM, MAX_EGO, MAX_GRU_IN, MAX_HIDDEN,
-    MAX_LAYER_IN, MAX_LOP_HIDDEN, MAX_MSG_BYTES, MAX_MSG_ELEMS, MAX_OBS, MAX_Q_HIDDEN, MAX_Q_IN,
-    MAX_UNITS, MAX_Z_LOP, NO_OBS,
+    ActPoint, Layer, QuantScheme, MAX_ACTIONS, MAX_AGENTS, MAX_COP_DIM, MAX_EGO, MAX_GRU_IN,
+    MAX_HIDDEN, MAX_LAYER_IN, MAX_LOP_HIDDEN, MAX_MSG_BYTES, MAX_MSG_ELEMS, MAX_OBS, MAX_Q_HIDDEN,
+    MAX_Q_IN, MAX_UNITS, MAX_Z_LOP, NO_OBS,
 };
 
 /// One received message: sender agent id, age in steps (informational: the model has no age

@@ -22,15 +22,15 @@ fn models() -> Vec<Vec<u8>> {
     .into_iter()
     .enumerate()
     .map(|(i, (bytes, bits, clip, quant))| {
-            let spec = Spec {
-                quant,
-                ..spec_1o_10b(bytes, bits, clip)
-            };
-            let (m, _) = build_random_model(&spec, 11 + i as u64);
-            Model::new_checked(&m).expect("the random model validates");
-            m
-        })
-        .collect()
+        let spec = Spec {
+            quant,
+            ..spec_1o_10b(bytes, bits, clip)
+        };
+        let (m, _) = build_random_model(&spec, 11 + i as u64);
+        Model::new_checked(&m).expect("the random model validates");
+        m
+    })
+    .collect()
 }
 
 fn random_bytes(rng: &mut ChaCha8Rng, n: usize) -> Vec<u8> {

@@ -137,9 +137,9 @@ pub fn matvec_portable<X: Lane>(
         for (j, a) in block.iter_mut().enumerate() {
             let r = first + j;
             *a = w.get(r * cols..(r + 1) * cols).map_or(0, |row| {
-                row.iter()
-                    .zip(x)
-                    .fold(0i32, |acc, (&p, &q)| acc.wrapping_add(i32::from(p) * q.wide()))
+                row.iter().zip(x).fold(0i32, |acc, (&p, &q)| {
+                    acc.wrapping_add(i32::from(p) * q.wide())
+                })
             });
         }
         f(first, block);
