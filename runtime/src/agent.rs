@@ -853,20 +853,21 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
         // Per unit: seen this step, and the start of its block in this agent's observation.
         let mut start_of = [0u8; MAX_UNITS];
         let mut seen = 0u32;
-        for u in 0..spec.n_units().min(MAX_UNITS) {
+        let slots = start_of.iter_mut().zip(cop.units.iter_mut());
+        for (u, (start_u, unit)) in slots.enumerate().take(spec.n_units()) {
             let (start, w, own) = lay.block(me, u, n_agents);
             let visible = own
                 || obs
                     .get(start..start + w)
                     .is_some_and(|b| b.iter().any(|&x| x != 0.0));
-            cop.units[u] = if visible {
+            *unit = if visible {
                 seen |= 1 << u;
                 Provenance::Seen
             } else {
                 Provenance::Tracked
             };
             // Block starts are below obs_dim <= MAX_OBS = 128 (validated).
-            start_of[u] = start.min(usize::from(u8::MAX)) as u8;
+            *start_u = start.min(usize::from(u8::MAX)) as u8;
         }
         let oq = model.act(ActPoint::ObsHat);
         let mt = &spec.merge;

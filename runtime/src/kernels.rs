@@ -295,7 +295,13 @@ pub fn dense_dequant_with<X: QuantInt>(
     let rows = out.len();
     // ReLU as a comparison (no `fmaxf` call): `max(y, 0)` for every `y` but -0.0, which gives
     // 0.0 here (and NaN gives 0.0 like `max`).
-    let act = move |y: f32| if relu && !(y > 0.0) { 0.0 } else { y };
+    let act = move |y: f32| {
+        if relu && y.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater) {
+            0.0
+        } else {
+            y
+        }
+    };
     X::matvec(w, cols, x, rows, |first, dots| {
         let n = dots.len();
         let Some(out) = out.get_mut(first..first + n) else {
