@@ -9,6 +9,9 @@
  * With `profile=on` it also prints at exit, for every translated block, the instructions it
  * executed: "icount-tb <hex start address> <instructions>" (a block translated twice gets two
  * lines; sum them), for a per-function profile with the ELF's symbols.
+ * With `window=N` (and a mark) the profile counts only inside marked regions (between the
+ * (2k+1)-th and (2k+2)-th hit) after the first N hits: e.g. only the agent steps, without the
+ * image's checks. It counts with a callback per block instead of an inline add (slower).
  * where <count> includes the instructions of the translation block holding the marker (the
  * same for every hit, so differences between hits are exact instruction counts).
  *
@@ -48,6 +51,9 @@ extern void qemu_plugin_register_vcpu_insn_exec_cb(struct qemu_plugin_insn *insn
                                                    vcpu_udata_cb cb,
                                                    enum qemu_plugin_cb_flags flags,
                                                    void *userdata);
+extern void qemu_plugin_register_vcpu_tb_exec_cb(struct qemu_plugin_tb *tb, vcpu_udata_cb cb,
+                                                 enum qemu_plugin_cb_flags flags,
+                                                 void *userdata);
 extern void qemu_plugin_register_atexit_cb(qemu_plugin_id_t id, udata_cb cb, void *userdata);
 extern void qemu_plugin_outs(const char *string);
 
@@ -57,20 +63,36 @@ static uint64_t executed;   /* instructions of every block entered so far */
 static uint64_t mark_addr;  /* guest address to report at; 0 = none */
 static int have_mark;
 static int profile;
+static int windowed;         /* window=N given */
+static uint64_t window_skip; /* marks to pass before windows count */
+static uint64_t marks;       /* marks hit so far */
+static int inside;           /* in a counted window */
 
 /* One translated block's counter (profile=on); a linked list, printed at exit. */
 struct tb_count {
     uint64_t vaddr;
     uint64_t executed;
+    uint64_t n; /* instructions of the block (window mode) */
     struct tb_count *next;
 };
 static struct tb_count *tb_list;
+
+static void on_tb_window(unsigned int vcpu_index, void *userdata)
+{
+    struct tb_count *c = userdata;
+    (void)vcpu_index;
+    if (inside) {
+        c->executed += c->n;
+    }
+}
 
 static void on_mark(unsigned int vcpu_index, void *userdata)
 {
     char line[64];
     (void)vcpu_index;
     (void)userdata;
+    marks++;
+    inside = marks > window_skip && marks % 2 == 1;
     snprintf(line, sizeof line, "icount-mark %" PRIu64 "\n", executed);
     qemu_plugin_outs(line);
 }
@@ -86,8 +108,14 @@ static void on_tb_trans(qemu_plugin_id_t id, struct qemu_plugin_tb *tb)
             c->vaddr = qemu_plugin_insn_vaddr(qemu_plugin_tb_get_insn(tb, 0));
             c->next = tb_list;
             tb_list = c;
-            qemu_plugin_register_vcpu_tb_exec_inline(tb, QEMU_PLUGIN_INLINE_ADD_U64,
-                                                     &c->executed, n);
+            if (windowed) {
+                c->n = n;
+                qemu_plugin_register_vcpu_tb_exec_cb(tb, on_tb_window, QEMU_PLUGIN_CB_NO_REGS,
+                                                     c);
+            } else {
+                qemu_plugin_register_vcpu_tb_exec_inline(tb, QEMU_PLUGIN_INLINE_ADD_U64,
+                                                         &c->executed, n);
+            }
         }
     }
     if (!have_mark) {
@@ -128,6 +156,9 @@ __attribute__((visibility("default"))) int qemu_plugin_install(qemu_plugin_id_t 
             have_mark = 1;
         } else if (strcmp(argv[i], "profile=on") == 0) {
             profile = 1;
+        } else if (strncmp(argv[i], "window=", 7) == 0) {
+            window_skip = strtoull(argv[i] + 7, NULL, 0);
+            windowed = 1;
         } else {
             fprintf(stderr, "icount plugin: unknown argument %s\n", argv[i]);
             return -1;

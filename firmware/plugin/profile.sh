@@ -2,13 +2,21 @@
 # Per-function instruction profile of a firmware image under QEMU (whole run), from the
 # icount plugin's per-block counts and the ELF's symbols. Usage:
 #   firmware/plugin/profile.sh PLUGIN.so ELF QEMU-COMMAND...   (top 25 functions)
+# TOP=N lists N functions. WINDOW=N profiles only the marked regions after the first N marks
+# (the image's cop_mark calls; e.g. WINDOW=10 on the M4 images: calibration, the three bench
+# regions and model load skipped, so the profile is the agent inits and steps).
 set -euo pipefail
 plugin=$1 elf=$2
 shift 2
 NM="$(rustc --print sysroot)/lib/rustlib/$(rustc -vV | awk '/^host:/{print $2}')/bin/llvm-nm"
 log=$(mktemp)
+args="$plugin,profile=on"
+if [ -n "${WINDOW:-}" ]; then
+  mark=$("$NM" "$elf" | awk '$3=="cop_mark"{print $1}')
+  args="$args,mark=0x$mark,window=$WINDOW"
+fi
 timeout 300 "$@" -nographic -semihosting-config enable=on,target=native -icount shift=0 \
-  -plugin "$plugin,profile=on" -d plugin -D "$log" -kernel "$elf" >/dev/null
+  -plugin "$args" -d plugin -D "$log" -kernel "$elf" >/dev/null
 "$NM" -n --defined-only -C "$elf" >"$log.sym"
 python3 - "$log.sym" "$log" <<'PY'
 import bisect, collections, sys
