@@ -737,22 +737,35 @@ pub fn tanh(x: f32) -> f32 {
 pub mod exp_based {
     use super::exp_small;
 
-    /// `1 / (1 + e^-x)`, `x` clamped to [-16, 16], NaN to 0.5.
+    /// `1 / (1 + e^-x)`, `x` clamped to [-16, 16], NaN to 0.5 (the runtime's sigmoid before
+    /// the table, operation for operation).
     pub fn sigmoid(x: f32) -> f32 {
-        let x = if x.is_nan() {
-            0.0
+        // `clamp(-16, 16)`, NaN to 0, with the common case first.
+        let x = if x >= -16.0 {
+            if x <= 16.0 {
+                x
+            } else {
+                16.0
+            }
+        } else if x < -16.0 {
+            -16.0
         } else {
-            x.clamp(-16.0, 16.0)
+            0.0
         };
+        // |x| <= 16: `exp`'s inline path.
         1.0 / (1.0 + exp_small(-x))
     }
 
-    /// `sign(x) (1 - e^{-2|x|}) / (1 + e^{-2|x|})`, `|x|` clamped to 9, NaN to 0.
+    /// `sign(x) (1 - e^{-2|x|}) / (1 + e^{-2|x|})`, `|x|` clamped to 9, NaN to 0 (the
+    /// runtime's tanh before the table, operation for operation).
     pub fn tanh(x: f32) -> f32 {
         if x.is_nan() {
             return 0.0;
         }
-        let a = x.abs().min(9.0);
+        // `min(9.0)` by comparison (no `fminf` call; `a` is not NaN here).
+        let a = x.abs();
+        let a = if a < 9.0 { a } else { 9.0 };
+        // |2a| <= 18: `exp`'s inline path.
         let e = exp_small(-2.0 * a);
         let t = (1.0 - e) / (1.0 + e);
         if x < 0.0 {
