@@ -4,7 +4,9 @@
 //! - `dot.bin`: random int8 vector pairs (every length 0..=40, then random lengths up to 130,
 //!   full range including -128, some all-extreme cases) with `dot_i8_portable` results;
 //! - `bench.bin`: 64x64 int8 weights and a 64-element input for the kernel benchmark;
-//! - `model.cop`: a random quantized model of the 1o_10b_vs_1r size (8-byte 8-bit messages),
+//! - `model.cop`: a random quantized model of the 1o_10b_vs_1r size (8-byte 8-bit messages)
+//!   in the scheme `cop-train export` writes by default and the shipped model uses
+//!   (`QuantScheme::Int8V2`: the i16 kernels and the f32 last Q layer run on every target),
 //!   from `runtime::testing::build_random_model`;
 //! - `episode.bin`: a swarm of all 11 agents run on the host runtime for [`STEPS`] steps on
 //!   random observations and action masks, each payload delivered to each teammate at the next
@@ -24,7 +26,7 @@ use rand_chacha::ChaCha8Rng;
 use runtime::agent::{Agent, Inbox, Payload, Received};
 use runtime::arch::dot_i8_portable;
 use runtime::model::Model;
-use runtime::spec::{spec_1o_10b, MsgBits};
+use runtime::spec::{spec_1o_10b, MsgBits, QuantScheme, Spec};
 use runtime::testing::{build_random_model, random_avail, random_ego, random_obs};
 
 /// Seed used when none is given on the command line.
@@ -112,7 +114,10 @@ fn dot_file(rng: &mut ChaCha8Rng) -> Vec<u8> {
 
 /// The model file and the recorded episode (see the module docs).
 fn agent_files(seed: u64) -> Result<(Vec<u8>, Vec<u8>)> {
-    let spec = spec_1o_10b(8, MsgBits::Eight, 1.0);
+    let spec = Spec {
+        quant: QuantScheme::Int8V2,
+        ..spec_1o_10b(8, MsgBits::Eight, 1.0)
+    };
     let (bytes, _) = build_random_model(&spec, seed);
     if bytes.is_empty() {
         bail!("build_random_model produced no model");
