@@ -71,10 +71,14 @@ enum Command {
   cop-sim run --model my.cop --radio nrf24 --range 16 --loss 0.3 --threads 0
   cop-sim run --model my.cop --episodes 10 --render-episode 0 --out frames/")]
     Run(RunArgs),
-    /// Win rate and COP error of the swarm against radio loss rate and range: a markdown
-    /// table, JSON and PNG plots in --out.
-    #[command(after_help = "Example:
-  cop-sim sweep-radio --model models/1o_10b_vs_1r.cop --episodes 100 --losses 0,0.3,0.6 --out sweep/")]
+    /// Win rate and COP error of the swarm against radio loss rate and range (one model), or
+    /// of several models against message size under each radio profile's payload limit and
+    /// loss (the payload sweep: several --model, or --radios): a markdown table, JSON and PNG
+    /// plots in --out.
+    #[command(after_help = "Examples:
+  cop-sim sweep-radio --model models/1o_10b_vs_1r.cop --episodes 100 --losses 0,0.3,0.6 --out sweep/
+  cop-sim sweep-radio --model m4.cop --model m8.cop --model m32.cop \\
+      --radios nrf24,ble-adv,lora-us915-sf10,ieee802154,ideal --payload-losses 0,0.3 --episodes 200 --out payload/")]
     SweepRadio(SweepArgs),
 }
 

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use firmware_sim::laydown::Laydown;
-use firmware_sim::plot::{line_plot, Series};
+use firmware_sim::plot::{line_plot, Band, Chart, Legend, Series, PALETTE};
 use firmware_sim::radio::{GilbertElliott, Profile, RadioConfig};
 use firmware_sim::render::{Image, Rgb};
 use firmware_sim::swarm::{render_step, untrained_model, Swarm, SwarmConfig, SwarmSummary};
@@ -232,12 +232,19 @@ pub struct RunArgs {
     px: u32,
 }
 
-/// `cop-sim sweep-radio`.
+/// `cop-sim sweep-radio`: two sweeps.
+/// With one model (or none: the default model) and no `--radios`, the loss and
+/// range sweep of that model under one profile (`--radio`, `--losses`, `--range`, `--ranges`).
+/// With several `--model`s, or with `--radios`, the payload sweep: every model under every
+/// profile of `--radios` at each loss of `--payload-losses` (`--range` or each profile's
+/// range), plus each model once without messages.
 #[derive(Args, Debug)]
 pub struct SweepArgs {
-    /// Model file; default as for `run`.
+    /// Model file; default as for `run`. Repeat it (`--model a.cop --model b.cop ...`) to
+    /// compare models of one map in the payload sweep (see --radios); the same file twice is
+    /// an error.
     #[arg(long, value_name = "FILE")]
-    model: Option<PathBuf>,
+    model: Vec<PathBuf>,
     #[command(flatten)]
     world: SwarmWorldArgs,
     /// Laydown: train, test1, test2, test3, or a laydown file.
@@ -246,41 +253,69 @@ pub struct SweepArgs {
     /// Episodes per sweep point (the same episode seeds at every point).
     #[arg(long, value_name = "N", default_value_t = 100, value_parser = super::at_least_one)]
     episodes: usize,
-    /// Radio profile of every point (its payload limit applies).
-    #[arg(long, value_name = "PROFILE", default_value = "ideal")]
-    radio: Profile,
-    /// Loss rates of the loss sweep (at --range), comma-separated, each in [0, 1].
+    /// One-model sweep: radio profile of every point (its payload limit applies). Default:
+    /// ideal.
+    #[arg(long, value_name = "PROFILE")]
+    radio: Option<Profile>,
+    /// One-model sweep: loss rates of the loss sweep (at --range), comma-separated, each in
+    /// [0, 1]. Default: 0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9.
     #[arg(
         long,
         value_name = "P,...",
-        default_value = "0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9",
         value_delimiter = ',',
         value_parser = parse_probability
     )]
-    losses: Vec<f64>,
-    /// Range of the loss sweep in map cells; default: the profile's.
+    losses: Option<Vec<f64>>,
+    /// Radio range in map cells: of the one-model loss sweep, and of every profile in the
+    /// payload sweep. Default: the profile's (nrf24 16, ble-adv 8, lora-us915-sf10 64,
+    /// ieee802154 12, ideal 1000000: the whole map).
     #[arg(long, value_name = "CELLS")]
     range: Option<f32>,
-    /// Ranges (map cells, each > 0) of the range sweep (at loss 0), comma-separated. The maps
-    /// are 32 x 32 cells; sight is 9 by default.
+    /// One-model sweep: ranges (map cells, each > 0) of the range sweep (at loss 0),
+    /// comma-separated. The maps are 32 x 32 cells; sight is 9 by default. Default:
+    /// 1,2,4,6,9,12,16,24,32,46.
     #[arg(
         long,
         value_name = "CELLS,...",
-        default_value = "1,2,4,6,9,12,16,24,32,46",
         value_delimiter = ',',
         value_parser = parse_positive
     )]
-    ranges: Vec<f64>,
+    ranges: Option<Vec<f64>>,
+    /// Payload sweep (on with several --model, or with this flag for any number): the radio
+    /// profiles, comma-separated, from nrf24 (32 B payload), ble-adv (24 B),
+    /// lora-us915-sf10 (11 B), ieee802154 (116 B), ideal (no limit). Each model runs under
+    /// each profile at --range or the profile's range, at every loss of --payload-losses. A
+    /// model whose message (msg_bytes) is larger than a profile's payload limit does not fit
+    /// it: it is not run there, is reported as "does not fit (B > limit)" and is left out of
+    /// the plot. Default: all five.
+    #[arg(long, value_name = "PROFILE,...", value_delimiter = ',')]
+    radios: Option<Vec<Profile>>,
+    /// Payload sweep: loss rates, comma-separated, each in [0, 1]. Default: 0,0.3.
+    #[arg(
+        long,
+        value_name = "P,...",
+        value_delimiter = ',',
+        value_parser = parse_probability
+    )]
+    payload_losses: Option<Vec<f64>>,
     /// Master seed.
     #[arg(long, value_name = "SEED", default_value_t = 0)]
     seed: u64,
     /// Worker threads (0: all cores).
     #[arg(long, value_name = "N", default_value_t = 0)]
     threads: usize,
-    /// Output directory: sweep.md, sweep.json, sweep_loss.png, sweep_range.png.
+    /// Output directory: sweep.md, sweep.json, sweep_loss.png, sweep_range.png (one-model
+    /// sweep) or payload.md, payload.json, payload.png (payload sweep).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
 }
+
+/// Loss rates of the one-model loss sweep without `--losses`.
+const DEFAULT_LOSSES: [f64; 10] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
+/// Ranges of the one-model range sweep without `--ranges`.
+const DEFAULT_RANGES: [f64; 10] = [1.0, 2.0, 4.0, 6.0, 9.0, 12.0, 16.0, 24.0, 32.0, 46.0];
+/// Loss rates of the payload sweep without `--payload-losses`.
+const DEFAULT_PAYLOAD_LOSSES: [f64; 2] = [0.0, 0.3];
 
 /// A loaded model file and where it came from.
 struct LoadedModel {
@@ -742,10 +777,34 @@ struct SweepReport<'a> {
     seconds: f64,
 }
 
-/// `cop-sim sweep-radio`.
+/// `cop-sim sweep-radio`: the payload sweep with several models or `--radios`, else the
+/// one-model loss and range sweep.
 pub fn sweep(a: SweepArgs) -> Result<()> {
-    let (losses, ranges) = (&a.losses, &a.ranges);
-    let lm = load_model(a.model.as_deref(), a.world.map)?;
+    if a.model.len() > 1 || a.radios.is_some() {
+        for (given, flag) in [
+            (a.radio.is_some(), "--radio"),
+            (a.losses.is_some(), "--losses"),
+            (a.ranges.is_some(), "--ranges"),
+        ] {
+            if given {
+                return Err(super::cli_error::usage(format!(
+                    "{flag} is an option of the one-model loss and range sweep; with several \
+                     --model or with --radios (the payload sweep) give the profiles with \
+                     --radios and the loss rates with --payload-losses"
+                )));
+            }
+        }
+        return payload_sweep(&a);
+    }
+    if a.payload_losses.is_some() {
+        return Err(super::cli_error::usage(
+            "--payload-losses is an option of the payload sweep: give several --model or --radios",
+        ));
+    }
+    let losses = a.losses.clone().unwrap_or_else(|| DEFAULT_LOSSES.to_vec());
+    let ranges = a.ranges.clone().unwrap_or_else(|| DEFAULT_RANGES.to_vec());
+    let profile = a.radio.unwrap_or(Profile::Ideal);
+    let lm = load_model(a.model.first().map(PathBuf::as_path), a.world.map)?;
     let model = Model::new_checked(&lm.bytes).expect("validated in load_model");
     let world = world_config(&a.world, lm.map);
     let laydown = Laydown::resolve(lm.map, &a.laydown)?;
@@ -759,7 +818,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     let t0 = Instant::now();
     let base = RadioConfig {
         range: a.range,
-        ..RadioConfig::for_profile(a.radio)
+        ..RadioConfig::for_profile(profile)
     };
     let point = |radio: RadioConfig, no_messages: bool, label: String| -> Result<SwarmSummary> {
         let mut cfg = SwarmConfig::new(world.clone(), laydown.clone(), radio);
@@ -778,7 +837,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         &point(base.clone(), true, "no messages".into())?,
     );
     let mut loss_sweep = Vec::new();
-    for &l in losses {
+    for &l in &losses {
         let cfg = RadioConfig {
             loss: l,
             ..base.clone()
@@ -787,7 +846,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         loss_sweep.push(SweepPoint::new(l, base_range, false, &s));
     }
     let mut range_sweep = Vec::new();
-    for &r in ranges {
+    for &r in &ranges {
         let cfg = RadioConfig {
             range: Some(r as f32),
             ..base.clone()
@@ -800,7 +859,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         map: lm.map.name(),
         laydown: laydown.name(),
         model: ModelInfo::new(&lm, &model),
-        profile: a.radio,
+        profile,
         episodes_per_point: a.episodes,
         seed: a.seed,
         no_messages: silent,
@@ -947,5 +1006,414 @@ fn plots(
     let mut img = Image::new(win.width + cop.width, win.height.max(cop.height), [255; 3]);
     img.blit(&win, 0, 0);
     img.blit(&cop, win.width, 0);
+    img
+}
+
+/// One radio profile of one model in the payload sweep.
+#[derive(Serialize)]
+struct PayloadProfile {
+    profile: Profile,
+    /// The profile's payload limit in bytes.
+    payload_limit: usize,
+    /// The range the points ran at (`--range` or the profile's).
+    range: f32,
+    /// Whether the model's message fits the profile's payload (`msg_bytes <= payload_limit`).
+    fits: bool,
+    /// Why the profile was not run (`"does not fit (32 B > 11 B)"`), or `null`.
+    not_run: Option<String>,
+    /// One point per loss rate of `losses`; empty when the model does not fit.
+    points: Vec<SweepPoint>,
+}
+
+/// One model of the payload sweep.
+#[derive(Serialize)]
+struct PayloadModel {
+    model: ModelInfo,
+    /// The model with nothing delivered (`--no-messages`): one run, no profile or loss applies.
+    no_messages: SweepPoint,
+    /// One entry per profile of `profiles`, in that order.
+    profiles: Vec<PayloadProfile>,
+}
+
+#[derive(Serialize)]
+struct PayloadReport<'a> {
+    command: &'static str,
+    /// `"payload"` (the one-model sweep's sweep.json has no `mode`).
+    mode: &'static str,
+    map: &'static str,
+    laydown: &'a str,
+    episodes_per_point: usize,
+    seed: u64,
+    profiles: Vec<Profile>,
+    losses: Vec<f64>,
+    /// `--range`, or `null`: each profile ran at its own default range.
+    range: Option<f32>,
+    /// In the order of the `--model` flags.
+    models: Vec<PayloadModel>,
+    seconds: f64,
+}
+
+/// The models of a payload sweep: the `--model` files (or the default model), each loaded and
+/// validated, all for one map, no file twice.
+fn load_payload_models(a: &SweepArgs) -> Result<Vec<LoadedModel>> {
+    if a.model.is_empty() {
+        return Ok(vec![load_model(None, a.world.map)?]);
+    }
+    let mut loaded: Vec<LoadedModel> = Vec::new();
+    let mut canon: Vec<Option<PathBuf>> = Vec::new();
+    for p in &a.model {
+        let lm = load_model(Some(p), a.world.map)?;
+        let c = std::fs::canonicalize(p).ok();
+        for (prev, prev_c) in loaded.iter().zip(&canon) {
+            if c.is_some() && *prev_c == c {
+                return Err(super::cli_error::usage(format!(
+                    "--model {} and --model {} are the same file; give each model once",
+                    prev.source, lm.source
+                )));
+            }
+            if prev.bytes == lm.bytes {
+                anyhow::bail!(
+                    "--model {} and --model {} have identical contents (the same model twice); \
+                     give each model once",
+                    prev.source,
+                    lm.source
+                );
+            }
+        }
+        loaded.push(lm);
+        canon.push(c);
+    }
+    let map_of = |lm: &LoadedModel| {
+        Model::new_checked(&lm.bytes)
+            .expect("validated in load_model")
+            .spec()
+            .map
+            .as_str()
+            .to_string()
+    };
+    let first = map_of(&loaded[0]);
+    for lm in &loaded[1..] {
+        let m = map_of(lm);
+        if m != first {
+            anyhow::bail!(
+                "the models are for different maps: --model {} is for map {first}, --model {} \
+                 for map {m}; a payload sweep compares models of one map",
+                loaded[0].source,
+                lm.source
+            );
+        }
+    }
+    Ok(loaded)
+}
+
+/// The payload sweep of `cop-sim sweep-radio` (several `--model`, or `--radios`).
+fn payload_sweep(a: &SweepArgs) -> Result<()> {
+    let profiles = a.radios.clone().unwrap_or_else(|| Profile::ALL.to_vec());
+    for (k, p) in profiles.iter().enumerate() {
+        if profiles[..k].contains(p) {
+            return Err(super::cli_error::usage(format!(
+                "--radios lists {p} twice; give each profile once"
+            )));
+        }
+    }
+    let losses = a
+        .payload_losses
+        .clone()
+        .unwrap_or_else(|| DEFAULT_PAYLOAD_LOSSES.to_vec());
+    for (k, l) in losses.iter().enumerate() {
+        if losses[..k].contains(l) {
+            return Err(super::cli_error::usage(format!(
+                "--payload-losses lists {l} twice; give each loss rate once"
+            )));
+        }
+    }
+    let loaded = load_payload_models(a)?;
+    let models: Vec<Model<'_>> = loaded
+        .iter()
+        .map(|lm| Model::new_checked(&lm.bytes).expect("validated in load_model"))
+        .collect();
+    let map = loaded[0].map;
+    let world = world_config(&a.world, map);
+    let laydown = Laydown::resolve(map, &a.laydown)?;
+    let silent_radio = RadioConfig {
+        range: a.range,
+        ..RadioConfig::for_profile(Profile::Ideal)
+    };
+    let config = |radio: RadioConfig, no_messages: bool| {
+        let mut cfg = SwarmConfig::new(world.clone(), laydown.clone(), radio);
+        cfg.no_messages = no_messages;
+        cfg.seed = a.seed;
+        cfg
+    };
+    // Every model against the world (and --range) before anything runs.
+    for (lm, model) in loaded.iter().zip(&models) {
+        Swarm::new(model, config(silent_radio.clone(), true))
+            .with_context(|| format!("model {}", lm.source))?;
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    for lm in loaded.iter().filter(|lm| lm.untrained) {
+        eprintln!(
+            "cop-sim: UNTRAINED model {}: random weights, its rows are plumbing only",
+            lm.source
+        );
+    }
+    let fits = |model: &Model<'_>, p: Profile| model.spec().msg_bytes as usize <= p.payload_limit();
+    let total: usize = models
+        .iter()
+        .map(|m| 1 + losses.len() * profiles.iter().filter(|&&p| fits(m, p)).count())
+        .sum();
+    let t0 = Instant::now();
+    let mut done = 0usize;
+    let mut warned: Vec<String> = Vec::new();
+    let mut point = |model: &Model<'_>, radio: RadioConfig, no_messages: bool, label: &str| {
+        let swarm = Swarm::new(model, config(radio, no_messages))?;
+        for w in swarm.warnings() {
+            if !warned.contains(w) {
+                eprintln!("cop-sim: warning: {w}");
+                warned.push(w.clone());
+            }
+        }
+        done += 1;
+        let progress = Progress::new(format!("[{done}/{total}] {label}"), a.episodes);
+        let runs = swarm.run(a.episodes, a.threads, &|| progress.tick())?;
+        anyhow::Ok(swarm.summarize(&runs))
+    };
+    let mut rows = Vec::new();
+    for (lm, model) in loaded.iter().zip(&models) {
+        let name = Path::new(&lm.source)
+            .file_name()
+            .map_or(lm.source.clone(), |n| n.to_string_lossy().into_owned());
+        let s = point(
+            model,
+            silent_radio.clone(),
+            true,
+            &format!("{name} no messages"),
+        )?;
+        let no_messages = SweepPoint::new(0.0, silent_radio.resolved_range(), true, &s);
+        let msg_bytes = model.spec().msg_bytes as usize;
+        let mut per_profile = Vec::new();
+        for &p in &profiles {
+            let base = RadioConfig {
+                range: a.range,
+                ..RadioConfig::for_profile(p)
+            };
+            let range = base.resolved_range();
+            let limit = p.payload_limit();
+            let mut entry = PayloadProfile {
+                profile: p,
+                payload_limit: limit,
+                range,
+                fits: fits(model, p),
+                not_run: None,
+                points: Vec::new(),
+            };
+            if !entry.fits {
+                entry.not_run = Some(format!("does not fit ({msg_bytes} B > {limit} B)"));
+            } else {
+                for &l in &losses {
+                    let radio = RadioConfig {
+                        loss: l,
+                        ..base.clone()
+                    };
+                    let s = point(model, radio, false, &format!("{name} {p} loss {l}"))?;
+                    entry.points.push(SweepPoint::new(l, range, false, &s));
+                }
+            }
+            per_profile.push(entry);
+        }
+        rows.push(PayloadModel {
+            model: ModelInfo::new(lm, model),
+            no_messages,
+            profiles: per_profile,
+        });
+    }
+    let report = PayloadReport {
+        command: "sweep-radio",
+        mode: "payload",
+        map: map.name(),
+        laydown: laydown.name(),
+        episodes_per_point: a.episodes,
+        seed: a.seed,
+        profiles,
+        losses,
+        range: a.range,
+        models: rows,
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    let json = serde_json::to_string_pretty(&report).context("serializing the sweep")?;
+    write(&a.out.join("payload.json"), json.as_bytes())?;
+    let md = payload_markdown(&report);
+    write(&a.out.join("payload.md"), md.as_bytes())?;
+    payload_plot(&report).write_png(a.out.join("payload.png"))?;
+    print!("{md}");
+    eprintln!(
+        "wrote payload.md, payload.json, payload.png to {}",
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// A model's row label: message size, file, and whether it is untrained.
+fn model_label(m: &ModelInfo) -> String {
+    format!(
+        "{} B x {} bit, {}{}",
+        m.msg_bytes,
+        m.msg_bits,
+        m.source,
+        if m.untrained { " [UNTRAINED]" } else { "" }
+    )
+}
+
+fn payload_markdown(r: &PayloadReport<'_>) -> String {
+    let range = match r.range {
+        Some(x) => format!("range {x} cells for every profile (--range)"),
+        None => "each profile at its own range".into(),
+    };
+    let mut s = format!(
+        "# Payload sweep: {} / {}, {} models x {} radio profiles x {} loss rates\n\n\
+         {} episodes per point (the same episode seeds at every point), seed {}, {range}. \
+         A model whose message (msg_bytes) is larger than a profile's payload limit does not \
+         fit that profile and was not run there. The no-messages row is one run per model \
+         with nothing delivered (no profile or loss applies), repeated under each loss. COP \
+         MSE is per element against the true egocentric state.\n\n",
+        r.map,
+        r.laydown,
+        r.models.len(),
+        r.profiles.len(),
+        r.losses.len(),
+        r.episodes_per_point,
+        r.seed
+    );
+    s.push_str("| model | radio (payload, range) |");
+    for l in &r.losses {
+        s.push_str(&format!(
+            " loss {l}: win rate [95% CI] | loss {l}: COP MSE | loss {l}: delivered / offered |"
+        ));
+    }
+    s.push_str("\n|---|---|");
+    for _ in &r.losses {
+        s.push_str("---|---|---|");
+    }
+    s.push('\n');
+    let cells = |p: &SweepPoint| {
+        format!(
+            " {:.3} [{:.3}, {:.3}] | {:.5} | {} / {} |",
+            p.win_rate, p.win_rate_lo, p.win_rate_hi, p.cop_mse, p.delivered, p.offered
+        )
+    };
+    for m in &r.models {
+        let label = model_label(&m.model);
+        for p in &m.profiles {
+            s.push_str(&format!(
+                "| {label} | {} ({} B, range {}) |",
+                p.profile, p.payload_limit, p.range
+            ));
+            match &p.not_run {
+                Some(why) => {
+                    for _ in &r.losses {
+                        s.push_str(&format!(" {why} | - | - |"));
+                    }
+                }
+                None => {
+                    for q in &p.points {
+                        s.push_str(&cells(q));
+                    }
+                }
+            }
+            s.push('\n');
+        }
+        s.push_str(&format!("| {label} | none delivered (--no-messages) |"));
+        for _ in &r.losses {
+            s.push_str(&cells(&m.no_messages));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// `c` mixed with white, `t` in `[0, 1]` (0: `c`).
+fn lighten(c: Rgb, t: f32) -> Rgb {
+    c.map(|v| (f32::from(v) + (255.0 - f32::from(v)) * t).round() as u8)
+}
+
+/// payload.png: win rate (with 95% CI bands) and COP MSE against the message size, one line
+/// per profile and loss rate over the models that fit the profile, and the no-messages line.
+fn payload_plot(r: &PayloadReport<'_>) -> Image {
+    // Lines go left to right: models in order of message size (stable for equal sizes).
+    let mut order: Vec<&PayloadModel> = r.models.iter().collect();
+    order.sort_by_key(|m| m.model.msg_bytes);
+    let tag = if r.models.iter().any(|m| m.model.untrained) {
+        " (UNTRAINED models)"
+    } else {
+        ""
+    };
+    let x_label = "message bytes (msg_bytes)";
+    let mut win = Chart::new(
+        &format!("win rate vs message size{tag}"),
+        x_label,
+        "win rate",
+    );
+    let mut mse = Chart::new(&format!("cop mse vs message size{tag}"), x_label, "mse");
+    for c in [&mut win, &mut mse] {
+        (c.width, c.height) = (640, 440);
+        c.markers = true;
+    }
+    (win.y_min, win.y_max) = (Some(0.0), Some(1.0));
+    mse.legend = Legend::Hidden;
+    // A hue per profile (the palette without its grey), lighter for higher loss rates.
+    let hues: Vec<Rgb> = PALETTE
+        .iter()
+        .enumerate()
+        .filter(|&(k, _)| k != 7)
+        .map(|(_, &c)| c)
+        .collect();
+    let mut add = |label: String, color: Rgb, pts: Vec<(f64, &SweepPoint)>| {
+        if pts.is_empty() {
+            return;
+        }
+        win.series.push(Series {
+            label: label.clone(),
+            color,
+            points: pts.iter().map(|(x, p)| (*x, p.win_rate)).collect(),
+        });
+        win.bands.push(Band {
+            alpha: 0.10,
+            ..Band::new(
+                color,
+                pts.iter()
+                    .map(|(x, p)| (*x, p.win_rate_lo, p.win_rate_hi))
+                    .collect(),
+            )
+        });
+        mse.series.push(Series {
+            label,
+            color,
+            points: pts.iter().map(|(x, p)| (*x, p.cop_mse)).collect(),
+        });
+    };
+    let steps = r.losses.len().saturating_sub(1).max(1) as f32;
+    for (pi, profile) in r.profiles.iter().enumerate() {
+        for (li, loss) in r.losses.iter().enumerate() {
+            let color = lighten(hues[pi % hues.len()], 0.55 * li as f32 / steps);
+            let pts = order
+                .iter()
+                .filter(|m| m.profiles[pi].fits)
+                .map(|m| (f64::from(m.model.msg_bytes), &m.profiles[pi].points[li]))
+                .collect();
+            add(format!("{profile} loss {loss}"), color, pts);
+        }
+    }
+    add(
+        "no messages".into(),
+        GREY,
+        order
+            .iter()
+            .map(|m| (f64::from(m.model.msg_bytes), &m.no_messages))
+            .collect(),
+    );
+    let (win, mse) = (win.draw(), mse.draw());
+    let mut img = Image::new(win.width + mse.width, win.height.max(mse.height), [255; 3]);
+    img.blit(&win, 0, 0);
+    img.blit(&mse, win.width, 0);
     img
 }
