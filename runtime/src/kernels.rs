@@ -189,14 +189,17 @@ pub fn dense_requant_with<X: QuantInt, Y: QuantInt>(
     } else {
         Y::MIN
     };
-    // `lo <= Y::MAX`, so `max(lo).min(MAX)` is `clamp(lo, MAX)` without its assertion.
+    // `Y::MIN <= lo <= Y::MAX`, so `clamp(y, lo, MAX)` is `max(clamp(y, MIN, MAX), lo)`:
+    // the clamp to `Y`'s range is one SSAT, the ReLU one comparison.
     let row = move |dot: i32, b: i32, m: i32, s: i32| -> Y {
         let acc = dot.wrapping_add(b);
-        let y = requantize_fast(acc, m, s).saturating_add(out_zp);
-        Y::narrow(y.max(lo).min(Y::MAX))
+        let y = requantize_fast(acc, m, s)
+            .saturating_add(out_zp)
+            .clamp(Y::MIN, Y::MAX);
+        Y::narrow(if relu { y.max(lo) } else { y })
     };
     let rows = out.len();
-    X::matvec(w, cols, x, rows, |first, dots| {
+    X::matvec(w, cols, x, rows, move |first, dots| {
         let n = dots.len();
         let Some(out) = out.get_mut(first..first + n) else {
             return;
@@ -245,6 +248,15 @@ pub fn requantize_fast(val: i32, multiplier: i32, shift: i32) -> i32 {
         let hm = ((i64::from(val << 1) * i64::from(multiplier) + (1 << 31)) >> 32) as i32;
         return (hm + (1i32 << (e - 1)) + (hm >> 31)) >> e;
     }
+    requantize_general(val, multiplier, shift)
+}
+
+/// [`requantize_fast`] outside its short path (other shifts, inputs of 2^30 and more in
+/// magnitude, `multiplier == i32::MIN`): out of line and cold, so that a layer epilogue's
+/// loop keeps its registers for the short path (no model in this repository takes it).
+#[inline(never)]
+#[cold]
+fn requantize_general(val: i32, multiplier: i32, shift: i32) -> i32 {
     if multiplier == i32::MIN {
         return requantize(val, multiplier, shift);
     }
@@ -703,8 +715,10 @@ static SIGMOID_TABLE: [[f32; 2]; SIG_SEGMENTS] = {
 #[inline(always)]
 fn sigmoid_fixed(q: i32) -> f32 {
     const LIM: i32 = 1 << (8 + SIG_FRAC_BITS);
-    let q = q.clamp(-LIM, LIM - 1);
-    let i = ((q >> SIG_FRAC_BITS) + (SIG_SEGMENTS as i32 / 2)) as usize;
+    // Offset by `LIM` (a multiple of `2^SIG_FRAC_BITS`): the same segment `(q >> FRAC) +
+    // SEGMENTS / 2` and fraction, with the table's start as the base address.
+    let q = q.clamp(-LIM, LIM - 1) + LIM;
+    let i = (q >> SIG_FRAC_BITS) as usize;
     let f = (q & ((1 << SIG_FRAC_BITS) - 1)) as f32;
     // `i` is in 0..SIG_SEGMENTS by the clamp; `get` keeps that free of a panic path.
     let [v, s] = SIGMOID_TABLE.get(i).copied().unwrap_or([0.5, 0.0]);
@@ -790,10 +804,12 @@ pub fn gru_update(gi: &[f32], gh: &[f32], h: &mut [f32]) {
     let (gi_z, gi_n) = rest.split_at(hn);
     let (gh_r, rest) = gh.split_at(hn);
     let (gh_z, gh_n) = rest.split_at(hn);
-    for (k, hk) in h.iter_mut().enumerate() {
-        let r = sigmoid(gi_r[k] + gh_r[k]);
-        let z = sigmoid(gi_z[k] + gh_z[k]);
-        let n = tanh(gi_n[k] + r * gh_n[k]);
+    // Zipped slices: one pointer per stream, no index arithmetic per element.
+    let gates = gi_r.iter().zip(gi_z).zip(gi_n).zip(gh_r.iter().zip(gh_z).zip(gh_n));
+    for (hk, (((&ir, &iz), &i_n), ((&hr, &hz), &h_n))) in h.iter_mut().zip(gates) {
+        let r = sigmoid(ir + hr);
+        let z = sigmoid(iz + hz);
+        let n = tanh(i_n + r * h_n);
         *hk = (1.0 - z) * n + z * *hk;
     }
 }
@@ -921,6 +937,10 @@ pub struct FoldedAttention {
     count: usize,
 }
 
+/// The message length [`FoldedAttention`]'s loops are unrolled for (8 elements: an 8-byte
+/// payload of 8-bit elements); other lengths take the general loops, with the same results.
+const FOLD_M: usize = 8;
+
 impl FoldedAttention {
     /// True when buffers of `cap` floats hold `u` and `y` for `heads` heads and `m`-element
     /// messages (`heads * m <= cap`), and the heads are within the capacity.
@@ -954,6 +974,27 @@ impl FoldedAttention {
             return;
         }
         for (h, uh) in u.chunks_exact_mut(m).enumerate() {
+            if m == FOLD_M {
+                // The common message length: the head's row sums in registers (the same
+                // products added in the same row order as the loop below).
+                let mut acc = [0.0f32; FOLD_M];
+                let mut complete = true;
+                for r in h * dh..(h + 1) * dh {
+                    let (Some(&qr), Some(row)) = (q.get(r), wk.get(r * m..(r + 1) * m)) else {
+                        complete = false;
+                        break;
+                    };
+                    let c = qr * sk.at(r) * inv_sqrt_dh;
+                    for (a, &w) in acc.iter_mut().zip(row) {
+                        *a += c * f32::from(w);
+                    }
+                }
+                uh.copy_from_slice(&acc);
+                if !complete {
+                    return;
+                }
+                continue;
+            }
             for r in h * dh..(h + 1) * dh {
                 let (Some(&qr), Some(row)) = (q.get(r), wk.get(r * m..(r + 1) * m)) else {
                     return;
@@ -1029,11 +1070,20 @@ impl FoldedAttention {
             else {
                 continue;
             };
-            let acc = row
-                .iter()
-                .zip(yh)
-                .map(|(&w, &v)| f32::from(w) * v)
-                .sum::<f32>();
+            let acc = match <&[f32; FOLD_M]>::try_from(yh) {
+                // The common message length: `yh` in registers across the rows (the same
+                // sum).
+                Ok(y8) => row
+                    .iter()
+                    .zip(y8)
+                    .map(|(&w, &v)| f32::from(w) * v)
+                    .sum::<f32>(),
+                Err(_) => row
+                    .iter()
+                    .zip(yh)
+                    .map(|(&w, &v)| f32::from(w) * v)
+                    .sum::<f32>(),
+            };
             *o = sv.at(r) * acc * inv[h];
         }
     }
