@@ -44,7 +44,7 @@ pub fn dot_i8_portable(a: &[i8], b: &[i8]) -> i32 {
 pub const MATVEC_MAX_COLS: usize = crate::spec::MAX_LAYER_IN;
 
 /// Rows per block of [`matvec_i8`]: its sums go to a stack array of this many `i32`.
-pub const MATVEC_BLOCK: usize = 32;
+pub const MATVEC_BLOCK: usize = 64;
 
 /// Matrix-vector product of an int8 row-major matrix (`cols` per row) with an int8 vector,
 /// int32 accumulation (wrapping), in blocks: for rows `first..first + n` (`n <=`
