@@ -5,9 +5,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::codec;
 use crate::kernels::{
-    argmax_available, dense_dequant, dense_dequant_with, dense_f32, dense_hybrid_quantized,
-    dense_hybrid_with, dense_requant, dense_requant_with, gru_update, quantize_act16_recip,
-    quantize_act_recip, quantize_dynamic, recip, tanh, FoldedAttention, OnlineAttention, ZeroBias,
+    abs_max_bits, argmax_available, dense_dequant, dense_dequant_with, dense_f32,
+    dense_hybrid_quantized, dense_hybrid_with, dense_requant, dense_requant_with, gru_update,
+    quantize_act16_recip, quantize_act_recip, quantize_dynamic, quantize_dynamic_with_max, recip,
+    tanh, FoldedAttention, OnlineAttention, ZeroBias,
 };
 use crate::model::{DenseView, Model};
 use crate::quant::dequantize_i8;
@@ -429,6 +430,39 @@ fn hybrid(view: &DenseView<'_>, x: &[f32], with_bias: bool, xq: &mut [i8], out: 
     }
 }
 
+/// [`hybrid`] given `max_bits = abs_max_bits(x)` (the maximum over all of `x`, from the
+/// maxima of its parts that other layers share): the same results. When the layer reads
+/// only a prefix of `x` (an inconsistent model), the prefix's maximum is computed here.
+fn hybrid_max(
+    view: &DenseView<'_>,
+    x: &[f32],
+    max_bits: u32,
+    with_bias: bool,
+    xq: &mut [i8],
+    out: &mut [f32],
+) {
+    if view.cols == 0 {
+        return;
+    }
+    let rows = view.rows.min(out.len());
+    let out = &mut out[..rows];
+    let n = view.cols.min(x.len()).min(xq.len());
+    let (xq, _) = xq.split_at_mut(n);
+    let (x, rest) = x.split_at(n);
+    let max_bits = if rest.is_empty() {
+        max_bits
+    } else {
+        abs_max_bits(x)
+    };
+    let s_x = quantize_dynamic_with_max(x, max_bits, xq);
+    if with_bias {
+        let bias = view.bias_f32();
+        dense_hybrid_quantized(view.weight, view.cols, xq, s_x, view.scale(), bias, out);
+    } else {
+        dense_hybrid_quantized(view.weight, view.cols, xq, s_x, view.scale(), ZeroBias, out);
+    }
+}
+
 /// A bias-free hybrid layer on an input already quantized by `quantize_dynamic` (the
 /// attention key and value layers share one quantized message).
 #[inline(always)]
@@ -804,9 +838,13 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
 
         // 2. Attention over the inbox, query from [z_lop, h_{t-1}].
         sf.feat[l..l + hn].copy_from_slice(&self.h[..hn]);
-        hybrid(
+        // The maxima of z_lop, h_{t-1} and (below) h_t, each read by two hybrid layers.
+        let max_z = abs_max_bits(&sf.feat[..l]);
+        let max_h0 = abs_max_bits(&self.h[..hn]);
+        hybrid_max(
             model.layer(Layer::AttQ),
             &sf.feat[..l + hn],
+            max_z.max(max_h0),
             false,
             sb.xq,
             sf.query,
@@ -835,14 +873,16 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
         let gin = spec.gru_in();
         hybrid(model.layer(Layer::GruIh), &sf.x[..gin], true, sb.xq, sf.gi);
         let h = &mut self.h[..hn];
-        hybrid(model.layer(Layer::GruHh), h, true, sb.xq, sf.gh);
+        hybrid_max(model.layer(Layer::GruHh), h, max_h0, true, sb.xq, sf.gh);
         gru_update(&sf.gi[..3 * hn], &sf.gh[..3 * hn], h);
+        let max_h1 = abs_max_bits(h);
 
         // 4. State decoder into the COP, 5. merge with the decoded observation where visible.
         let cop = &mut self.cop;
-        hybrid(
+        hybrid_max(
             model.layer(Layer::StateDec),
             h,
+            max_h1,
             true,
             sb.xq,
             &mut cop.values[..s_dim],
@@ -945,9 +985,10 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
 
         // 7. Outgoing message from [z_lop, h_t].
         sf.feat[l..l + hn].copy_from_slice(h);
-        hybrid(
+        hybrid_max(
             model.layer(Layer::MsgEnc),
             &sf.feat[..l + hn],
+            max_z.max(max_h1),
             true,
             sb.xq,
             sf.msg,

@@ -425,11 +425,25 @@ impl Values<f32> for DynValues<'_> {
 /// (0 when `x` is all zero or not finite, then `xq` is all zero). NaN elements are skipped by
 /// the maximum (as `f32::max` does), with a plain comparison instead of a `fmaxf` call.
 pub fn quantize_dynamic(x: &[f32], xq: &mut [i8]) -> f32 {
+    quantize_dynamic_with_max(x, abs_max_bits(x), xq)
+}
+
+/// The maximum of `v.to_bits() & 0x7fff_ffff` over `x` (0 when empty): for non-NaN floats
+/// the order of |v| is the unsigned order of these bits, and a NaN's are above infinity's.
+/// The maximum over a concatenation is the maximum of the parts' maxima.
+#[inline]
+pub fn abs_max_bits(x: &[f32]) -> u32 {
+    x.iter().fold(0u32, |m, v| m.max(v.to_bits() & 0x7fff_ffff))
+}
+
+/// [`quantize_dynamic`] given `max_bits = abs_max_bits(x)` (computed once for inputs that
+/// several layers share in part): the same scale and values.
+#[inline]
+pub fn quantize_dynamic_with_max(x: &[f32], max_bits: u32, xq: &mut [i8]) -> f32 {
     // max |v| over the non-NaN elements (0 when none), as integers: for non-NaN floats the
     // order of |v| is the unsigned order of their bits without the sign. A NaN (bits above
     // infinity's) only wins this integer maximum if present; then the float fold, which
     // skips NaN, gives the value instead.
-    let max_bits = x.iter().fold(0u32, |m, v| m.max(v.to_bits() & 0x7fff_ffff));
     let amax = if max_bits <= f32::INFINITY.to_bits() {
         f32::from_bits(max_bits)
     } else {
@@ -805,7 +819,11 @@ pub fn gru_update(gi: &[f32], gh: &[f32], h: &mut [f32]) {
     let (gh_r, rest) = gh.split_at(hn);
     let (gh_z, gh_n) = rest.split_at(hn);
     // Zipped slices: one pointer per stream, no index arithmetic per element.
-    let gates = gi_r.iter().zip(gi_z).zip(gi_n).zip(gh_r.iter().zip(gh_z).zip(gh_n));
+    let gates = gi_r
+        .iter()
+        .zip(gi_z)
+        .zip(gi_n)
+        .zip(gh_r.iter().zip(gh_z).zip(gh_n));
     for (hk, (((&ir, &iz), &i_n), ((&hr, &hz), &h_n))) in h.iter_mut().zip(gates) {
         let r = sigmoid(ir + hr);
         let z = sigmoid(iz + hz);
