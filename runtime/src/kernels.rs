@@ -1573,6 +1573,82 @@ mod tests {
     }
 
     #[test]
+    fn folded_attention_unrolled_length_is_bit_identical_to_the_general_loops() {
+        // `fold_query` and `finish` take register-resident loops for `m == FOLD_M`; the
+        // general loops are written out here, and the results must be the same bits.
+        let mut state = 0x1234_5678_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        let m = FOLD_M;
+        for &(heads, dh) in &[(1usize, 32usize), (4, 32), (2, 8), (3, 9)] {
+            for _ in 0..50 {
+                let d = heads * dh;
+                let wk: std::vec::Vec<i8> = (0..d * m).map(|_| next() as i8).collect();
+                let wv: std::vec::Vec<i8> = (0..d * m).map(|_| next() as i8).collect();
+                let f = |n: &mut dyn FnMut() -> u32| (n() % 20001) as f32 / 997.0 - 10.0;
+                let sk: std::vec::Vec<f32> = (0..d).map(|_| f(&mut next)).collect();
+                let sv: std::vec::Vec<f32> = (0..d).map(|_| f(&mut next)).collect();
+                let q: std::vec::Vec<f32> = (0..d).map(|_| f(&mut next)).collect();
+                let fatt = FoldedAttention::new(heads, dh, m);
+                let mut u = std::vec![f32::NAN; d];
+                fatt.fold_query(&wk, &sk[..], &q, &mut u);
+                let inv_sqrt_dh = 1.0 / sqrt(dh as f32);
+                let mut want = std::vec![0.0f32; heads * m];
+                for (h, uh) in want.chunks_exact_mut(m).enumerate() {
+                    for r in h * dh..(h + 1) * dh {
+                        let c = q[r] * sk[r] * inv_sqrt_dh;
+                        for (a, &w) in uh.iter_mut().zip(&wk[r * m..(r + 1) * m]) {
+                            *a += c * f32::from(w);
+                        }
+                    }
+                }
+                assert_eq!(
+                    u[..heads * m]
+                        .iter()
+                        .map(|v| v.to_bits())
+                        .collect::<std::vec::Vec<_>>(),
+                    want.iter()
+                        .map(|v| v.to_bits())
+                        .collect::<std::vec::Vec<_>>()
+                );
+                let mut fatt = FoldedAttention::new(heads, dh, m);
+                let mut y = std::vec![0.0f32; heads * m];
+                let msg: std::vec::Vec<f32> = (0..m).map(|_| f(&mut next) / 10.0).collect();
+                fatt.push(&u, &msg, &mut y);
+                let mut got = std::vec![f32::NAN; d];
+                fatt.finish(&wv, &sv[..], &y, &mut got);
+                for (r, &g) in got.iter().enumerate() {
+                    let h = r / dh;
+                    let acc = wv[r * m..(r + 1) * m]
+                        .iter()
+                        .zip(&y[h * m..(h + 1) * m])
+                        .map(|(&w, &v)| f32::from(w) * v)
+                        .sum::<f32>();
+                    let want = sv[r] * acc * (1.0 / fatt.sum[h]);
+                    assert_eq!(g.to_bits(), want.to_bits(), "{heads} {dh} row {r}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn quantize_dynamic_with_shared_maxima_is_the_same() {
+        let x: std::vec::Vec<f32> = (0..96)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 7.0)
+            .collect();
+        let (a, b) = x.split_at(32);
+        let (mut q0, mut q1) = ([0i8; 96], [0i8; 96]);
+        let s0 = quantize_dynamic(&x, &mut q0);
+        let s1 = quantize_dynamic_with_max(&x, abs_max_bits(a).max(abs_max_bits(b)), &mut q1);
+        assert_eq!(s0.to_bits(), s1.to_bits());
+        assert_eq!(q0, q1);
+    }
+
+    #[test]
     fn online_attention_matches_two_pass_softmax() {
         let q = [0.5f32, -1.0, 2.0, 0.25];
         let keys = [
