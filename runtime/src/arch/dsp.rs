@@ -68,12 +68,12 @@ macro_rules! pair_group {
 }
 
 /// Four rows (at `{pw}`, `{pw} + {stride}`, `{pw2}`, `{pw2} + {stride}`) against the next
-/// packed group (16 MACs, 21 instructions): one LDRD of the group, then rows 1, 0, 3, 2 into
-/// `r1`, `r0`, `r3`, `r2`, post-incrementing `{pw}` and `{pw2}`.
+/// packed group (16 MACs, 21 instructions): one LDRD of the group from `r4` (post-increment),
+/// then rows 1, 0, 3, 2 into `r1`, `r0`, `r3`, `r2`, post-incrementing `{pw}` and `{pw2}`.
 macro_rules! quad_group {
     () => {
         concat!(
-            "ldrd {xl}, {xh}, [{px}], #8\n",
+            "ldrd {xl}, {xh}, [r4], #8\n",
             row_word!("r1", "[{pw}, {stride}]"),
             "\n",
             row_word!("r0", "[{pw}], #4"),
@@ -480,36 +480,40 @@ unsafe fn quads_kernel(
     out: *mut i32,
 ) {
     // Four rows use all twelve allocatable registers (the sums in r0-r3, in row order,
-    // so one STMIA stores them), so the loop's other state lives in a 24-byte frame the
-    // asm pushes: [sp] packed start, [sp, #4] end of the groups done eight at a time,
-    // [sp, #8] end of all groups, [sp, #12] output pointer, [sp, #16] weight pointer
-    // advance per quad (`4 * stride - 4 * groups`, wrapping), [sp, #20] the weight
-    // pointer after the last quad. Per group of 4 columns: one LDRD of the packed input
-    // and per row one LDR, two SXTB16 and two SMLAD (21 instructions per 16 MACs).
+    // so one STMIA stores them; the packed-input pointer in r4), so the loop's other state
+    // lives in a 40-byte frame the asm pushes: [sp, #0..16] four zero words, [sp, #16]
+    // packed start (so one `LDM sp, {r0-r4}` zeroes the sums and resets the input pointer),
+    // [sp, #20] end of the groups done eight at a time, [sp, #24] end of all groups,
+    // [sp, #28] output pointer, [sp, #32] weight pointer advance per quad (`4 * stride - 4 *
+    // groups`, wrapping), [sp, #36] the weight pointer after the last quad. Per group of 4
+    // columns: one LDRD of the packed input and per row one LDR, two SXTB16 and two SMLAD
+    // (21 instructions per 16 MACs).
     let full8 = groups & !7;
     // SAFETY: the caller guarantees every load (LDR at any alignment, allowed on
     // Armv7E-M / Armv8-M Mainline; LDRD at 8-byte aligned addresses, `groups` per row)
     // and the `4 * quads` stores to `out` (STMIA of words to the `i32` output, which is
-    // 4-byte aligned). The asm moves `sp` down by 24 (a multiple of 8, so the stack stays
-    // 8-byte aligned) for its own frame and restores it before the end. SMLAD may set the
-    // sticky Q flag, which nothing reads; flags are clobbered.
+    // 4-byte aligned). The asm moves `sp` down by 40 (a multiple of 8, so the stack stays
+    // 8-byte aligned) for its own frame, reads only what it wrote there, and restores it
+    // before the end. SMLAD may set the sticky Q flag, which nothing reads; flags are
+    // clobbered.
     unsafe {
         asm!(
-            "sub sp, sp, #24",
-            "str {px}, [sp]",
-            "str {xl}, [sp, #4]",
-            "str {xh}, [sp, #8]",
-            "str {w}, [sp, #12]",
-            "str {t}, [sp, #16]",
-            "str r0, [sp, #20]",
-            "1:",
-            "ldr {px}, [sp]",
+            "sub sp, sp, #40",
+            "str r4, [sp, #16]",
+            "str {xl}, [sp, #20]",
+            "str {xh}, [sp, #24]",
+            "str {w}, [sp, #28]",
+            "str {t}, [sp, #32]",
+            "str r0, [sp, #36]",
             "mov r0, #0",
-            "mov r1, #0",
-            "mov r2, #0",
-            "mov r3, #0",
-            "ldr {t}, [sp, #4]",
-            "cmp {px}, {t}",
+            "str r0, [sp]",
+            "str r0, [sp, #4]",
+            "str r0, [sp, #8]",
+            "str r0, [sp, #12]",
+            "1:",
+            "ldm sp, {{r0, r1, r2, r3, r4}}",
+            "ldr {t}, [sp, #20]",
+            "cmp r4, {t}",
             "beq 3f",
             "2:",
             quad_group!(),
@@ -520,33 +524,32 @@ unsafe fn quads_kernel(
             quad_group!(),
             quad_group!(),
             quad_group!(),
-            "ldr {t}, [sp, #4]",
-            "cmp {px}, {t}",
+            "ldr {t}, [sp, #20]",
+            "cmp r4, {t}",
             "bne 2b",
             "3:",
-            "ldr {t}, [sp, #8]",
-            "cmp {px}, {t}",
+            "ldr {t}, [sp, #24]",
+            "cmp r4, {t}",
             "beq 5f",
             "4:",
             quad_group!(),
-            "ldr {t}, [sp, #8]",
-            "cmp {px}, {t}",
+            "ldr {t}, [sp, #24]",
+            "cmp r4, {t}",
             "bne 4b",
             "5:",
-            "ldr {t}, [sp, #12]",
+            "ldr {t}, [sp, #28]",
             "stmia {t}!, {{r0, r1, r2, r3}}",
-            "str {t}, [sp, #12]",
-            "ldr {t}, [sp, #16]",
+            "str {t}, [sp, #28]",
+            "ldr {t}, [sp, #32]",
             "add {pw}, {pw}, {t}",
             "add {pw2}, {pw2}, {t}",
-            "ldr {t}, [sp, #20]",
+            "ldr {t}, [sp, #36]",
             "cmp {pw}, {t}",
             "bne 1b",
-            "add sp, sp, #24",
+            "add sp, sp, #40",
             pw = inout(reg) pw => _,
             pw2 = inout(reg) pw.wrapping_add(2 * stride) => _,
             stride = in(reg) stride,
-            px = inout(reg) px => _,
             xl = inout(reg) px.wrapping_add(2 * full8) => _,
             xh = inout(reg) px.wrapping_add(2 * groups) => _,
             w = inout(reg) out => _,
@@ -555,6 +558,7 @@ unsafe fn quads_kernel(
             out("r1") _,
             out("r2") _,
             out("r3") _,
+            inout("r4") px => _,
         );
     }
 }
