@@ -932,12 +932,18 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
 
         // 6. Q head on [cop, h_t] (integer path, f32 Q-values).
         let qi = model.act(ActPoint::QIn);
-        let qin = cop.values[..s_dim].iter().chain(&h[..]);
+        // The input [cop, h_t] quantized part by part (two plain loops; a chained iterator
+        // costs a state check per element). The same values as one loop over the chain.
+        let (cop_in, h_in) = (&cop.values[..s_dim], &h[..]);
         let qh = spec.q_hidden as usize;
         if wide {
             // Int8V2: int16 input, f32 hidden layer (ReLU in f32), f32 last layer.
             let inv = recip(qi.scale);
-            for (q, &x) in sw.qin.iter_mut().zip(qin) {
+            let (qa, qb) = sw.qin.split_at_mut(s_dim.min(sw.qin.len()));
+            for (q, &x) in qa.iter_mut().zip(cop_in) {
+                *q = quantize_act16_recip(x, inv, qi.zero_point);
+            }
+            for (q, &x) in qb.iter_mut().zip(h_in) {
                 *q = quantize_act16_recip(x, inv, qi.zero_point);
             }
             let q1 = model.layer(Layer::Q1);
@@ -961,7 +967,11 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             );
         } else {
             let inv = recip(qi.scale);
-            for (q, &x) in sb.qin_q.iter_mut().zip(qin) {
+            let (qa, qb) = sb.qin_q.split_at_mut(s_dim.min(sb.qin_q.len()));
+            for (q, &x) in qa.iter_mut().zip(cop_in) {
+                *q = quantize_act_recip(x, inv, qi.zero_point);
+            }
+            for (q, &x) in qb.iter_mut().zip(h_in) {
                 *q = quantize_act_recip(x, inv, qi.zero_point);
             }
             requant(
