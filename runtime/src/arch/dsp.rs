@@ -485,7 +485,8 @@ unsafe fn quads_kernel(
     // packed start (so one `LDM sp, {r0-r4}` zeroes the sums and resets the input pointer),
     // [sp, #20] end of the groups done eight at a time, [sp, #24] end of all groups,
     // [sp, #28] output pointer, [sp, #32] weight pointer advance per quad (`4 * stride - 4 *
-    // groups`, wrapping), [sp, #36] the weight pointer after the last quad. Per group of 4
+    // groups`, wrapping), [sp, #36] the weight pointer after the last quad (the first
+    // variant below leaves [sp, #20] unused). Per group of 4
     // columns: one LDRD of the packed input and per row one LDR, two SXTB16 and two SMLAD
     // (21 instructions per 16 MACs).
     let full8 = groups & !7;
@@ -495,7 +496,65 @@ unsafe fn quads_kernel(
     // 4-byte aligned). The asm moves `sp` down by 40 (a multiple of 8, so the stack stays
     // 8-byte aligned) for its own frame, reads only what it wrote there, and restores it
     // before the end. SMLAD may set the sticky Q flag, which nothing reads; flags are
-    // clobbered.
+    // clobbered. Between quads `{xl}`, `{xh}` and `{w}` are free (the groups only use
+    // them as temporaries), so the end of a quad loads its two frame words by one LDRD.
+    if groups != 0 && groups == full8 {
+        // A whole number of eight-group iterations (at least one): no entry check and no
+        // single-group tail.
+        // SAFETY: as stated above, for this shape.
+        unsafe {
+            asm!(
+                "sub sp, sp, #40",
+                "str r4, [sp, #16]",
+                "str {xh}, [sp, #24]",
+                "str {w}, [sp, #28]",
+                "str {t}, [sp, #32]",
+                "str r0, [sp, #36]",
+                "mov r0, #0",
+                "str r0, [sp]",
+                "str r0, [sp, #4]",
+                "str r0, [sp, #8]",
+                "str r0, [sp, #12]",
+                "1:",
+                "ldm sp, {{r0, r1, r2, r3, r4}}",
+                "2:",
+                quad_group!(),
+                quad_group!(),
+                quad_group!(),
+                quad_group!(),
+                quad_group!(),
+                quad_group!(),
+                quad_group!(),
+                quad_group!(),
+                "ldr {t}, [sp, #24]",
+                "cmp r4, {t}",
+                "bne 2b",
+                "ldr {w}, [sp, #28]",
+                "stmia {w}!, {{r0, r1, r2, r3}}",
+                "str {w}, [sp, #28]",
+                "ldrd {xl}, {xh}, [sp, #32]",
+                "add {pw}, {pw}, {xl}",
+                "add {pw2}, {pw2}, {xl}",
+                "cmp {pw}, {xh}",
+                "bne 1b",
+                "add sp, sp, #40",
+                pw = inout(reg) pw => _,
+                pw2 = inout(reg) pw.wrapping_add(2 * stride) => _,
+                stride = in(reg) stride,
+                xl = out(reg) _,
+                xh = inout(reg) px.wrapping_add(2 * groups) => _,
+                w = inout(reg) out => _,
+                t = inout(reg) (4 * stride).wrapping_sub(4 * groups) => _,
+                inout("r0") pw.wrapping_add(4 * stride * quads) => _,
+                out("r1") _,
+                out("r2") _,
+                out("r3") _,
+                inout("r4") px => _,
+            );
+        }
+        return;
+    }
+    // SAFETY: as stated above.
     unsafe {
         asm!(
             "sub sp, sp, #40",
@@ -537,14 +596,13 @@ unsafe fn quads_kernel(
             "cmp r4, {t}",
             "bne 4b",
             "5:",
-            "ldr {t}, [sp, #28]",
-            "stmia {t}!, {{r0, r1, r2, r3}}",
-            "str {t}, [sp, #28]",
-            "ldr {t}, [sp, #32]",
-            "add {pw}, {pw}, {t}",
-            "add {pw2}, {pw2}, {t}",
-            "ldr {t}, [sp, #36]",
-            "cmp {pw}, {t}",
+            "ldr {w}, [sp, #28]",
+            "stmia {w}!, {{r0, r1, r2, r3}}",
+            "str {w}, [sp, #28]",
+            "ldrd {xl}, {xh}, [sp, #32]",
+            "add {pw}, {pw}, {xl}",
+            "add {pw2}, {pw2}, {xl}",
+            "cmp {pw}, {xh}",
             "bne 1b",
             "add sp, sp, #40",
             pw = inout(reg) pw => _,
