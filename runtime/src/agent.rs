@@ -533,7 +533,10 @@ fn attend_folded(
         }
         // The message as the key and value layers see it: `s_m xq`.
         let mq = m.min(sb.xq.len());
-        let s_m = quantize_dynamic(&sf.msg[..mq], &mut sb.xq[..mq]);
+        // Inline here (`quantize_dynamic` itself is a call): a message is only a few
+        // elements, so the call and its setup cost as much as the loops.
+        let msg = &sf.msg[..mq];
+        let s_m = quantize_dynamic_with_max(msg, abs_max_bits(msg), &mut sb.xq[..mq]);
         for (x, &q) in sf.msg[..mq].iter_mut().zip(&sb.xq[..mq]) {
             *x = f32::from(q) * s_m;
         }
