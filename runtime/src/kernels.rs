@@ -1077,32 +1077,48 @@ impl FoldedAttention {
         for (i, &s) in inv.iter_mut().zip(&self.sum) {
             *i = if s > 0.0 { 1.0 / s } else { 0.0 };
         }
-        for (r, o) in out.iter_mut().enumerate().take(self.heads * dh) {
-            let h = r / dh;
-            let s = self.sum[h];
-            *o = 0.0;
-            if self.count == 0 || s <= 0.0 {
+        let n = out.len().min(self.heads * dh);
+        for (h, oh) in out[..n].chunks_mut(dh).enumerate() {
+            let s = self.sum.get(h).copied().unwrap_or(0.0);
+            let inv_h = inv.get(h).copied().unwrap_or(0.0);
+            let yh = y.get(h * m..(h + 1) * m);
+            let (Some(yh), false) = (yh, self.count == 0 || s <= 0.0) else {
+                oh.iter_mut().for_each(|o| *o = 0.0);
+                continue;
+            };
+            if let Ok(&y8) = <&[f32; FOLD_M]>::try_from(yh) {
+                // The common message length: the head's weighted sum `y8` in registers
+                // across its rows (the same products and sums as below).
+                for (j, o) in oh.iter_mut().enumerate() {
+                    let r = h * dh + j;
+                    *o = match wv.get(r * FOLD_M..(r + 1) * FOLD_M) {
+                        Some(row) => {
+                            let acc = row
+                                .iter()
+                                .zip(&y8)
+                                .map(|(&w, &v)| f32::from(w) * v)
+                                .sum::<f32>();
+                            sv.at(r) * acc * inv_h
+                        }
+                        None => 0.0,
+                    };
+                }
                 continue;
             }
-            let (Some(row), Some(yh)) = (wv.get(r * m..(r + 1) * m), y.get(h * m..(h + 1) * m))
-            else {
-                continue;
-            };
-            let acc = match <&[f32; FOLD_M]>::try_from(yh) {
-                // The common message length: `yh` in registers across the rows (the same
-                // sum).
-                Ok(y8) => row
-                    .iter()
-                    .zip(y8)
-                    .map(|(&w, &v)| f32::from(w) * v)
-                    .sum::<f32>(),
-                Err(_) => row
-                    .iter()
-                    .zip(yh)
-                    .map(|(&w, &v)| f32::from(w) * v)
-                    .sum::<f32>(),
-            };
-            *o = sv.at(r) * acc * inv[h];
+            for (j, o) in oh.iter_mut().enumerate() {
+                let r = h * dh + j;
+                *o = match wv.get(r * m..(r + 1) * m) {
+                    Some(row) => {
+                        let acc = row
+                            .iter()
+                            .zip(yh)
+                            .map(|(&w, &v)| f32::from(w) * v)
+                            .sum::<f32>();
+                        sv.at(r) * acc * inv_h
+                    }
+                    None => 0.0,
+                };
+            }
         }
     }
 }
