@@ -314,7 +314,7 @@ pub fn dense_dequant_with<X: QuantInt>(
             y
         }
     };
-    X::matvec(w, cols, x, rows, |first, dots| {
+    X::matvec(w, cols, x, rows, move |first, dots| {
         let n = dots.len();
         let Some(out) = out.get_mut(first..first + n) else {
             return;
@@ -586,7 +586,8 @@ pub fn dense_hybrid_quantized(
         return;
     }
     let rows = out.len();
-    matvec_i8(w, cols, xq, rows, |first, dots| {
+    // By value (`move`): `s_x` stays in a register instead of being reloaded per row.
+    matvec_i8(w, cols, xq, rows, move |first, dots| {
         let n = dots.len();
         let Some(out) = out.get_mut(first..first + n) else {
             return;
