@@ -240,13 +240,18 @@ pub fn dense_requant_with<X: QuantInt, Y: QuantInt>(
 /// magnitude, takes a shorter path: `hm = (2 val m + 2^31) >> 32` (the same `hm`: `2 val`
 /// does not overflow, and `floor((2 v m + 2^31) / 2^32) = floor((v m + 2^30) / 2^31)`; one
 /// rounding high multiply) and `(hm + 2^(e-1) - [hm < 0]) >> e`, the rounding divide with
-/// `[hm < 0]` as `hm >> 31` (`|hm| <= 2^30` and `2^(e-1) <= 2^29`: the sum cannot overflow).
+/// `[hm < 0]` as `hm >> 31` (`|hm| <= 2^30` and `2^(e-1) <= 2^29`: the sum cannot overflow),
+/// computed as `(((hm - [hm < 0]) >> (e - 1)) + 1) >> 1` (the same value, see the code).
 #[inline(always)]
 pub fn requantize_fast(val: i32, multiplier: i32, shift: i32) -> i32 {
     if (-30..0).contains(&shift) && multiplier != i32::MIN && val.wrapping_shl(1) >> 1 == val {
         let e = shift.unsigned_abs();
         let hm = ((i64::from(val << 1) * i64::from(multiplier) + (1 << 31)) >> 32) as i32;
-        return (hm + (1i32 << (e - 1)) + (hm >> 31)) >> e;
+        // `(t + 2^(e-1)) >> e` with `t = hm + (hm >> 31)`, as `((t >> (e-1)) + 1) >> 1`: for
+        // `t = a 2^(e-1) + b`, `0 <= b < 2^(e-1)`, both are `floor((a + 1) / 2)` (no
+        // constant `2^(e-1)` to build per row).
+        let t = hm + (hm >> 31);
+        return ((t >> (e - 1)) + 1) >> 1;
     }
     requantize_general(val, multiplier, shift)
 }
