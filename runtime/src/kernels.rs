@@ -469,10 +469,11 @@ pub fn quantize_dynamic_with_max(x: &[f32], max_bits: u32, xq: &mut [i8]) -> f32
     if inv.is_finite() {
         // `inv` is 127 / amax correctly rounded and |v| <= amax, so |v * inv| <= 127 (1 +
         // 2^-24) after rounding, below 127.5: every rounded value is within [-127, 127]
-        // (NaN gives 0). Saturating to [-128, 127] (one SSAT) stores exactly what
-        // `clamp(-127, 127)` would.
+        // (NaN gives 0; `quantize_dynamic_stays_within_127` checks the bound). So the
+        // value's low byte (`as i8`, no saturation instruction) is exactly what
+        // `clamp(-127, 127)` would store.
         for (q, v) in xq.iter_mut().zip(x) {
-            *q = round_half_away(v * inv).clamp(-128, 127) as i8;
+            *q = round_half_away(v * inv) as i8;
         }
     } else {
         // amax below 127 / f32::MAX: `v * inv` is infinite.
@@ -1208,7 +1209,8 @@ mod tests {
 
     #[test]
     fn quantize_dynamic_stays_within_127() {
-        // The bound the SSAT in quantize_dynamic relies on, at its edges: the element equal
+        // The bound quantize_dynamic relies on (it stores the low byte, no saturation), at
+        // its edges (a value past 127 would wrap and fail here): the element equal
         // to the maximum, both signs, many magnitudes (near-ties of the rounding included).
         let mut bits = 0x0000_0001u32;
         let mut xq = [0i8; 4];
