@@ -462,6 +462,65 @@ unsafe fn narrow_kernel(pw: *const i8, stride: usize, px: *const u32, rows: usiz
     }
 }
 
+/// The four-row loop of [`quads_kernel`] for `full8 >= 8` groups done eight at a time
+/// followed by the given remaining groups (written out: `groups - full8` copies of
+/// [`quad_group!`]), with the frame of [`quads_kernel`] ([sp, #24] unused). Expands to the
+/// `asm!` statement; the caller provides the safety argument.
+macro_rules! quads_unrolled_tail {
+    ($pw:expr, $stride:expr, $px:expr, $full8:expr, $out:expr, $groups:expr, $quads:expr;
+     $($tail:expr),*) => {
+        asm!(
+            "sub sp, sp, #40",
+            "str r4, [sp, #16]",
+            "str {xl}, [sp, #20]",
+            "str {w}, [sp, #28]",
+            "str {t}, [sp, #32]",
+            "str r0, [sp, #36]",
+            "mov r0, #0",
+            "str r0, [sp]",
+            "str r0, [sp, #4]",
+            "str r0, [sp, #8]",
+            "str r0, [sp, #12]",
+            "1:",
+            "ldm sp, {{r0, r1, r2, r3, r4}}",
+            "2:",
+            quad_group!(),
+            quad_group!(),
+            quad_group!(),
+            quad_group!(),
+            quad_group!(),
+            quad_group!(),
+            quad_group!(),
+            quad_group!(),
+            "ldr {t}, [sp, #20]",
+            "cmp r4, {t}",
+            "bne 2b",
+            $($tail,)*
+            "ldr {w}, [sp, #28]",
+            "stmia {w}!, {{r0, r1, r2, r3}}",
+            "str {w}, [sp, #28]",
+            "ldrd {xl}, {xh}, [sp, #32]",
+            "add {pw}, {pw}, {xl}",
+            "add {pw2}, {pw2}, {xl}",
+            "cmp {pw}, {xh}",
+            "bne 1b",
+            "add sp, sp, #40",
+            pw = inout(reg) $pw => _,
+            pw2 = inout(reg) $pw.wrapping_add(2 * $stride) => _,
+            stride = in(reg) $stride,
+            xl = inout(reg) $px.wrapping_add(2 * $full8) => _,
+            xh = out(reg) _,
+            w = inout(reg) $out => _,
+            t = inout(reg) (4 * $stride).wrapping_sub(4 * $groups) => _,
+            inout("r0") $pw.wrapping_add(4 * $stride * $quads) => _,
+            out("r1") _,
+            out("r2") _,
+            out("r3") _,
+            inout("r4") $px => _,
+        )
+    };
+}
+
 /// `quads` groups of four rows starting at `pw` (row `4q + i` at `pw + (4q + i) *
 /// stride`), each against `groups` packed groups; the four sums of group `q` go to
 /// `out[4q..4q + 4]`.
@@ -498,59 +557,29 @@ unsafe fn quads_kernel(
     // before the end. SMLAD may set the sticky Q flag, which nothing reads; flags are
     // clobbered. Between quads `{xl}`, `{xh}` and `{w}` are free (the groups only use
     // them as temporaries), so the end of a quad loads its two frame words by one LDRD.
-    if groups != 0 && groups == full8 {
-        // A whole number of eight-group iterations (at least one): no entry check and no
-        // single-group tail.
+    if full8 != 0 {
+        // At least one eight-group iteration, then the `groups - full8` remaining groups
+        // unrolled (one asm body per remainder): no entry check, no tail loop.
         // SAFETY: as stated above, for this shape.
         unsafe {
-            asm!(
-                "sub sp, sp, #40",
-                "str r4, [sp, #16]",
-                "str {xh}, [sp, #24]",
-                "str {w}, [sp, #28]",
-                "str {t}, [sp, #32]",
-                "str r0, [sp, #36]",
-                "mov r0, #0",
-                "str r0, [sp]",
-                "str r0, [sp, #4]",
-                "str r0, [sp, #8]",
-                "str r0, [sp, #12]",
-                "1:",
-                "ldm sp, {{r0, r1, r2, r3, r4}}",
-                "2:",
-                quad_group!(),
-                quad_group!(),
-                quad_group!(),
-                quad_group!(),
-                quad_group!(),
-                quad_group!(),
-                quad_group!(),
-                quad_group!(),
-                "ldr {t}, [sp, #24]",
-                "cmp r4, {t}",
-                "bne 2b",
-                "ldr {w}, [sp, #28]",
-                "stmia {w}!, {{r0, r1, r2, r3}}",
-                "str {w}, [sp, #28]",
-                "ldrd {xl}, {xh}, [sp, #32]",
-                "add {pw}, {pw}, {xl}",
-                "add {pw2}, {pw2}, {xl}",
-                "cmp {pw}, {xh}",
-                "bne 1b",
-                "add sp, sp, #40",
-                pw = inout(reg) pw => _,
-                pw2 = inout(reg) pw.wrapping_add(2 * stride) => _,
-                stride = in(reg) stride,
-                xl = out(reg) _,
-                xh = inout(reg) px.wrapping_add(2 * groups) => _,
-                w = inout(reg) out => _,
-                t = inout(reg) (4 * stride).wrapping_sub(4 * groups) => _,
-                inout("r0") pw.wrapping_add(4 * stride * quads) => _,
-                out("r1") _,
-                out("r2") _,
-                out("r3") _,
-                inout("r4") px => _,
-            );
+            match groups - full8 {
+                0 => quads_unrolled_tail!(pw, stride, px, full8, out, groups, quads;),
+                1 => quads_unrolled_tail!(pw, stride, px, full8, out, groups, quads; quad_group!()),
+                2 => quads_unrolled_tail!(pw, stride, px, full8, out, groups, quads;
+                    quad_group!(), quad_group!()),
+                3 => quads_unrolled_tail!(pw, stride, px, full8, out, groups, quads;
+                    quad_group!(), quad_group!(), quad_group!()),
+                4 => quads_unrolled_tail!(pw, stride, px, full8, out, groups, quads;
+                    quad_group!(), quad_group!(), quad_group!(), quad_group!()),
+                5 => quads_unrolled_tail!(pw, stride, px, full8, out, groups, quads;
+                    quad_group!(), quad_group!(), quad_group!(), quad_group!(), quad_group!()),
+                6 => quads_unrolled_tail!(pw, stride, px, full8, out, groups, quads;
+                    quad_group!(), quad_group!(), quad_group!(), quad_group!(), quad_group!(),
+                    quad_group!()),
+                _ => quads_unrolled_tail!(pw, stride, px, full8, out, groups, quads;
+                    quad_group!(), quad_group!(), quad_group!(), quad_group!(), quad_group!(),
+                    quad_group!(), quad_group!()),
+            }
         }
         return;
     }
