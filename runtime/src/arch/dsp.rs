@@ -529,7 +529,8 @@ macro_rules! quads_unrolled_tail {
 /// For every row, `4 * groups` bytes must be readable at its start; `2 * groups`
 /// initialized words at `px` (8-byte aligned); `4 * quads` writable `i32` at `out`;
 /// `quads >= 1`.
-#[inline(always)]
+// Not inlined: one copy of its nine loop bodies for both input types' `dots`.
+#[inline(never)]
 unsafe fn quads_kernel(
     pw: *const i8,
     stride: usize,
