@@ -893,24 +893,27 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
         let lay = &spec.obs_layout;
         let n_agents = spec.n_agents as usize;
         let me = self.index as usize;
-        // Per unit: seen this step, and the start of its block in this agent's observation.
-        let mut start_of = [0u8; MAX_UNITS];
-        let mut seen = 0u32;
-        let slots = start_of.iter_mut().zip(cop.units.iter_mut());
-        for (u, (start_u, unit)) in slots.enumerate().take(spec.n_units()) {
+        // Per unit: the start of its block in this agent's observation when seen this step,
+        // else `u8::MAX`. Block starts are below obs_dim <= MAX_OBS = 128 (validated), so a
+        // seen unit's start is never `u8::MAX`, and `u8::MAX` plus any offset is past the
+        // decoded observation (at most MAX_OBS bytes): an unseen unit's entries and the
+        // `MERGE_NO_OBS` (= `u8::MAX`) offsets fail the one `get` below, which is what
+        // skipping them does.
+        const _: () = assert!(MERGE_NO_OBS == u8::MAX && MAX_OBS < u8::MAX as usize);
+        let mut base = [u8::MAX; MAX_UNITS];
+        let slots = base.iter_mut().zip(cop.units.iter_mut());
+        for (u, (base_u, unit)) in slots.enumerate().take(spec.n_units()) {
             let (start, w, own) = lay.block(me, u, n_agents);
             let visible = own
                 || obs
                     .get(start..start + w)
                     .is_some_and(|b| b.iter().any(|&x| x != 0.0));
             *unit = if visible {
-                seen |= 1 << u;
+                *base_u = start.min(usize::from(u8::MAX)) as u8;
                 Provenance::Seen
             } else {
                 Provenance::Tracked
             };
-            // Block starts are below obs_dim <= MAX_OBS = 128 (validated).
-            *start_u = start.min(usize::from(u8::MAX)) as u8;
         }
         let oq = model.act(ActPoint::ObsHat);
         let mt = &spec.merge;
@@ -919,16 +922,14 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             .iter()
             .zip(mt.other_offsets().iter().zip(mt.own_offsets()))
             .zip(mt.scales().iter().zip(cop.values.iter_mut()));
+        let ohat = &sb.ohat_q[..sb.ohat_q.len().min(MAX_OBS)];
         for ((&u, (&other, &own)), (&scale, c)) in entries {
             let u = usize::from(u);
-            if u >= MAX_UNITS || seen & (1 << u) == 0 {
+            let Some(&b) = base.get(u) else {
                 continue;
-            }
+            };
             let off = if u == me { own } else { other };
-            if off == MERGE_NO_OBS {
-                continue;
-            }
-            if let Some(&q) = sb.ohat_q.get(usize::from(start_of[u]) + usize::from(off)) {
+            if let Some(&q) = ohat.get(usize::from(b) + usize::from(off)) {
                 *c = scale * dequantize_i8(q, oq.scale, oq.zero_point);
             }
         }
