@@ -812,6 +812,10 @@ fn dots<X: super::Lane>(
         }
     }
     let done = 4 * quads;
+    if done == n {
+        // Every row in quads (the common case): no pair or single rows to set up.
+        return;
+    }
     let start = start + done * cols;
     let n = n - done;
     let Some(acc) = acc.get_mut(done..) else {
