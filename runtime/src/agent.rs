@@ -874,7 +874,10 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             *prev = 1.0;
         }
         let gin = spec.gru_in();
-        hybrid(model.layer(Layer::GruIh), &sf.x[..gin], true, sb.xq, sf.gi);
+        // x = [z_lop, attention, onehot]: z_lop's maximum is known.
+        let gx = &sf.x[..gin];
+        let max_x = max_z.max(abs_max_bits(gx.get(l..).unwrap_or(&[])));
+        hybrid_max(model.layer(Layer::GruIh), gx, max_x, true, sb.xq, sf.gi);
         let h = &mut self.h[..hn];
         hybrid_max(model.layer(Layer::GruHh), h, max_h0, true, sb.xq, sf.gh);
         gru_update(&sf.gi[..3 * hn], &sf.gh[..3 * hn], h);
