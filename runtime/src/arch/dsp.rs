@@ -529,8 +529,10 @@ macro_rules! quads_unrolled_tail {
 /// For every row, `4 * groups` bytes must be readable at its start; `2 * groups`
 /// initialized words at `px` (8-byte aligned); `4 * quads` writable `i32` at `out`;
 /// `quads >= 1`.
-// Not inlined: one copy of its nine loop bodies for both input types' `dots`.
-#[inline(never)]
+// Inlined into `dots` (one copy per input type): out of line its own register saves
+// measured 40 B more step stack (1,840 against 1,800 B), which issue 17's RAM figure for
+// the generated model (<= 6,144 B) does not have room for.
+#[inline(always)]
 unsafe fn quads_kernel(
     pw: *const i8,
     stride: usize,
