@@ -144,6 +144,14 @@ pub fn decode(
             want,
         });
     }
+    if bits == MsgBits::Eight {
+        // One byte per element (`payload.len() == m`, checked above): zipped, no index
+        // check per element. The same codes as the general loop below.
+        for ((o, &c), &code) in out.iter_mut().zip(clip).zip(payload) {
+            *o = dequantize_elem(code, c, bits);
+        }
+        return Ok(());
+    }
     for (k, (o, &c)) in out.iter_mut().zip(clip).enumerate() {
         let code = match bits {
             MsgBits::Eight => payload.get(k).copied().unwrap_or(0),
