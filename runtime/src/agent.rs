@@ -5,9 +5,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::codec;
 use crate::kernels::{
-    argmax_available, dense_dequant, dense_dequant_with, dense_f32, dense_hybrid_quantized,
-    dense_hybrid_with, dense_requant, dense_requant_with, gru_update, quantize_act16_recip,
-    quantize_act_recip, quantize_dynamic, recip, tanh, FoldedAttention, OnlineAttention, ZeroBias,
+    abs_max_bits, argmax_available, dense_dequant, dense_dequant_with, dense_f32,
+    dense_hybrid_quantized, dense_hybrid_with, dense_requant, dense_requant_with, gru_update,
+    quantize_act16_recip, quantize_act_recip, quantize_dynamic, quantize_dynamic_with_max, recip,
+    tanh, FoldedAttention, OnlineAttention, ZeroBias,
 };
 use crate::model::{DenseView, Model};
 use crate::quant::dequantize_i8;
@@ -429,6 +430,39 @@ fn hybrid(view: &DenseView<'_>, x: &[f32], with_bias: bool, xq: &mut [i8], out: 
     }
 }
 
+/// [`hybrid`] given `max_bits = abs_max_bits(x)` (the maximum over all of `x`, from the
+/// maxima of its parts that other layers share): the same results. When the layer reads
+/// only a prefix of `x` (an inconsistent model), the prefix's maximum is computed here.
+fn hybrid_max(
+    view: &DenseView<'_>,
+    x: &[f32],
+    max_bits: u32,
+    with_bias: bool,
+    xq: &mut [i8],
+    out: &mut [f32],
+) {
+    if view.cols == 0 {
+        return;
+    }
+    let rows = view.rows.min(out.len());
+    let out = &mut out[..rows];
+    let n = view.cols.min(x.len()).min(xq.len());
+    let (xq, _) = xq.split_at_mut(n);
+    let (x, rest) = x.split_at(n);
+    let max_bits = if rest.is_empty() {
+        max_bits
+    } else {
+        abs_max_bits(x)
+    };
+    let s_x = quantize_dynamic_with_max(x, max_bits, xq);
+    if with_bias {
+        let bias = view.bias_f32();
+        dense_hybrid_quantized(view.weight, view.cols, xq, s_x, view.scale(), bias, out);
+    } else {
+        dense_hybrid_quantized(view.weight, view.cols, xq, s_x, view.scale(), ZeroBias, out);
+    }
+}
+
 /// A bias-free hybrid layer on an input already quantized by `quantize_dynamic` (the
 /// attention key and value layers share one quantized message).
 #[inline(always)]
@@ -499,7 +533,10 @@ fn attend_folded(
         }
         // The message as the key and value layers see it: `s_m xq`.
         let mq = m.min(sb.xq.len());
-        let s_m = quantize_dynamic(&sf.msg[..mq], &mut sb.xq[..mq]);
+        // Inline here (`quantize_dynamic` itself is a call): a message is only a few
+        // elements, so the call and its setup cost as much as the loops.
+        let msg = &sf.msg[..mq];
+        let s_m = quantize_dynamic_with_max(msg, abs_max_bits(msg), &mut sb.xq[..mq]);
         for (x, &q) in sf.msg[..mq].iter_mut().zip(&sb.xq[..mq]) {
             *x = f32::from(q) * s_m;
         }
@@ -804,9 +841,13 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
 
         // 2. Attention over the inbox, query from [z_lop, h_{t-1}].
         sf.feat[l..l + hn].copy_from_slice(&self.h[..hn]);
-        hybrid(
+        // The maxima of z_lop, h_{t-1} and (below) h_t, each read by two hybrid layers.
+        let max_z = abs_max_bits(&sf.feat[..l]);
+        let max_h0 = abs_max_bits(&self.h[..hn]);
+        hybrid_max(
             model.layer(Layer::AttQ),
             &sf.feat[..l + hn],
+            max_z.max(max_h0),
             false,
             sb.xq,
             sf.query,
@@ -833,16 +874,21 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             *prev = 1.0;
         }
         let gin = spec.gru_in();
-        hybrid(model.layer(Layer::GruIh), &sf.x[..gin], true, sb.xq, sf.gi);
+        // x = [z_lop, attention, onehot]: z_lop's maximum is known.
+        let gx = &sf.x[..gin];
+        let max_x = max_z.max(abs_max_bits(gx.get(l..).unwrap_or(&[])));
+        hybrid_max(model.layer(Layer::GruIh), gx, max_x, true, sb.xq, sf.gi);
         let h = &mut self.h[..hn];
-        hybrid(model.layer(Layer::GruHh), h, true, sb.xq, sf.gh);
+        hybrid_max(model.layer(Layer::GruHh), h, max_h0, true, sb.xq, sf.gh);
         gru_update(&sf.gi[..3 * hn], &sf.gh[..3 * hn], h);
+        let max_h1 = abs_max_bits(h);
 
         // 4. State decoder into the COP, 5. merge with the decoded observation where visible.
         let cop = &mut self.cop;
-        hybrid(
+        hybrid_max(
             model.layer(Layer::StateDec),
             h,
+            max_h1,
             true,
             sb.xq,
             &mut cop.values[..s_dim],
@@ -850,24 +896,27 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
         let lay = &spec.obs_layout;
         let n_agents = spec.n_agents as usize;
         let me = self.index as usize;
-        // Per unit: seen this step, and the start of its block in this agent's observation.
-        let mut start_of = [0u8; MAX_UNITS];
-        let mut seen = 0u32;
-        let slots = start_of.iter_mut().zip(cop.units.iter_mut());
-        for (u, (start_u, unit)) in slots.enumerate().take(spec.n_units()) {
+        // Per unit: the start of its block in this agent's observation when seen this step,
+        // else `u8::MAX`. Block starts are below obs_dim <= MAX_OBS = 128 (validated), so a
+        // seen unit's start is never `u8::MAX`, and `u8::MAX` plus any offset is past the
+        // decoded observation (at most MAX_OBS bytes): an unseen unit's entries and the
+        // `MERGE_NO_OBS` (= `u8::MAX`) offsets fail the one `get` below, which is what
+        // skipping them does.
+        const _: () = assert!(MERGE_NO_OBS == u8::MAX && MAX_OBS < u8::MAX as usize);
+        let mut base = [u8::MAX; MAX_UNITS];
+        let slots = base.iter_mut().zip(cop.units.iter_mut());
+        for (u, (base_u, unit)) in slots.enumerate().take(spec.n_units()) {
             let (start, w, own) = lay.block(me, u, n_agents);
             let visible = own
                 || obs
                     .get(start..start + w)
                     .is_some_and(|b| b.iter().any(|&x| x != 0.0));
             *unit = if visible {
-                seen |= 1 << u;
+                *base_u = start.min(usize::from(u8::MAX)) as u8;
                 Provenance::Seen
             } else {
                 Provenance::Tracked
             };
-            // Block starts are below obs_dim <= MAX_OBS = 128 (validated).
-            *start_u = start.min(usize::from(u8::MAX)) as u8;
         }
         let oq = model.act(ActPoint::ObsHat);
         let mt = &spec.merge;
@@ -876,28 +925,32 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             .iter()
             .zip(mt.other_offsets().iter().zip(mt.own_offsets()))
             .zip(mt.scales().iter().zip(cop.values.iter_mut()));
+        let ohat = &sb.ohat_q[..sb.ohat_q.len().min(MAX_OBS)];
         for ((&u, (&other, &own)), (&scale, c)) in entries {
             let u = usize::from(u);
-            if u >= MAX_UNITS || seen & (1 << u) == 0 {
+            let Some(&b) = base.get(u) else {
                 continue;
-            }
+            };
             let off = if u == me { own } else { other };
-            if off == MERGE_NO_OBS {
-                continue;
-            }
-            if let Some(&q) = sb.ohat_q.get(usize::from(start_of[u]) + usize::from(off)) {
+            if let Some(&q) = ohat.get(usize::from(b) + usize::from(off)) {
                 *c = scale * dequantize_i8(q, oq.scale, oq.zero_point);
             }
         }
 
         // 6. Q head on [cop, h_t] (integer path, f32 Q-values).
         let qi = model.act(ActPoint::QIn);
-        let qin = cop.values[..s_dim].iter().chain(&h[..]);
+        // The input [cop, h_t] quantized part by part (two plain loops; a chained iterator
+        // costs a state check per element). The same values as one loop over the chain.
+        let (cop_in, h_in) = (&cop.values[..s_dim], &h[..]);
         let qh = spec.q_hidden as usize;
         if wide {
             // Int8V2: int16 input, f32 hidden layer (ReLU in f32), f32 last layer.
             let inv = recip(qi.scale);
-            for (q, &x) in sw.qin.iter_mut().zip(qin) {
+            let (qa, qb) = sw.qin.split_at_mut(s_dim.min(sw.qin.len()));
+            for (q, &x) in qa.iter_mut().zip(cop_in) {
+                *q = quantize_act16_recip(x, inv, qi.zero_point);
+            }
+            for (q, &x) in qb.iter_mut().zip(h_in) {
                 *q = quantize_act16_recip(x, inv, qi.zero_point);
             }
             let q1 = model.layer(Layer::Q1);
@@ -921,7 +974,11 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             );
         } else {
             let inv = recip(qi.scale);
-            for (q, &x) in sb.qin_q.iter_mut().zip(qin) {
+            let (qa, qb) = sb.qin_q.split_at_mut(s_dim.min(sb.qin_q.len()));
+            for (q, &x) in qa.iter_mut().zip(cop_in) {
+                *q = quantize_act_recip(x, inv, qi.zero_point);
+            }
+            for (q, &x) in qb.iter_mut().zip(h_in) {
                 *q = quantize_act_recip(x, inv, qi.zero_point);
             }
             requant(
@@ -945,9 +1002,10 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
 
         // 7. Outgoing message from [z_lop, h_t].
         sf.feat[l..l + hn].copy_from_slice(h);
-        hybrid(
+        hybrid_max(
             model.layer(Layer::MsgEnc),
             &sf.feat[..l + hn],
+            max_z.max(max_h1),
             true,
             sb.xq,
             sf.msg,

@@ -189,14 +189,17 @@ pub fn dense_requant_with<X: QuantInt, Y: QuantInt>(
     } else {
         Y::MIN
     };
-    // `lo <= Y::MAX`, so `max(lo).min(MAX)` is `clamp(lo, MAX)` without its assertion.
+    // `Y::MIN <= lo <= Y::MAX`, so `clamp(y, lo, MAX)` is `max(clamp(y, MIN, MAX), lo)`:
+    // the clamp to `Y`'s range is one SSAT, the ReLU one comparison.
     let row = move |dot: i32, b: i32, m: i32, s: i32| -> Y {
         let acc = dot.wrapping_add(b);
-        let y = requantize_fast(acc, m, s).saturating_add(out_zp);
-        Y::narrow(y.max(lo).min(Y::MAX))
+        let y = requantize_fast(acc, m, s)
+            .saturating_add(out_zp)
+            .clamp(Y::MIN, Y::MAX);
+        Y::narrow(if relu { y.max(lo) } else { y })
     };
     let rows = out.len();
-    X::matvec(w, cols, x, rows, |first, dots| {
+    X::matvec(w, cols, x, rows, move |first, dots| {
         let n = dots.len();
         let Some(out) = out.get_mut(first..first + n) else {
             return;
@@ -237,14 +240,28 @@ pub fn dense_requant_with<X: QuantInt, Y: QuantInt>(
 /// magnitude, takes a shorter path: `hm = (2 val m + 2^31) >> 32` (the same `hm`: `2 val`
 /// does not overflow, and `floor((2 v m + 2^31) / 2^32) = floor((v m + 2^30) / 2^31)`; one
 /// rounding high multiply) and `(hm + 2^(e-1) - [hm < 0]) >> e`, the rounding divide with
-/// `[hm < 0]` as `hm >> 31` (`|hm| <= 2^30` and `2^(e-1) <= 2^29`: the sum cannot overflow).
+/// `[hm < 0]` as `hm >> 31` (`|hm| <= 2^30` and `2^(e-1) <= 2^29`: the sum cannot overflow),
+/// computed as `(((hm - [hm < 0]) >> (e - 1)) + 1) >> 1` (the same value, see the code).
 #[inline(always)]
 pub fn requantize_fast(val: i32, multiplier: i32, shift: i32) -> i32 {
     if (-30..0).contains(&shift) && multiplier != i32::MIN && val.wrapping_shl(1) >> 1 == val {
         let e = shift.unsigned_abs();
         let hm = ((i64::from(val << 1) * i64::from(multiplier) + (1 << 31)) >> 32) as i32;
-        return (hm + (1i32 << (e - 1)) + (hm >> 31)) >> e;
+        // `(t + 2^(e-1)) >> e` with `t = hm + (hm >> 31)`, as `((t >> (e-1)) + 1) >> 1`: for
+        // `t = a 2^(e-1) + b`, `0 <= b < 2^(e-1)`, both are `floor((a + 1) / 2)` (no
+        // constant `2^(e-1)` to build per row).
+        let t = hm + (hm >> 31);
+        return ((t >> (e - 1)) + 1) >> 1;
     }
+    requantize_general(val, multiplier, shift)
+}
+
+/// [`requantize_fast`] outside its short path (other shifts, inputs of 2^30 and more in
+/// magnitude, `multiplier == i32::MIN`): out of line and cold, so that a layer epilogue's
+/// loop keeps its registers for the short path (no model in this repository takes it).
+#[inline(never)]
+#[cold]
+fn requantize_general(val: i32, multiplier: i32, shift: i32) -> i32 {
     if multiplier == i32::MIN {
         return requantize(val, multiplier, shift);
     }
@@ -302,7 +319,7 @@ pub fn dense_dequant_with<X: QuantInt>(
             y
         }
     };
-    X::matvec(w, cols, x, rows, |first, dots| {
+    X::matvec(w, cols, x, rows, move |first, dots| {
         let n = dots.len();
         let Some(out) = out.get_mut(first..first + n) else {
             return;
@@ -413,11 +430,25 @@ impl Values<f32> for DynValues<'_> {
 /// (0 when `x` is all zero or not finite, then `xq` is all zero). NaN elements are skipped by
 /// the maximum (as `f32::max` does), with a plain comparison instead of a `fmaxf` call.
 pub fn quantize_dynamic(x: &[f32], xq: &mut [i8]) -> f32 {
+    quantize_dynamic_with_max(x, abs_max_bits(x), xq)
+}
+
+/// The maximum of `v.to_bits() & 0x7fff_ffff` over `x` (0 when empty): for non-NaN floats
+/// the order of |v| is the unsigned order of these bits, and a NaN's are above infinity's.
+/// The maximum over a concatenation is the maximum of the parts' maxima.
+#[inline]
+pub fn abs_max_bits(x: &[f32]) -> u32 {
+    x.iter().fold(0u32, |m, v| m.max(v.to_bits() & 0x7fff_ffff))
+}
+
+/// [`quantize_dynamic`] given `max_bits = abs_max_bits(x)` (computed once for inputs that
+/// several layers share in part): the same scale and values.
+#[inline]
+pub fn quantize_dynamic_with_max(x: &[f32], max_bits: u32, xq: &mut [i8]) -> f32 {
     // max |v| over the non-NaN elements (0 when none), as integers: for non-NaN floats the
     // order of |v| is the unsigned order of their bits without the sign. A NaN (bits above
     // infinity's) only wins this integer maximum if present; then the float fold, which
     // skips NaN, gives the value instead.
-    let max_bits = x.iter().fold(0u32, |m, v| m.max(v.to_bits() & 0x7fff_ffff));
     let amax = if max_bits <= f32::INFINITY.to_bits() {
         f32::from_bits(max_bits)
     } else {
@@ -438,10 +469,11 @@ pub fn quantize_dynamic(x: &[f32], xq: &mut [i8]) -> f32 {
     if inv.is_finite() {
         // `inv` is 127 / amax correctly rounded and |v| <= amax, so |v * inv| <= 127 (1 +
         // 2^-24) after rounding, below 127.5: every rounded value is within [-127, 127]
-        // (NaN gives 0). Saturating to [-128, 127] (one SSAT) stores exactly what
-        // `clamp(-127, 127)` would.
+        // (NaN gives 0; `quantize_dynamic_stays_within_127` checks the bound). So the
+        // value's low byte (`as i8`, no saturation instruction) is exactly what
+        // `clamp(-127, 127)` would store.
         for (q, v) in xq.iter_mut().zip(x) {
-            *q = round_half_away(v * inv).clamp(-128, 127) as i8;
+            *q = round_half_away(v * inv) as i8;
         }
     } else {
         // amax below 127 / f32::MAX: `v * inv` is infinite.
@@ -560,7 +592,8 @@ pub fn dense_hybrid_quantized(
         return;
     }
     let rows = out.len();
-    matvec_i8(w, cols, xq, rows, |first, dots| {
+    // By value (`move`): `s_x` stays in a register instead of being reloaded per row.
+    matvec_i8(w, cols, xq, rows, move |first, dots| {
         let n = dots.len();
         let Some(out) = out.get_mut(first..first + n) else {
             return;
@@ -703,8 +736,10 @@ static SIGMOID_TABLE: [[f32; 2]; SIG_SEGMENTS] = {
 #[inline(always)]
 fn sigmoid_fixed(q: i32) -> f32 {
     const LIM: i32 = 1 << (8 + SIG_FRAC_BITS);
-    let q = q.clamp(-LIM, LIM - 1);
-    let i = ((q >> SIG_FRAC_BITS) + (SIG_SEGMENTS as i32 / 2)) as usize;
+    // Offset by `LIM` (a multiple of `2^SIG_FRAC_BITS`): the same segment `(q >> FRAC) +
+    // SEGMENTS / 2` and fraction, with the table's start as the base address.
+    let q = q.clamp(-LIM, LIM - 1) + LIM;
+    let i = (q >> SIG_FRAC_BITS) as usize;
     let f = (q & ((1 << SIG_FRAC_BITS) - 1)) as f32;
     // `i` is in 0..SIG_SEGMENTS by the clamp; `get` keeps that free of a panic path.
     let [v, s] = SIGMOID_TABLE.get(i).copied().unwrap_or([0.5, 0.0]);
@@ -790,10 +825,16 @@ pub fn gru_update(gi: &[f32], gh: &[f32], h: &mut [f32]) {
     let (gi_z, gi_n) = rest.split_at(hn);
     let (gh_r, rest) = gh.split_at(hn);
     let (gh_z, gh_n) = rest.split_at(hn);
-    for (k, hk) in h.iter_mut().enumerate() {
-        let r = sigmoid(gi_r[k] + gh_r[k]);
-        let z = sigmoid(gi_z[k] + gh_z[k]);
-        let n = tanh(gi_n[k] + r * gh_n[k]);
+    // Zipped slices: one pointer per stream, no index arithmetic per element.
+    let gates = gi_r
+        .iter()
+        .zip(gi_z)
+        .zip(gi_n)
+        .zip(gh_r.iter().zip(gh_z).zip(gh_n));
+    for (hk, (((&ir, &iz), &i_n), ((&hr, &hz), &h_n))) in h.iter_mut().zip(gates) {
+        let r = sigmoid(ir + hr);
+        let z = sigmoid(iz + hz);
+        let n = tanh(i_n + r * h_n);
         *hk = (1.0 - z) * n + z * *hk;
     }
 }
@@ -921,6 +962,10 @@ pub struct FoldedAttention {
     count: usize,
 }
 
+/// The message length [`FoldedAttention`]'s loops are unrolled for (8 elements: an 8-byte
+/// payload of 8-bit elements); other lengths take the general loops, with the same results.
+const FOLD_M: usize = 8;
+
 impl FoldedAttention {
     /// True when buffers of `cap` floats hold `u` and `y` for `heads` heads and `m`-element
     /// messages (`heads * m <= cap`), and the heads are within the capacity.
@@ -954,6 +999,27 @@ impl FoldedAttention {
             return;
         }
         for (h, uh) in u.chunks_exact_mut(m).enumerate() {
+            if m == FOLD_M {
+                // The common message length: the head's row sums in registers (the same
+                // products added in the same row order as the loop below).
+                let mut acc = [0.0f32; FOLD_M];
+                let mut complete = true;
+                for r in h * dh..(h + 1) * dh {
+                    let (Some(&qr), Some(row)) = (q.get(r), wk.get(r * m..(r + 1) * m)) else {
+                        complete = false;
+                        break;
+                    };
+                    let c = qr * sk.at(r) * inv_sqrt_dh;
+                    for (a, &w) in acc.iter_mut().zip(row) {
+                        *a += c * f32::from(w);
+                    }
+                }
+                uh.copy_from_slice(&acc);
+                if !complete {
+                    return;
+                }
+                continue;
+            }
             for r in h * dh..(h + 1) * dh {
                 let (Some(&qr), Some(row)) = (q.get(r), wk.get(r * m..(r + 1) * m)) else {
                     return;
@@ -1018,23 +1084,48 @@ impl FoldedAttention {
         for (i, &s) in inv.iter_mut().zip(&self.sum) {
             *i = if s > 0.0 { 1.0 / s } else { 0.0 };
         }
-        for (r, o) in out.iter_mut().enumerate().take(self.heads * dh) {
-            let h = r / dh;
-            let s = self.sum[h];
-            *o = 0.0;
-            if self.count == 0 || s <= 0.0 {
-                continue;
-            }
-            let (Some(row), Some(yh)) = (wv.get(r * m..(r + 1) * m), y.get(h * m..(h + 1) * m))
-            else {
+        let n = out.len().min(self.heads * dh);
+        for (h, oh) in out[..n].chunks_mut(dh).enumerate() {
+            let s = self.sum.get(h).copied().unwrap_or(0.0);
+            let inv_h = inv.get(h).copied().unwrap_or(0.0);
+            let yh = y.get(h * m..(h + 1) * m);
+            let (Some(yh), false) = (yh, self.count == 0 || s <= 0.0) else {
+                oh.iter_mut().for_each(|o| *o = 0.0);
                 continue;
             };
-            let acc = row
-                .iter()
-                .zip(yh)
-                .map(|(&w, &v)| f32::from(w) * v)
-                .sum::<f32>();
-            *o = sv.at(r) * acc * inv[h];
+            if let Ok(&y8) = <&[f32; FOLD_M]>::try_from(yh) {
+                // The common message length: the head's weighted sum `y8` in registers
+                // across its rows (the same products and sums as below).
+                for (j, o) in oh.iter_mut().enumerate() {
+                    let r = h * dh + j;
+                    *o = match wv.get(r * FOLD_M..(r + 1) * FOLD_M) {
+                        Some(row) => {
+                            let acc = row
+                                .iter()
+                                .zip(&y8)
+                                .map(|(&w, &v)| f32::from(w) * v)
+                                .sum::<f32>();
+                            sv.at(r) * acc * inv_h
+                        }
+                        None => 0.0,
+                    };
+                }
+                continue;
+            }
+            for (j, o) in oh.iter_mut().enumerate() {
+                let r = h * dh + j;
+                *o = match wv.get(r * m..(r + 1) * m) {
+                    Some(row) => {
+                        let acc = row
+                            .iter()
+                            .zip(yh)
+                            .map(|(&w, &v)| f32::from(w) * v)
+                            .sum::<f32>();
+                        sv.at(r) * acc * inv_h
+                    }
+                    None => 0.0,
+                };
+            }
         }
     }
 }
@@ -1118,7 +1209,8 @@ mod tests {
 
     #[test]
     fn quantize_dynamic_stays_within_127() {
-        // The bound the SSAT in quantize_dynamic relies on, at its edges: the element equal
+        // The bound quantize_dynamic relies on (it stores the low byte, no saturation), at
+        // its edges (a value past 127 would wrap and fail here): the element equal
         // to the maximum, both signs, many magnitudes (near-ties of the rounding included).
         let mut bits = 0x0000_0001u32;
         let mut xq = [0i8; 4];
@@ -1502,6 +1594,82 @@ mod tests {
             }
         }
         std::println!("folded attention vs layers + attention: max rel difference {worst:.2e}");
+    }
+
+    #[test]
+    fn folded_attention_unrolled_length_is_bit_identical_to_the_general_loops() {
+        // `fold_query` and `finish` take register-resident loops for `m == FOLD_M`; the
+        // general loops are written out here, and the results must be the same bits.
+        let mut state = 0x1234_5678_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        let m = FOLD_M;
+        for &(heads, dh) in &[(1usize, 32usize), (4, 32), (2, 8), (3, 9)] {
+            for _ in 0..50 {
+                let d = heads * dh;
+                let wk: std::vec::Vec<i8> = (0..d * m).map(|_| next() as i8).collect();
+                let wv: std::vec::Vec<i8> = (0..d * m).map(|_| next() as i8).collect();
+                let f = |n: &mut dyn FnMut() -> u32| (n() % 20001) as f32 / 997.0 - 10.0;
+                let sk: std::vec::Vec<f32> = (0..d).map(|_| f(&mut next)).collect();
+                let sv: std::vec::Vec<f32> = (0..d).map(|_| f(&mut next)).collect();
+                let q: std::vec::Vec<f32> = (0..d).map(|_| f(&mut next)).collect();
+                let fatt = FoldedAttention::new(heads, dh, m);
+                let mut u = std::vec![f32::NAN; d];
+                fatt.fold_query(&wk, &sk[..], &q, &mut u);
+                let inv_sqrt_dh = 1.0 / sqrt(dh as f32);
+                let mut want = std::vec![0.0f32; heads * m];
+                for (h, uh) in want.chunks_exact_mut(m).enumerate() {
+                    for r in h * dh..(h + 1) * dh {
+                        let c = q[r] * sk[r] * inv_sqrt_dh;
+                        for (a, &w) in uh.iter_mut().zip(&wk[r * m..(r + 1) * m]) {
+                            *a += c * f32::from(w);
+                        }
+                    }
+                }
+                assert_eq!(
+                    u[..heads * m]
+                        .iter()
+                        .map(|v| v.to_bits())
+                        .collect::<std::vec::Vec<_>>(),
+                    want.iter()
+                        .map(|v| v.to_bits())
+                        .collect::<std::vec::Vec<_>>()
+                );
+                let mut fatt = FoldedAttention::new(heads, dh, m);
+                let mut y = std::vec![0.0f32; heads * m];
+                let msg: std::vec::Vec<f32> = (0..m).map(|_| f(&mut next) / 10.0).collect();
+                fatt.push(&u, &msg, &mut y);
+                let mut got = std::vec![f32::NAN; d];
+                fatt.finish(&wv, &sv[..], &y, &mut got);
+                for (r, &g) in got.iter().enumerate() {
+                    let h = r / dh;
+                    let acc = wv[r * m..(r + 1) * m]
+                        .iter()
+                        .zip(&y[h * m..(h + 1) * m])
+                        .map(|(&w, &v)| f32::from(w) * v)
+                        .sum::<f32>();
+                    let want = sv[r] * acc * (1.0 / fatt.sum[h]);
+                    assert_eq!(g.to_bits(), want.to_bits(), "{heads} {dh} row {r}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn quantize_dynamic_with_shared_maxima_is_the_same() {
+        let x: std::vec::Vec<f32> = (0..96)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 7.0)
+            .collect();
+        let (a, b) = x.split_at(32);
+        let (mut q0, mut q1) = ([0i8; 96], [0i8; 96]);
+        let s0 = quantize_dynamic(&x, &mut q0);
+        let s1 = quantize_dynamic_with_max(&x, abs_max_bits(a).max(abs_max_bits(b)), &mut q1);
+        assert_eq!(s0.to_bits(), s1.to_bits());
+        assert_eq!(q0, q1);
     }
 
     #[test]
