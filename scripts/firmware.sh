@@ -3,6 +3,8 @@
 # RISC-V images, run both (with a timeout), fail loudly on any mismatch, and print `bench` JSON lines
 # with exact instruction counts (QEMU TCG plugin, firmware/plugin/icount.c) and sizes.
 # See docs/EMBEDDED.md. Usage: scripts/firmware.sh [SEED]
+# FW_MODEL=FILE.cop: the images run that model (e.g. models/1o_10b_vs_1r.cop, the shipped one)
+# instead of fw-gen's random model of the same size; the goldens are recorded with it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
@@ -40,7 +42,12 @@ else
 fi
 
 echo "== firmware: host data (seed $SEED)"
-cargo run --quiet --release --manifest-path firmware/Cargo.toml -p fw-gen -- "$DATA" "$SEED"
+if [ -n "${FW_MODEL:-}" ]; then
+  echo "model: $FW_MODEL"
+  cargo run --quiet --release --manifest-path firmware/Cargo.toml -p fw-gen -- "$DATA" "$SEED" "$(realpath "$FW_MODEL")"
+else
+  cargo run --quiet --release --manifest-path firmware/Cargo.toml -p fw-gen -- "$DATA" "$SEED"
+fi
 
 echo "== firmware: build images"
 cargo build --quiet --release --manifest-path firmware/Cargo.toml -p fw-cm4 --target "$CM4"

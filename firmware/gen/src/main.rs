@@ -13,7 +13,10 @@
 //!   step with probability [`DELIVERY`]; the inputs and outputs of [`RECORDED`] of the agents
 //!   are recorded as the golden values the images must reproduce bit for bit.
 //!
-//! Usage: `fw-gen OUT_DIR [SEED]`. Every random draw comes from `ChaCha8Rng` seeded with
+//! Usage: `fw-gen OUT_DIR [SEED [MODEL.cop]]`. With `MODEL.cop` (e.g. the shipped
+//! `models/1o_10b_vs_1r.cop`; `scripts/firmware.sh` passes `$FW_MODEL`) that file is the
+//! images' model instead of the random one, and the episode is recorded with it (observations,
+//! masks and deliveries still random). Every random draw comes from `ChaCha8Rng` seeded with
 //! `SEED` (default [`DEFAULT_SEED`]).
 
 use std::path::{Path, PathBuf};
@@ -53,6 +56,13 @@ fn main() -> Result<()> {
         Some(s) => s.parse().context("SEED must be an integer")?,
         None => DEFAULT_SEED,
     };
+    let model_file = match args.next() {
+        Some(p) => Some(std::fs::read(&p).with_context(|| format!("reading model {p}"))?),
+        None => None,
+    };
+    if args.next().is_some() {
+        bail!("usage: fw-gen OUT_DIR [SEED [MODEL.cop]]");
+    }
     let out = PathBuf::from(out);
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -61,7 +71,7 @@ fn main() -> Result<()> {
         &out.join("bench.bin"),
         &random_i8_bytes(&mut rng, 64 * 64 + 64),
     )?;
-    let (model, episode) = agent_files(seed)?;
+    let (model, episode) = agent_files(seed, model_file)?;
     write(&out.join("model.cop"), &model)?;
     write(&out.join("episode.bin"), &episode)?;
     println!("fw-gen: wrote {} (seed {seed})", out.display());
@@ -112,17 +122,24 @@ fn dot_file(rng: &mut ChaCha8Rng) -> Vec<u8> {
     f
 }
 
-/// The model file and the recorded episode (see the module docs).
-fn agent_files(seed: u64) -> Result<(Vec<u8>, Vec<u8>)> {
-    let spec = Spec {
-        quant: QuantScheme::Int8V2,
-        ..spec_1o_10b(8, MsgBits::Eight, 1.0)
+/// The model file (`model_file`, or a random one) and the recorded episode (see the module
+/// docs).
+fn agent_files(seed: u64, model_file: Option<Vec<u8>>) -> Result<(Vec<u8>, Vec<u8>)> {
+    let bytes = match model_file {
+        Some(b) => b,
+        None => {
+            let spec = Spec {
+                quant: QuantScheme::Int8V2,
+                ..spec_1o_10b(8, MsgBits::Eight, 1.0)
+            };
+            build_random_model(&spec, seed).0
+        }
     };
-    let (bytes, _) = build_random_model(&spec, seed);
     if bytes.is_empty() {
-        bail!("build_random_model produced no model");
+        bail!("no model bytes (an empty model file, or build_random_model failed)");
     }
     let model = Model::new_checked(&bytes).map_err(|e| anyhow::anyhow!("model: {e}"))?;
+    let spec = model.spec().clone();
     let n = spec.n_agents as usize;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xE915_0DE5);
     let s0: Vec<Vec<f32>> = (0..n).map(|_| random_ego(&spec, &mut rng)).collect();
