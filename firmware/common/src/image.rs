@@ -97,13 +97,7 @@ pub fn run_episodes<C: Counter>(
         { runtime::agent::MAX_F32_SCRATCH },
         { runtime::agent::MAX_I8_SCRATCH },
         { runtime::agent::MAX_I16_SCRATCH },
-    >(
-        meter,
-        probe,
-        kernels,
-        loaded,
-        episode_bin,
-    )
+    >(meter, probe, kernels, loaded, episode_bin)
 }
 
 /// [`run_episodes`] with an agent of scratch arenas `F` (f32), `B` (i8) and `W` (i16): the
