@@ -315,6 +315,11 @@ pub struct AuxConfig {
     /// (`methods::cop::CopAgent::counterfactual_s0_loss`, docs/TRAINER.md; issue 18's
     /// diagnosis, docs/RESULTS.md "Does the COP use s0?"). Default 0 (off).
     pub w_s0_counterfactual: f64,
+    /// Steps the counterfactual-s0 loss unrolls from the moved `s0` (`K`): 1 asks only the
+    /// first step's picture to follow it; `K > 1` also asks agents that have not seen the real
+    /// enemy (and hear only agents that have not) to keep the moved enemy where it went, for
+    /// `K` steps (tch learner only; docs/TRAINER.md). Default 1.
+    pub s0_cf_horizon: u32,
 }
 
 impl Default for TrainConfig {
@@ -429,6 +434,7 @@ impl Default for AuxConfig {
             w_cop: 1.0,
             w_local: 1.0,
             w_s0_counterfactual: 0.0,
+            s0_cf_horizon: 1,
         }
     }
 }
@@ -620,6 +626,9 @@ impl TrainConfig {
             .all(|w| w.is_finite() && *w >= 0.0)
         {
             return bad("aux weights must be finite and >= 0");
+        }
+        if !(1..=1000).contains(&a.s0_cf_horizon) {
+            return bad("aux.s0_cf_horizon must be in 1..=1000");
         }
         let c = &self.cop;
         if !(1..=32).contains(&c.message_bytes) {
@@ -931,11 +940,14 @@ mod tests {
         let c = TrainConfig::from_toml_str("[aux]\nw_local = 0.0\n", "x").unwrap();
         assert_eq!(c.aux.w_local, 0.0);
         assert_eq!(AuxConfig::default().w_s0_counterfactual, 0.0);
+        assert_eq!(AuxConfig::default().s0_cf_horizon, 1);
         for bad in [
             "w_local = -1.0",
             "w_local = nan",
             "w_cop = -0.5",
             "w_s0_counterfactual = -1.0",
+            "s0_cf_horizon = 0",
+            "s0_cf_horizon = 1001",
         ] {
             assert!(
                 matches!(

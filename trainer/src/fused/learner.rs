@@ -36,6 +36,12 @@ pub fn unsupported(cfg: &TrainConfig) -> Option<String> {
             FUSED_METHODS.join(", ")
         ));
     }
+    if cfg.method == "cop" && cfg.aux.w_s0_counterfactual > 0.0 && cfg.aux.s0_cf_horizon > 1 {
+        return Some(format!(
+            "aux.s0_cf_horizon = {} (fused: the counterfactual-s0 loss of the first step only, 1)",
+            cfg.aux.s0_cf_horizon
+        ));
+    }
     None
 }
 

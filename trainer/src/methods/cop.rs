@@ -254,6 +254,7 @@ pub struct CopAgent {
     w_cop: f64,
     w_local: f64,
     w_s0_cf: f64,
+    s0_cf_horizon: i64,
     local: Option<LocalTables>,
 }
 
@@ -335,6 +336,7 @@ impl CopAgent {
             w_cop: cfg.aux.w_cop,
             w_local: cfg.aux.w_local,
             w_s0_cf: cfg.aux.w_s0_counterfactual,
+            s0_cf_horizon: i64::from(cfg.aux.s0_cf_horizon),
         })
     }
 
@@ -467,17 +469,23 @@ impl CopAgent {
 impl CopAgent {
     /// The counterfactual-s0 loss (`aux.w_s0_counterfactual`) of a replay batch, with enemy `e`
     /// of world `b` moved to the map point `points[b, e]` (cells, `[B, E, 2]`; training draws
-    /// them uniformly in the map). `s0_cf` is `batch.ego_s0` with every present enemy row's
-    /// `dx, dy` replaced by `(p_e - pos_i) / 32` (`pos_i` agent `i`'s position at `t = 0`);
-    /// the first step runs from `h_0 = tanh(W_init s0_cf + b)` on the real step-0 inputs (empty
-    /// inbox, as every episode starts), and with `s'` its state decoding and
-    /// `m[b,i,e] = alive_0[b,i] (1 - vis_0[b,i,e]) [s0 health of e > 0] [|p_e - pos_i| >= sight]`
-    /// (agent alive, not seeing `e`, and the moved `e` out of its sight, so the observation does
-    /// not contradict `s0_cf`):
-    /// `L = sum m ((s'_dx_e - dx_cf)^2 + (s'_dy_e - dy_cf)^2) / max(1, 2 sum m)`.
-    /// In training the Roach starts where the Overlord does, so `s0` alone cannot tell the
-    /// tracker which of the two rows says where the Roach is (docs/RESULTS.md, "Does the COP
-    /// use s0?"); this loss shows it `s0`s where they differ. Zero off the world maps.
+    /// them uniformly in the map), over the first `K = aux.s0_cf_horizon` steps. `s0_cf` is
+    /// `batch.ego_s0` with every present enemy row's `dx, dy` replaced by `(p_e - pos_i) / 32`
+    /// (`pos_i` agent `i`'s position at `t = 0`); the network runs `K` steps from
+    /// `h_0 = tanh(W_init s0_cf + b)` on the recorded inputs (step 0's inbox is empty, as every
+    /// episode starts), the moved enemy following its real displacement:
+    /// `target_t = ego_t[e] + (p_e - e_0) / 32`. An agent stays *clean* while it has seen no real
+    /// enemy and had no moved one within sight (`clean_t = clean_{t-1} prod_e [...]`,
+    /// `clean_{-1} = 1`); only clean senders' messages are delivered in this unroll, so a clean
+    /// agent's picture comes from `s0_cf`, its own observations and other clean agents. With
+    /// `s'_t` the state decoding and
+    /// `m_t[b,i,e] = alive_t (1 - vis_t[e]) [e present] [|target_t| >= sight] clean_{t-1}`,
+    /// `L = sum_t sum m_t ((s'_dx_e - target_dx)^2 + (s'_dy_e - target_dy)^2) / max(1, 2 sum m)`.
+    /// `K = 1` is the first step only (the loss as first built). In training the Roach starts
+    /// where the Overlord does, so `s0` alone cannot tell the tracker which of the two rows
+    /// says where the Roach is, and over an episode the picture drifts back to that prior
+    /// (docs/RESULTS.md, "Does the COP use s0?"); this loss shows it `s0`s where they differ,
+    /// and with `K > 1` asks it to keep them. Zero off the world maps.
     pub fn counterfactual_s0_loss(&self, batch: &EpisodeBatch, points: &Tensor) -> Tensor {
         let Some(lt) = &self.local else {
             return Tensor::zeros([], (Kind::Float, batch.obs.device()));
@@ -486,16 +494,14 @@ impl CopAgent {
         let ne = lt.health.size()[0] - na;
         let s0 = &batch.ego_s0; // [B, N, S]
         let pos0 = batch.pos.select(1, 0); // [B, N, 2] cells
-                                           // [B, N, E, 2]: the moved enemies relative to each agent, cells.
+                                           // [B, N, E, 2]: the moved enemies relative to each agent at t = 0, cells.
         let rel = points.unsqueeze(1) - pos0.unsqueeze(2);
         let dxi = lt.dx.narrow(0, na, ne);
         let dyi = lt.dy.narrow(0, na, ne);
+        let hi = lt.health.narrow(0, na, ne);
         let rel_x = rel.select(3, 0) / lt.map_size;
         let rel_y = rel.select(3, 1) / lt.map_size;
-        let present = s0
-            .index_select(2, &lt.health.narrow(0, na, ne))
-            .gt(0.0)
-            .to_kind(Kind::Float); // [B, N, E]
+        let present = s0.index_select(2, &hi).gt(0.0).to_kind(Kind::Float); // [B, N, E]
         let s0_cf = s0
             .index_copy(
                 2,
@@ -507,19 +513,61 @@ impl CopAgent {
                 &dyi,
                 &(&rel_y * &present + s0.index_select(2, &dyi) * (1.0 - &present)),
             );
-        let carry = self.initial_carry(&s0_cf);
-        let out = self.step(&super::StepInputs::from_batch(batch, 0), &carry);
-        let s_hat = &out.aux[1];
-        let far = rel
-            .square()
-            .sum_dim_intlist(-1, false, Kind::Float)
-            .ge(lt.sight * lt.sight)
-            .to_kind(Kind::Float);
-        let unseen = 1.0 - batch.vis.select(1, 0).narrow(2, na, ne);
-        let m = batch.alive.select(1, 0).unsqueeze(2) * unseen * present * far;
-        let se = (s_hat.index_select(2, &dxi) - rel_x).square()
-            + (s_hat.index_select(2, &dyi) - rel_y).square();
-        (se * &m).sum(Kind::Float) / (m.sum(Kind::Float) * 2.0).clamp_min(1.0)
+        // The move of each enemy (ego units), the same for every agent that has it in s0.
+        let off_x = (&rel_x - s0.index_select(2, &dxi)) * &present;
+        let off_y = (&rel_y - s0.index_select(2, &dyi)) * &present;
+        let steps = self.s0_cf_horizon.clamp(1, batch.obs.size()[1]);
+        let valid = step_mask(batch); // [B, T+1, N]
+        let sight2 = lt.sight * lt.sight;
+        let mut carry = self.initial_carry(&s0_cf);
+        let mut clean = Tensor::ones_like(&batch.alive.select(1, 0)); // [B, N]
+        let mut sum = Tensor::zeros([], (Kind::Float, batch.obs.device()));
+        let mut count = Tensor::zeros([], (Kind::Float, batch.obs.device()));
+        for t in 0..steps {
+            let ego = batch.ego.select(1, t);
+            let (tx, ty, alive_e) = if t == 0 {
+                (
+                    rel_x.shallow_clone(),
+                    rel_y.shallow_clone(),
+                    present.shallow_clone(),
+                )
+            } else {
+                (
+                    ego.index_select(2, &dxi) + &off_x,
+                    ego.index_select(2, &dyi) + &off_y,
+                    ego.index_select(2, &hi).gt(0.0).to_kind(Kind::Float) * &present,
+                )
+            };
+            let out = self.step(&StepInputs::from_batch(batch, t), &carry);
+            let s_hat = &out.aux[1];
+            let near = (tx.square() + ty.square())
+                .lt(sight2 / (lt.map_size * lt.map_size))
+                .to_kind(Kind::Float);
+            let seen = batch.vis.select(1, t).narrow(2, na, ne);
+            let m = valid.select(1, t).unsqueeze(2)
+                * (1.0 - &seen)
+                * &alive_e
+                * (1.0 - &near)
+                * clean.unsqueeze(2);
+            let se = (s_hat.index_select(2, &dxi) - &tx).square()
+                + (s_hat.index_select(2, &dyi) - &ty).square();
+            sum += (se * &m).sum(Kind::Float);
+            count += m.sum(Kind::Float);
+            if t + 1 < steps {
+                // Clean after this step: no real enemy seen, no moved one within sight.
+                let hit: Tensor = &seen + &near * &alive_e;
+                let spoiled = hit
+                    .sum_dim_intlist(-1, false, Kind::Float)
+                    .gt(0.0)
+                    .to_kind(Kind::Float);
+                let kept: Tensor = 1.0 - &spoiled;
+                clean = (&clean * kept).detach();
+                let mut next = out.carry;
+                next[2] = &next[2] * clean.unsqueeze(1); // link[b, recv, send]
+                carry = next;
+            }
+        }
+        sum / (count * 2.0).clamp_min(1.0)
     }
 }
 
@@ -890,5 +938,89 @@ mod s0_cf_tests {
         l.backward();
         let g = vs.variables()["agent.init.weight"].grad();
         assert!(g.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+    }
+
+    #[test]
+    fn counterfactual_s0_horizon_keeps_clean_agents_on_the_moved_enemy() {
+        tch::manual_seed(12);
+        let map = MapId::O1B10VsR1;
+        let mut cfg = TrainConfig {
+            method: "cop".into(),
+            ..TrainConfig::default()
+        };
+        cfg.aux.w_s0_counterfactual = 1.0;
+        let dims = crate::export::world_dims(map);
+        let make = crate::sim::factory("1o_10b_vs_1r", "train").unwrap();
+        let envs = (0..2).map(|w| make(w).unwrap()).collect();
+        let mut runner = Runner::new(envs).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let vs1 = nn::VarStore::new(Device::Cpu);
+        let one = CopAgent::new(&(vs1.root() / "agent"), &dims, &cfg).unwrap();
+        let eps = runner.run(&one, &[7, 8], Policy::Greedy, &mut rng).unwrap();
+        let refs: Vec<&crate::replay::Episode> = eps.iter().map(|(e, _)| e).collect();
+        let batch = EpisodeBatch::from_episodes(dims, &refs, Device::Cpu);
+        let ud = crate::eval::hallucination::UnitDims::of_map(map);
+        let (dx, dy) = (ud.dx[11] as i64, ud.dy[11] as i64);
+        let pts = Tensor::rand([2, 1, 2], (Kind::Float, Device::Cpu)) * 32.0;
+        // The same parameters with a horizon of 3.
+        cfg.aux.s0_cf_horizon = 3;
+        let mut vs3 = nn::VarStore::new(Device::Cpu);
+        let three = CopAgent::new(&(vs3.root() / "agent"), &dims, &cfg).unwrap();
+        vs3.copy(&vs1).unwrap();
+        let l1 = one.counterfactual_s0_loss(&batch, &pts);
+        let l3 = three.counterfactual_s0_loss(&batch, &pts);
+        // By hand, step by step: s0_cf, targets that follow the Roach's real move, clean agents
+        // (never saw the Roach, never had the moved one in sight) and only their messages.
+        let s0 = &batch.ego_s0;
+        let pos0 = batch.pos.select(1, 0);
+        let tx0 = (pts.select(2, 0) - pos0.select(2, 0)) / 32.0; // [B, N]
+        let ty0 = (pts.select(2, 1) - pos0.select(2, 1)) / 32.0;
+        let (ox, oy) = (&tx0 - s0.select(2, dx), &ty0 - s0.select(2, dy));
+        let s0_cf = s0.copy();
+        s0_cf.select(2, dx).copy_(&tx0);
+        s0_cf.select(2, dy).copy_(&ty0);
+        let mut carry = one.initial_carry(&s0_cf);
+        let mut clean = Tensor::ones([2, 11], (Kind::Float, Device::Cpu));
+        let (mut sum, mut cnt, mut first) = (0.0, 0.0, 0.0);
+        for t in 0..3 {
+            let ego = batch.ego.select(1, t);
+            let (tx, ty) = (ego.select(2, dx) + &ox, ego.select(2, dy) + &oy);
+            let roach = ego
+                .select(2, ud.health[11] as i64)
+                .gt(0.0)
+                .to_kind(Kind::Float);
+            let out = tch::no_grad(|| one.step(&StepInputs::from_batch(&batch, t), &carry));
+            let s = &out.aux[1];
+            let dist2 = (&tx * 32.0).square() + (&ty * 32.0).square();
+            let far = dist2.ge(81.0).to_kind(Kind::Float);
+            let seen = batch.vis.select(1, t).select(2, 11);
+            let m = step_mask(&batch).select(1, t) * (1.0 - &seen) * &roach * &far * &clean;
+            let se = (s.select(2, dx) - &tx).square() + (s.select(2, dy) - &ty).square();
+            sum += (se * &m).sum(Kind::Float).double_value(&[]);
+            cnt += m.sum(Kind::Float).double_value(&[]);
+            if t == 0 {
+                first = sum / (2.0 * cnt).max(1.0);
+            }
+            clean = &clean * (1.0 - &seen) * (1.0 - (1.0 - &far) * &roach);
+            let mut next = out.carry;
+            next[2] = &next[2] * clean.unsqueeze(1);
+            carry = next;
+        }
+        assert!(cnt > 0.0);
+        let want = sum / (2.0 * cnt);
+        let (g1, g3) = (l1.double_value(&[]), l3.double_value(&[]));
+        assert!(
+            (g1 - first).abs() < 1e-6 * first.max(1e-3),
+            "{g1} vs {first}"
+        );
+        assert!((g3 - want).abs() < 1e-6 * want.max(1e-3), "{g3} vs {want}");
+        // Only the unroll past the first step has an inbox: with K = 1 the attention weights
+        // get no gradient from this loss, with K = 3 they do.
+        l1.backward();
+        l3.backward();
+        let q1 = vs1.variables()["agent.att_q.weight"].grad();
+        let q3 = vs3.variables()["agent.att_q.weight"].grad();
+        assert!(!q1.defined() || q1.abs().sum(Kind::Float).double_value(&[]) == 0.0);
+        assert!(q3.abs().sum(Kind::Float).double_value(&[]) > 0.0);
     }
 }

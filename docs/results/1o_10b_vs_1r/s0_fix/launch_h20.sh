@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Issue 18, drift fix candidate 2: cf_s1's config (both losses) with the counterfactual-s0 loss
+# unrolled over 20 steps (budget_cf_h20.toml), seed 1, 1.75M env steps, tch learner, one thread.
+# Run from the repository root with a release build (feature torch):
+#   docs/results/1o_10b_vs_1r/s0_fix/launch_h20.sh
+# Resume after an interruption:
+#   nohup target/release/cop-train train --resume runs/s0_fix/h20_s1 --quiet >> runs/s0_fix/h20_s1.log 2>&1 &
+set -eu
+HERE=docs/results/1o_10b_vs_1r/s0_fix
+BIN=$(realpath target/release/cop-train)
+mkdir -p runs/s0_fix
+nohup "$BIN" train --map 1o_10b_vs_1r --method cop --seed 1 --steps 1750000 --threads 1 \
+  --config $HERE/budget_cf_h20.toml --out runs/s0_fix/h20_s1 --quiet > runs/s0_fix/h20_s1.log 2>&1 &
