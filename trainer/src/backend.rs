@@ -5,7 +5,7 @@
 //! [`Backend::new`]) turn every request for it (`learner.backend = "tch"`, a method only tch
 //! implements, `learner.device = "cuda"`) into [`LearnerError::NeedsTorch`], which names the fix.
 
-use crate::config::{BackendChoice, DeviceChoice, TrainConfig};
+use crate::config::{BackendChoice, DeviceChoice, InitChoice, TrainConfig};
 use crate::env::EnvDims;
 use crate::fused::{FusedActor, FusedLearner};
 use crate::learner::{LearnerError, TrainStats};
@@ -73,6 +73,40 @@ pub fn check_device(device: DeviceChoice) -> Result<(), LearnerError> {
     }
 }
 
+/// `learner.init = "fused"` for the tch learner: the fused learner's fresh networks (the
+/// `fused-init` stream of `cfg.seed`; target = online, Adam state zero) written to a temporary
+/// checkpoint file and loaded into `l`, the one parameter format both backends read.
+#[cfg(feature = "torch")]
+fn load_fused_init(l: &mut Learner, dims: EnvDims, cfg: &TrainConfig) -> Result<(), LearnerError> {
+    // The networks do not depend on the options only tch implements (a longer
+    // counterfactual-s0 unroll), so build them without those.
+    let mut fc = cfg.clone();
+    fc.learner.backend = BackendChoice::Fused;
+    fc.learner.device = DeviceChoice::Cpu;
+    fc.aux.s0_cf_horizon = 1;
+    if let Some(why) = crate::fused::unsupported(&fc) {
+        return Err(LearnerError::Params(format!(
+            "learner.init = \"fused\": the fused learner has no initialisation for {why}"
+        )));
+    }
+    let f = FusedLearner::new(dims, &fc).map_err(|e| LearnerError::Params(e.to_string()))?;
+    let dir = std::env::temp_dir();
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    let path = dir.join(format!(
+        "cop-fused-init-{}-{nanos}.safetensors",
+        std::process::id()
+    ));
+    let res = f
+        .save_params(&path)
+        .map_err(|e| LearnerError::Params(e.to_string()))
+        .and_then(|_| l.load_params(&path));
+    let _ = std::fs::remove_file(&path);
+    res
+}
+
 impl Backend {
     /// Fails where `cfg` asks for the tch learner and this build lacks it, or for a device that
     /// cannot be used; `Backend::new` would fail the same way (this builds nothing).
@@ -107,11 +141,13 @@ impl Backend {
                 FusedLearner::new(dims, cfg).map_err(|e| LearnerError::Params(e.to_string()))?,
             ))),
             #[cfg(feature = "torch")]
-            _ => Ok(Backend::Tch(Box::new(Learner::new(
-                &dims,
-                cfg,
-                tch_device(cfg.learner.device)?,
-            )?))),
+            _ => {
+                let mut l = Learner::new(&dims, cfg, tch_device(cfg.learner.device)?)?;
+                if cfg.learner.init == InitChoice::Fused {
+                    load_fused_init(&mut l, dims, cfg)?;
+                }
+                Ok(Backend::Tch(Box::new(l)))
+            }
             #[cfg(not(feature = "torch"))]
             _ => unreachable!("Backend::check refuses the tch learner without the feature"),
         }
@@ -272,6 +308,80 @@ mod tests {
         assert!(w.contains("aux.s0_cf_horizon = 20"), "{w}");
         c.aux.w_s0_counterfactual = 0.0;
         assert!(why_tch(&c).is_none(), "the horizon of a loss that is off");
+    }
+
+    #[cfg(feature = "torch")]
+    #[test]
+    fn fused_init_gives_the_tch_learner_the_fused_networks() {
+        use rand::SeedableRng;
+        let mut c = cfg("cop", BackendChoice::Tch, DeviceChoice::Cpu);
+        c.seed = 5;
+        c.learner.init = InitChoice::Fused;
+        let make = crate::sim::factory(&c.map, &c.laydown).unwrap();
+        let envs = (0..3).map(|w| make(w).unwrap()).collect();
+        let mut runner = crate::runner::Runner::new(envs).unwrap();
+        let dims = runner.dims();
+        let mut tch_l = Backend::new(dims, &c).unwrap();
+        let mut fc = c.clone();
+        fc.learner.backend = BackendChoice::Fused;
+        let mut fused_l = Backend::new(dims, &fc).unwrap();
+        assert_eq!((tch_l.name(), fused_l.name()), ("tch", "fused"));
+        // Every tensor of the two checkpoints is equal.
+        let dir = tempfile::tempdir().unwrap();
+        let (pt, pf) = (dir.path().join("t"), dir.path().join("f"));
+        tch_l.save_params(&pt).unwrap();
+        fused_l.save_params(&pf).unwrap();
+        let read = |p: &Path| -> std::collections::BTreeMap<String, Vec<f64>> {
+            tch::Tensor::read_safetensors(p)
+                .unwrap()
+                .into_iter()
+                .map(|(n, t)| {
+                    let v = Vec::<f64>::try_from(t.to_kind(tch::Kind::Double).flatten(0, -1));
+                    (n, v.unwrap())
+                })
+                .collect()
+        };
+        let (a, b) = (read(&pt), read(&pf));
+        assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+        assert!(a.len() > 20);
+        assert_eq!(a, b);
+        // ... unlike the native tch initialisation.
+        c.learner.init = InitChoice::Native;
+        Backend::new(dims, &c).unwrap().save_params(&pt).unwrap();
+        assert_ne!(read(&pt), b);
+        // So the first update on one batch agrees to float rounding.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let eps = runner
+            .run_actor(
+                fused_l.actor().as_mut(),
+                &[31, 32, 33],
+                crate::runner::Policy::EpsGreedy(1.0),
+                &mut rng,
+            )
+            .unwrap();
+        let refs: Vec<&Episode> = eps.iter().map(|(e, _)| e).collect();
+        let (st, sf) = (
+            tch_l.train_step(dims, &refs),
+            fused_l.train_step(dims, &refs),
+        );
+        let close = |x: f64, y: f64| (x - y).abs() <= 1e-4 * x.abs().max(y.abs()).max(1e-3);
+        assert!(close(st.loss, sf.loss), "{} vs {}", st.loss, sf.loss);
+        assert!(
+            close(st.grad_norm, sf.grad_norm),
+            "{} vs {}",
+            st.grad_norm,
+            sf.grad_norm
+        );
+    }
+
+    #[cfg(feature = "torch")]
+    #[test]
+    fn fused_init_is_refused_for_a_method_without_one() {
+        let mut c = cfg("tarmac", BackendChoice::Tch, DeviceChoice::Cpu);
+        c.learner.init = InitChoice::Fused;
+        let dims = crate::export::world_dims(firmware_sim::world::MapId::O1B10VsR1);
+        let e = Backend::new(dims, &c).err().expect("refused").to_string();
+        assert!(e.contains("learner.init") && e.contains("tarmac"), "{e}");
     }
 
     #[cfg(feature = "torch")]

@@ -172,6 +172,24 @@ pub struct LearnerConfig {
     /// libtorch finds one: a build with the feature `cuda`). The fused learner runs on the CPU;
     /// `auto` resolves to tch for `cuda`.
     pub device: DeviceChoice,
+    /// Where a fresh run's initial parameters come from: `native` (default: each backend its
+    /// own, tch from torch's generator, fused from the `fused-init` stream of the seed) or
+    /// `fused` (both from the `fused-init` stream, so a tch run and a fused run of one config
+    /// and seed start from the same networks: the learning-parity comparison of
+    /// docs/RESULTS.md). Only COP, QMIX and QMIX_wState have a fused initialisation. Ignored on
+    /// resume (the checkpoint has the parameters).
+    pub init: InitChoice,
+}
+
+/// [`LearnerConfig::init`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitChoice {
+    /// Each backend draws its own initial parameters.
+    #[default]
+    Native,
+    /// The fused learner's initialisation, whichever backend trains.
+    Fused,
 }
 
 /// [`LearnerConfig::device`] (and `--device` of `train`, `eval`, `export`).
@@ -381,6 +399,7 @@ impl Default for LearnerConfig {
             bootstrap_timeouts: true,
             backend: BackendChoice::Auto,
             device: DeviceChoice::Cpu,
+            init: InitChoice::Native,
         }
     }
 }
