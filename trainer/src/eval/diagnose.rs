@@ -19,7 +19,9 @@
 //! - **Per step** ([`SlotStep`], at `at_steps`): MSE of `u`'s row of the merged COP (all its
 //!   dims, and the position dims of the COP and of `s'` alone), the position error in cells
 //!   where `u` is alive, split for agents that do not see `u` (`hidden_*`), and how often the
-//!   decoded `u` is nearer the true `r` than the true `u` there.
+//!   decoded `u` is nearer the true `r` than the true `u` there; and where the policy has
+//!   taken the agents, their true mean distance to `u` and to `r` (a picture can be right
+//!   while the agents rally at `r`).
 //! - **Dead slots** ([`DeadSlots`]): the true row of a dead (or never spawned) unit is all zero,
 //!   i.e. health 0 *at the agent's own position*; what the COP decodes for such slots.
 //! - **Hallucinations** per time step ([`super::hallucination`], the swarm's definition).
@@ -158,6 +160,11 @@ pub struct SlotStep {
     pub hidden_slope: f64,
     /// Their correlation.
     pub hidden_corr: f64,
+    /// Where the policy takes the agents: their mean true distance to the unit (alive agents
+    /// other than the reference unit, the unit alive), cells.
+    pub agent_dist_cells: f64,
+    /// The same agents' mean true distance to the reference unit, cells (`None`: no reference).
+    pub agent_dist_to_ref_cells: Option<f64>,
 }
 
 /// At `t = 0`, for the agents that do not see the unit (their only source of it is `s0`: no
@@ -259,7 +266,7 @@ struct Sums {
     health: f64,
     // per step: [agent steps, unit alive, visible, cop se, cop pos se, state pos se,
     // err sum (alive), alive n, hidden n, hidden err, hidden nearer]
-    steps: Vec<[f64; 17]>,
+    steps: Vec<[f64; NSUM]>,
     // first-step ablation: hidden agents, unit-row shift, ref-row shift
     first: [f64; 3],
     dead: [f64; 5],
@@ -276,6 +283,9 @@ struct Probe<'a> {
     silence: bool,
     sums: RefCell<Sums>,
 }
+
+/// Sums per at-step (`Sums::steps`).
+const NSUM: usize = 20;
 
 #[cfg(feature = "torch")]
 fn sum(x: &Tensor) -> f64 {
@@ -462,7 +472,7 @@ impl Probe<'_> {
         let hidden = &ualive * (1.0 - inp.vis.select(2, u as i64));
         let wl = alive.unsqueeze(2);
         let err = Self::dist(&pc, &pt);
-        let mut r = [0f64; 17];
+        let mut r = [0f64; NSUM];
         r[0] = sum(&alive);
         r[1] = sum(&ualive);
         r[2] = sum(&vis);
@@ -486,8 +496,25 @@ impl Probe<'_> {
         r[14] = sum(&(pc.square() * &hl));
         r[15] = sum(&(&pt * &pc * &hl));
         r[16] = 2.0 * sum(&hidden);
+        // Where the agents are (the policy, not the picture): true distance to the unit and
+        // to the reference unit, over agents other than the reference unit itself.
+        let mover = match self.ref_unit {
+            Some(ru) if ru < self.ud.n_agents => {
+                let n = self.ud.n_agents as i64;
+                let mut v = vec![1f32; n as usize];
+                v[ru] = 0.0;
+                &ualive * Tensor::from_slice(&v).reshape([1, n])
+            }
+            _ => ualive.shallow_clone(),
+        };
+        let origin = pt.zeros_like();
+        r[17] = sum(&(Self::dist(&pt, &origin) * &mover));
+        if let Some(ru) = self.ref_unit {
+            r[18] = sum(&(Self::dist(&self.pos(&inp.ego, ru), &origin) * &mover));
+        }
+        r[19] = sum(&mover);
         if s.steps.len() < self.at_steps.len() {
-            s.steps.resize(self.at_steps.len(), [0.0; 17]);
+            s.steps.resize(self.at_steps.len(), [0.0; NSUM]);
         }
         for (a, b) in s.steps[k].iter_mut().zip(r) {
             *a += b;
@@ -611,7 +638,7 @@ fn summarize(
         .iter()
         .enumerate()
         .map(|(k, &t)| {
-            let r = s.steps.get(k).copied().unwrap_or([0.0; 17]);
+            let r = s.steps.get(k).copied().unwrap_or([0.0; NSUM]);
             let (hx, hy) = (div(r[11], r[16]), div(r[12], r[16]));
             let hcov = div(r[15], r[16]) - hx * hy;
             let (hvx, hvy) = (div(r[13], r[16]) - hx * hx, div(r[14], r[16]) - hy * hy);
@@ -629,6 +656,8 @@ fn summarize(
                 hidden_nearer_ref_fraction: ref_unit.map(|_| div(r[10], r[8])),
                 hidden_slope: div(hcov, hvx),
                 hidden_corr: div(hcov, (hvx * hvy).sqrt()),
+                agent_dist_cells: div(r[17], r[19]),
+                agent_dist_to_ref_cells: ref_unit.map(|_| div(r[18], r[19])),
             }
         })
         .collect();
@@ -864,7 +893,7 @@ impl FusedProbe<'_> {
         };
         let f = ud.row[u].len() as f64;
         let sc2 = ud.pos_scale * ud.pos_scale;
-        let mut acc = [0f64; 17];
+        let mut acc = [0f64; NSUM];
         for r in 0..rows {
             let alive = f64::from(self.alive[r]) * self.not_self(r);
             let ualive = f64::from(u8::from(x.ego[r * e + ud.health[u]] > 0.0)) * alive;
@@ -905,10 +934,19 @@ impl FusedProbe<'_> {
                 acc[15] += a * b * hidden;
             }
             acc[16] += 2.0 * hidden;
+            let mover = match self.ref_unit {
+                Some(ru) if ru < n && r % n == ru => 0.0,
+                _ => ualive,
+            };
+            acc[17] += f64::from(dist2(pt, [0.0, 0.0])) * mover;
+            if let Some(ru) = self.ref_unit {
+                acc[18] += f64::from(dist2(pos_of(x.ego, e, r, ud, ru), [0.0, 0.0])) * mover;
+            }
+            acc[19] += mover;
         }
         let s = &mut self.sums;
         if s.steps.len() < self.at_steps.len() {
-            s.steps.resize(self.at_steps.len(), [0.0; 17]);
+            s.steps.resize(self.at_steps.len(), [0.0; NSUM]);
         }
         for (a, b) in s.steps[k].iter_mut().zip(acc) {
             *a += b;
@@ -1137,6 +1175,13 @@ mod tests {
         assert_eq!(d.init.agents, 22);
         assert_eq!(d.steps[0].agent_steps, 22.0);
         assert!(d.init.pos_err_cells > 0.0 && d.init.ablate_shift_cells > 0.0);
+        // The training laydown starts the Roach and the Overlord at one corner: the Banelings
+        // are as far from one as from the other at t = 0.
+        let (a, b) = (
+            d.steps[0].agent_dist_cells,
+            d.steps[0].agent_dist_to_ref_cells.unwrap(),
+        );
+        assert!(a > 3.0 && (a - b).abs() < 3.0, "{a} {b}");
         // A dead slot is the all-zero row.
         assert_eq!(d.dead_slots.true_row_max_abs, 0.0);
         assert_eq!(d.hallucinations.per_step[0].t, 0);
