@@ -5,7 +5,7 @@
 //! [`Backend::new`]) turn every request for it (`learner.backend = "tch"`, a method only tch
 //! implements, `learner.device = "cuda"`) into [`LearnerError::NeedsTorch`], which names the fix.
 
-use crate::config::{BackendChoice, DeviceChoice, InitChoice, TrainConfig};
+use crate::config::{BackendChoice, DeviceChoice, TrainConfig};
 use crate::env::EnvDims;
 use crate::fused::{FusedActor, FusedLearner};
 use crate::learner::{LearnerError, TrainStats};
@@ -14,7 +14,8 @@ use crate::runner::Actor;
 use std::path::Path;
 #[cfg(feature = "torch")]
 use {
-    crate::learner::Learner, crate::replay::EpisodeBatch, crate::runner::MethodActor, tch::Device,
+    crate::config::InitChoice, crate::learner::Learner, crate::replay::EpisodeBatch,
+    crate::runner::MethodActor, tch::Device,
 };
 
 /// A run's learner.
