@@ -703,3 +703,60 @@ fn the_joint_choice_example_of_the_docs_works_as_described() {
     }
     assert!(seen.iter().all(|&c| c > 50), "{seen:?}");
 }
+
+/// Every laydown file kept in the repository (`firmware_sim/laydowns/<map>/*.toml`) loads, is
+/// for the map of its directory, and draws valid, varying scenarios.
+#[test]
+fn the_repositorys_laydown_files_load_and_vary() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("laydowns");
+    let mut files = 0;
+    for dir in std::fs::read_dir(&root).unwrap() {
+        let dir = dir.unwrap().path();
+        let map = MapId::from_name(dir.file_name().unwrap().to_str().unwrap()).unwrap();
+        for f in std::fs::read_dir(&dir).unwrap() {
+            let f = f.unwrap().path();
+            if f.extension().and_then(|x| x.to_str()) != Some("toml") {
+                continue;
+            }
+            let lay = Laydown::load(&f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            assert_eq!(lay.map(), map, "{}", f.display());
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let starts: std::collections::HashSet<Vec<u32>> = (0..50)
+                .map(|_| {
+                    let s = lay.sample(&mut rng);
+                    s.spawns
+                        .iter()
+                        .flat_map(|u| [u.x.to_bits(), u.y.to_bits()])
+                        .collect()
+                })
+                .collect();
+            assert!(starts.len() > 1, "{}: 50 identical starts", f.display());
+            files += 1;
+        }
+    }
+    assert!(files >= 12, "{files} laydown files");
+}
+
+/// `train_spread` (issue 18's optional wider training laydown): the Roach at a training corner
+/// and the Overlord at a corner drawn independently of it.
+#[test]
+fn train_spread_draws_the_overlords_corner_independently() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/laydowns/1o_10b_vs_1r/train_spread.toml"
+    );
+    let lay = Laydown::load(path).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut joint = [[0usize; 4]; 4];
+    for _ in 0..8000 {
+        let s = lay.sample_with_jitter(&mut rng, Some(0.0));
+        let r = of(&s, UnitKind::Roach, Side::Enemy)[0];
+        let o = of(&s, UnitKind::Overlord, Side::Ally)[0];
+        joint[corner_index(r.x, r.y)][corner_index(o.x, o.y)] += 1;
+    }
+    // All 16 pairs about equally often (df = 15: P(chi2 > 37.7) = 0.001): independent and
+    // uniform, so the same corner a quarter of the time.
+    let flat: Vec<usize> = joint.iter().flatten().copied().collect();
+    let chi = chi_square(&flat);
+    assert!(chi < 37.7, "{joint:?}, chi2 {chi}");
+}
