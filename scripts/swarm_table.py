@@ -10,10 +10,16 @@ import json
 import sys
 
 
+def name(laydown):
+    """A laydown as both tools print it: a built-in name, or a file's stem."""
+    base = laydown.replace("\\", "/").rsplit("/", 1)[-1]
+    return base[:-5] if base.endswith(".toml") else base
+
+
 def main(argv):
     flt = {}
     if argv[:1] == ["--float"]:
-        flt = {r["laydown"]: r for r in json.load(open(argv[1]))}
+        flt = {name(r["laydown"]): r for r in json.load(open(argv[1]))}
         argv = argv[2:]
     print("| laydown | messages | episodes | win rate % [95% CI] | float win % (diff) | return | COP MSE all / seen / tracked | halluc. within / beyond sight per agent step | delivered frames | Agent::step p50 us | episodes/s per core | radio+harness share |")
     print("|---|---|---:|---|---|---|---|---|---:|---:|---:|---:|")
@@ -28,8 +34,8 @@ def main(argv):
         else:
             msg = "on"
         fl = "-"
-        if r["laydown"] in flt and msg == "on":
-            fw = flt[r["laydown"]]["win_rate"] * 100
+        if name(r["laydown"]) in flt and msg == "on":
+            fw = flt[name(r["laydown"])]["win_rate"] * 100
             fl = f"{fw:.1f} ({o['win_rate'] * 100 - fw:+.1f})"
         p50 = f"{r['timing']['inference']['p50_us']:.1f}"
         print(f"| {r['laydown']} | {msg} | {o['episodes']} | {o['win_rate'] * 100:.1f} [{o['win_rate_lo'] * 100:.1f}, {o['win_rate_hi'] * 100:.1f}] | {fl} | {o['mean_return']:.2f} +- {o['std_return']:.2f} | {c['mse']:.4f} / {c['mse_seen']:.4f} / {c['mse_tracked']:.4f} | {h['within_sight_per_agent_step']:.3f} / {h['beyond_sight_per_agent_step']:.3f} | {m['delivered']} | {p50} | {r['timing']['episodes_per_core_s']:.0f} | {r['timing']['radio_harness_share'] * 100:.1f}% |")

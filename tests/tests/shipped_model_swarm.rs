@@ -1,8 +1,9 @@
-//! The shipped model end to end across the deploy crates: `models/1o_10b_vs_1r.cop` parses with
-//! the runtime, fits the world of `firmware_sim`, and its agents, talking only through the
-//! radio emulator, play the same episodes for any thread count and win clearly more with
-//! messages than without (the paper's message-dropping test; `docs/RESULTS.md` measures
-//! 42.2% vs 14.1% on 2,000 training episodes).
+//! The shipped models end to end across the deploy crates: `models/<map>.cop` parses with the
+//! runtime, fits the world of `firmware_sim`, and its agents, talking only through the radio
+//! emulator, play the same episodes for any thread count and win clearly more with messages
+//! than without (the paper's message-dropping test; `models/1o_10b_vs_1r/swarm.md` measures
+//! 74.4% vs 42.1% on 2,000 training episodes, `models/1o_2r_vs_4r/swarm.md` 89.3% vs 54.4%
+//! on 20,000).
 
 use firmware_sim::laydown::Laydown;
 use firmware_sim::radio::{Profile, RadioConfig};
@@ -10,15 +11,18 @@ use firmware_sim::swarm::{EpisodeStats, Swarm, SwarmConfig};
 use firmware_sim::world::{MapId, WorldConfig};
 use runtime::model::Model;
 
-const MAP: MapId = MapId::O1B10VsR1;
 const EPISODES: usize = 120;
 
-fn shipped() -> Vec<u8> {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/1o_10b_vs_1r.cop");
+fn shipped(map: MapId) -> Vec<u8> {
+    let path = format!(
+        "{}/../models/{}.cop",
+        env!("CARGO_MANIFEST_DIR"),
+        map.name()
+    );
     std::fs::read(path).expect("the shipped model file")
 }
 
-fn config(no_messages: bool) -> SwarmConfig {
+fn config(map: MapId, no_messages: bool) -> SwarmConfig {
     let radio = RadioConfig {
         profile: Profile::Ideal,
         // The range the model was trained with.
@@ -26,8 +30,8 @@ fn config(no_messages: bool) -> SwarmConfig {
         ..RadioConfig::default()
     };
     let mut c = SwarmConfig::new(
-        WorldConfig::new(MAP),
-        Laydown::builtin(MAP, "train").unwrap(),
+        WorldConfig::new(map),
+        Laydown::builtin(map, "train").unwrap(),
         radio,
     );
     c.seed = 20_000;
@@ -35,8 +39,8 @@ fn config(no_messages: bool) -> SwarmConfig {
     c
 }
 
-fn play(model: &Model<'_>, no_messages: bool, threads: usize) -> Vec<EpisodeStats> {
-    let swarm = Swarm::new(model, config(no_messages)).unwrap();
+fn play(map: MapId, model: &Model<'_>, no_messages: bool, threads: usize) -> Vec<EpisodeStats> {
+    let swarm = Swarm::new(model, config(map, no_messages)).unwrap();
     assert!(swarm.warnings().is_empty(), "{:?}", swarm.warnings());
     swarm
         .run(EPISODES, threads, &|| {})
@@ -50,14 +54,16 @@ fn wins(s: &[EpisodeStats]) -> usize {
     s.iter().filter(|e| e.won).count()
 }
 
-#[test]
-fn the_shipped_model_plays_deterministically_and_its_messages_matter() {
-    let bytes = shipped();
+/// Plays `map`'s shipped model on `train` with messages (1 and 2 threads) and without; checks
+/// the two thread counts agree and every message-free episode ends properly; returns the wins
+/// with and without messages.
+fn on_off(map: MapId) -> (usize, usize) {
+    let bytes = shipped(map);
     let model = Model::new_checked(&bytes).unwrap();
     assert_eq!(model.spec().msg_bytes, 8);
 
-    let on = play(&model, false, 1);
-    let on2 = play(&model, false, 2);
+    let on = play(map, &model, false, 1);
+    let on2 = play(map, &model, false, 2);
     let key = |s: &EpisodeStats| (s.won, s.steps, s.ret.to_bits(), s.action_checksum);
     assert_eq!(
         on.iter().map(key).collect::<Vec<_>>(),
@@ -65,21 +71,41 @@ fn the_shipped_model_plays_deterministically_and_its_messages_matter() {
         "episodes differ between 1 and 2 threads"
     );
 
-    let off = play(&model, true, 2);
-    let (w_on, w_off) = (wins(&on), wins(&off));
+    let off = play(map, &model, true, 2);
+    // Without messages nothing is delivered, yet every episode still ends properly.
+    for s in &off {
+        assert_eq!(s.messages.delivered, 0);
+        assert!(s.won || s.timeout || s.dead_allies == map.n_agents());
+    }
+    (wins(&on), wins(&off))
+}
+
+#[test]
+fn the_shipped_model_plays_deterministically_and_its_messages_matter() {
+    let (w_on, w_off) = on_off(MapId::O1B10VsR1);
     // A trained model: far above the untrained plumbing model, which wins nothing here.
     assert!(
         w_on * 4 >= EPISODES,
         "{w_on} wins of {EPISODES} with messages"
     );
-    // Binomial noise at 120 episodes is about +-5 points; the measured gap is 28.
+    // Binomial noise at 120 episodes is about +-5 points; the measured gap is 32
+    // (models/1o_10b_vs_1r/swarm.md).
     assert!(
         w_on >= w_off + EPISODES / 10,
         "messages on {w_on} vs off {w_off} wins of {EPISODES}"
     );
-    // Without messages nothing is delivered, yet every episode still ends properly.
-    for s in &off {
-        assert_eq!(s.messages.delivered, 0);
-        assert!(s.won || s.timeout || s.dead_allies == 11);
-    }
+}
+
+#[test]
+fn the_shipped_1o_2r_vs_4r_model_plays_deterministically_and_its_messages_matter() {
+    let (w_on, w_off) = on_off(MapId::O1R2VsR4);
+    // Measured 89.3% with and 54.4% without messages (models/1o_2r_vs_4r/swarm.md).
+    assert!(
+        w_on * 10 >= EPISODES * 7,
+        "{w_on} wins of {EPISODES} with messages"
+    );
+    assert!(
+        w_on >= w_off + EPISODES / 5,
+        "messages on {w_on} vs off {w_off} wins of {EPISODES}"
+    );
 }

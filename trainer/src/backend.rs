@@ -300,11 +300,13 @@ mod tests {
         }
         #[cfg(feature = "torch")]
         assert!(Backend::check(&cfg("tarmac", Auto, Cpu)).is_ok());
-        // A counterfactual-s0 horizon beyond the first step is tch's alone.
+        // A counterfactual-s0 horizon beyond the first step runs on the fused learner, except
+        // with message dropout (tch's alone).
         let mut c = cfg("cop", Auto, Cpu);
         c.aux.w_s0_counterfactual = 1.0;
-        assert!(why_tch(&c).is_none());
         c.aux.s0_cf_horizon = 20;
+        assert!(why_tch(&c).is_none());
+        c.cop.message_dropout = 0.5;
         let w = why_tch(&c).unwrap();
         assert!(w.contains("aux.s0_cf_horizon = 20"), "{w}");
         c.aux.w_s0_counterfactual = 0.0;

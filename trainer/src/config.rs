@@ -336,7 +336,8 @@ pub struct AuxConfig {
     /// Steps the counterfactual-s0 loss unrolls from the moved `s0` (`K`): 1 asks only the
     /// first step's picture to follow it; `K > 1` also asks agents that have not seen the real
     /// enemy (and hear only agents that have not) to keep the moved enemy where it went, for
-    /// `K` steps (tch learner only; docs/TRAINER.md). Default 1.
+    /// `K` steps (both learners; the fused one refuses `K > 1` with message dropout;
+    /// docs/TRAINER.md). Default 1.
     pub s0_cf_horizon: u32,
 }
 
@@ -566,7 +567,37 @@ impl TrainConfig {
             path: p.clone(),
             source,
         })?;
-        Self::from_toml_str(&text, &p)
+        let mut cfg = Self::from_toml_str(&text, &p)?;
+        if let Some(dir) = path.parent() {
+            cfg.anchor_laydown_paths(dir);
+        }
+        Ok(cfg)
+    }
+
+    /// Relative laydown paths (`laydown` and `schedule.track_laydowns`) name files relative to
+    /// the working directory, as on the command line; one that is not there but is found
+    /// relative to `dir` (the directory of the config file it was read from) is taken from
+    /// there. So a run directory whose `config.toml` says
+    /// `laydown = "../../firmware_sim/laydowns/M/L.toml"` evaluates and exports from any working
+    /// directory, while configs saved by runs started in the repository root keep their meaning.
+    /// Built-in names and paths found nowhere are left as they are (the laydown's own error
+    /// names them when it is resolved).
+    pub fn anchor_laydown_paths(&mut self, dir: &Path) {
+        let anchor = |l: &mut String| {
+            let p = Path::new(l.as_str());
+            if firmware_sim::laydown::BUILTIN_NAMES.contains(&l.as_str())
+                || p.is_absolute()
+                || p.exists()
+            {
+                return;
+            }
+            let there = dir.join(p);
+            if there.is_file() {
+                *l = there.display().to_string();
+            }
+        };
+        anchor(&mut self.laydown);
+        self.schedule.track_laydowns.iter_mut().for_each(anchor);
     }
 
     /// The resolved config as TOML (what runs print and save).
@@ -863,6 +894,33 @@ mod tests {
             format!("config file /nonexistent/cop/config.toml: {io}")
         );
         assert_eq!(chain.matches(&io).count(), 1, "{chain}");
+    }
+
+    #[test]
+    fn laydown_paths_are_found_next_to_the_config_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let sub = dir.path().join("run");
+        std::fs::create_dir(&sub).unwrap();
+        std::fs::write(dir.path().join("spread.toml"), "not parsed here").unwrap();
+        let cfg = sub.join("config.toml");
+        std::fs::write(
+            &cfg,
+            "map = \"1o_10b_vs_1r\"\nlaydown = \"../spread.toml\"\n\
+             [schedule]\ntrack_laydowns = [\"test3\", \"../spread.toml\", \"nowhere.toml\"]\n",
+        )
+        .unwrap();
+        let c = TrainConfig::load(&cfg).unwrap();
+        let want = sub.join("../spread.toml").display().to_string();
+        assert_eq!(c.laydown, want);
+        assert_eq!(c.schedule.track_laydowns, ["test3", &want, "nowhere.toml"]);
+        assert!(Path::new(&c.laydown).is_file());
+        // A path that exists from the working directory keeps its meaning.
+        let mut here = TrainConfig {
+            laydown: "Cargo.toml".into(),
+            ..TrainConfig::default()
+        };
+        here.anchor_laydown_paths(&sub);
+        assert_eq!(here.laydown, "Cargo.toml");
     }
 
     #[test]

@@ -132,15 +132,18 @@ fn cop_gradient_matches_finite_differences() {
 /// state decoder, the LOP encoder; fewer where a tensor has fewer), distinct, drawn among
 /// those with a gradient above 1e-3 of the tensor's largest; all but at most 3 must pass the
 /// rule of [`check`] with the floor of the tolerance at 1e-3 instead of 1e-2. Every other
-/// tensor's gradient must be exactly zero.
-#[test]
-fn cop_counterfactual_s0_gradient_matches_finite_differences() {
+/// tensor's gradient must be exactly zero. With `horizon > 1` the same for the multi-step loss
+/// (`CopNet::counterfactual_s0_unroll`; its message path is checked against tch in
+/// `fused_cf_horizon.rs`).
+fn counterfactual_s0_check(horizon: u32) {
     use trainer::fused::batch::Batch;
+    use trainer::fused::cop::CfUnroll;
     use trainer::fused::learner::{AgentNet, AgentTape};
     use trainer::fused::params::View;
     let mut cfg = tiny("cop");
     cfg.map = "1o_10b_vs_1r".into();
     cfg.aux.w_s0_counterfactual = 1.0;
+    cfg.aux.s0_cf_horizon = horizon;
     cfg.aux.w_lop = 0.0;
     cfg.aux.w_cop = 0.0;
     cfg.aux.w_local = 0.0;
@@ -174,6 +177,8 @@ fn cop_counterfactual_s0_gradient_matches_finite_differences() {
         .draw_s0_cf_points(bt.b, &mut ChaCha8Rng::seed_from_u64(4))
         .expect("the loss is on");
     let mut tape = nets.new_tape();
+    let mut ws = CfUnroll::default();
+    let mut scratch = vec![0f32; l.params.len()];
     let mut term = |params: &[f32], grad: Option<&mut Vec<f32>>| -> f64 {
         let AgentTape::Cop(t) = &mut tape else {
             unreachable!()
@@ -182,6 +187,13 @@ fn cop_counterfactual_s0_gradient_matches_finite_differences() {
             layout: &nets.layout,
             data: params,
         };
+        if horizon > 1 {
+            let g = grad.unwrap_or(&mut scratch);
+            g.fill(0.0);
+            return net
+                .counterfactual_s0_unroll(v, &nets.layout, g, &bt, &points, &mut ws)
+                .unwrap();
+        }
         net.forward(v, &bt, t, None, None);
         let loss = net.counterfactual_s0(v, &bt, t, &points).unwrap();
         if let Some(g) = grad {
@@ -259,7 +271,17 @@ fn cop_counterfactual_s0_gradient_matches_finite_differences() {
             ));
         }
     }
-    eprintln!("s0_cf loss {l0:.5e}; {pass}/{total}");
+    eprintln!("s0_cf loss (K = {horizon}) {l0:.5e}; {pass}/{total}");
     eprintln!("{}", report.join("\n"));
     assert!(pass + 3 >= total, "{pass}/{total}\n{}", report.join("\n"));
+}
+
+#[test]
+fn cop_counterfactual_s0_gradient_matches_finite_differences() {
+    counterfactual_s0_check(1);
+}
+
+#[test]
+fn cop_multi_step_counterfactual_s0_gradient_matches_finite_differences() {
+    counterfactual_s0_check(6);
 }

@@ -156,6 +156,50 @@ impl Batch {
         self.filled.clear();
     }
 
+    /// The first `steps` steps of this batch (`steps - 1` transitions; `1 <= steps <= T + 1`)
+    /// written into `out` (its buffers reused): the unroll of the multi-step counterfactual-s0
+    /// loss.
+    pub fn head_into(&self, steps: usize, out: &mut Batch) {
+        assert!((1..=self.steps()).contains(&steps), "head of {steps} steps");
+        let (r, b) = (self.rows(), self.b);
+        let cut = |dst: &mut Vec<f32>, src: &[f32], rows: usize| {
+            let w = if src.is_empty() { 0 } else { src.len() / rows };
+            dst.clear();
+            dst.extend_from_slice(&src[..(steps * rows * w).min(src.len())]);
+        };
+        let tr = self.steps() * r;
+        cut(&mut out.obs, &self.obs, tr);
+        cut(&mut out.last_action, &self.last_action, tr);
+        cut(&mut out.ego, &self.ego, tr);
+        cut(&mut out.pos, &self.pos, tr);
+        cut(&mut out.alive, &self.alive, tr);
+        cut(&mut out.vis, &self.vis, tr);
+        cut(&mut out.state, &self.state, self.steps() * b);
+        let per_step = |v: usize| v / self.steps().max(1);
+        out.avail.clear();
+        out.avail
+            .extend_from_slice(&self.avail[..steps * per_step(self.avail.len())]);
+        let tt = self.t.max(1);
+        let keep = steps - 1;
+        out.actions.clear();
+        out.actions
+            .extend_from_slice(&self.actions[..keep * (self.actions.len() / tt)]);
+        for (dst, src) in [
+            (&mut out.reward, &self.reward),
+            (&mut out.terminated, &self.terminated),
+            (&mut out.filled, &self.filled),
+        ] {
+            dst.clear();
+            dst.extend_from_slice(&src[..keep * (src.len() / tt)]);
+        }
+        out.ego_s0.clear();
+        out.ego_s0.extend_from_slice(&self.ego_s0);
+        out.b = self.b;
+        out.n = self.n;
+        out.t = keep;
+        out.dims = self.dims;
+    }
+
     /// `[(T+1) B N]`: agent alive at a real step (step t is real iff `t <= len`: step 0 iff
     /// transition 0 is real, step t > 0 iff transition t - 1 is).
     pub fn step_mask(&self) -> Vec<f32> {

@@ -204,6 +204,9 @@ pub struct CopNet {
     w_lop: f32,
     w_cop: f32,
     w_s0_cf: f32,
+    /// `aux.s0_cf_horizon`: the steps the counterfactual-s0 loss unrolls (1: the first step
+    /// only, [`CopNet::counterfactual_s0`]; more: [`CopNet::counterfactual_s0_unroll`]).
+    s0_cf_horizon: usize,
 }
 
 /// Stacked copies of weight blocks that share an input, so one GEMM computes them all
@@ -310,6 +313,22 @@ pub struct CopTape {
     dloc_ready: bool,
     /// The counterfactual first step ([`CopNet::counterfactual_s0`]), rows `[B N]`.
     cf: CfTape,
+    /// `[(T+1) B N]`, empty unless set: the links of messages sent at step t are multiplied
+    /// by the sender's entry (the clean senders of [`CopNet::counterfactual_s0_unroll`]).
+    cf_keep: Vec<f32>,
+    /// `[(T+1) B N, E]`, empty unless set: a gradient w.r.t. `s'` that [`CopNet::backward`]
+    /// adds to the auxiliary losses' (the multi-step counterfactual-s0 loss's).
+    ds_extra: Vec<f32>,
+}
+
+/// The multi-step counterfactual-s0 loss's own unroll ([`CopNet::counterfactual_s0_unroll`]):
+/// the first `K` steps of the batch with `s0_cf` and its tape (buffers reused across updates).
+#[derive(Clone, Debug, Default)]
+pub struct CfUnroll {
+    batch: Batch,
+    tape: Box<CopTape>,
+    dq: Vec<f32>,
+    mask: Vec<f32>,
 }
 
 /// The counterfactual-s0 loss's first step (rows `[B N]`): its `s0_cf`, `h_0`, the GRU's
@@ -504,6 +523,7 @@ impl CopNet {
             w_lop: cfg.aux.w_lop as f32,
             w_cop: cfg.aux.w_cop as f32,
             w_s0_cf: cfg.aux.w_s0_counterfactual as f32,
+            s0_cf_horizon: cfg.aux.s0_cf_horizon.max(1) as usize,
         }
     }
 }
@@ -896,6 +916,9 @@ impl CopNet {
                         && bt.alive[ri] > 0.5
                         && bt.alive[rj] > 0.5;
                     let mut v = f32::from(u8::from(on));
+                    if on && !tape.cf_keep.is_empty() {
+                        v *= tape.cf_keep[rj];
+                    }
                     if on && self.dropout > 0.0 {
                         if let Some(rng) = rng.as_deref_mut() {
                             if rng.random::<f64>() < self.dropout {
@@ -1232,6 +1255,144 @@ impl CopNet {
         cf.ready = false;
     }
 
+    /// The steps the counterfactual-s0 loss unrolls (`aux.s0_cf_horizon`, at least 1).
+    pub fn s0_cf_horizon(&self) -> usize {
+        self.s0_cf_horizon
+    }
+
+    /// The counterfactual-s0 loss over `K = min(aux.s0_cf_horizon, T + 1)` steps (`K > 1`; the
+    /// tch method's [`crate::methods::cop::CopAgent::counterfactual_s0_loss`], same formula,
+    /// masks and normalisation; docs/TRAINER.md, "Counterfactual horizon"), its gradient added
+    /// to `g`. With `s0_cf` as in [`CopNet::counterfactual_s0`] and each moved enemy's offset
+    /// `off = s0_cf - s0` (ego units), the first `K` steps of `bt` run again from
+    /// `h_0 = tanh(W_init s0_cf + b)` on the recorded inputs, every link of a message sent at
+    /// step t multiplied by the sender's `clean` after step t; at step t the target of enemy
+    /// `e` is `(p - pos_i) / 32` at t = 0 and `ego_t[e] + off` after, and
+    /// `m = step_mask (1 - vis_t[e]) alive_e (1 - near) clean` (`alive_e`: present in `s0` and,
+    /// after t = 0, alive in `ego_t`; `near`: the target within sight), `clean` starting at 1
+    /// and cleared for good after a step where the agent sees a real enemy or has a moved
+    /// living one within sight; `L = sum m ((s'_dx - tx)^2 + (s'_dy - ty)^2) / max(1, 2 sum m)`.
+    /// The masks depend on the batch only, so the unroll is the network's own forward (with
+    /// the sender mask) and its own backward (no TD or auxiliary gradient, the loss's gradient
+    /// w.r.t. `s'` injected). `None` when the loss is off or `K = 1`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn counterfactual_s0_unroll(
+        &self,
+        p: View<'_>,
+        lay: &Layout,
+        g: &mut [f32],
+        bt: &Batch,
+        points: &[f32],
+        ws: &mut CfUnroll,
+    ) -> Option<f64> {
+        let ne = self.s0_cf_enemies()?;
+        let lp = self.local.as_ref()?;
+        let k = self.s0_cf_horizon.min(bt.steps());
+        if k < 2 {
+            return None;
+        }
+        let Sizes { n, e, a, .. } = self.sz;
+        let r = bt.b * n;
+        let (na, nu) = (lp.n_agents, lp.n_units);
+        assert_eq!(points.len(), bt.b * ne * 2, "points [B, E, 2]");
+        bt.head_into(k, &mut ws.batch);
+        // s0_cf, the offsets and the first step's targets per (row, enemy).
+        let mut off = vec![(0f32, 0f32); r * ne];
+        let mut present = vec![0f32; r * ne];
+        let mut t0 = vec![(0f32, 0f32); r * ne];
+        for row in 0..r {
+            let bi = row / n;
+            let (x0, y0) = (bt.pos[row * 2], bt.pos[row * 2 + 1]);
+            for en in 0..ne {
+                let u = na + en;
+                let pt = &points[(bi * ne + en) * 2..][..2];
+                let (tx, ty) = ((pt[0] - x0) / lp.map_size, (pt[1] - y0) / lp.map_size);
+                t0[row * ne + en] = (tx, ty);
+                if bt.ego_s0[row * e + lp.health[u]] > 0.0 {
+                    present[row * ne + en] = 1.0;
+                    let (kx, ky) = (row * e + lp.dx[u], row * e + lp.dy[u]);
+                    off[row * ne + en] = (tx - bt.ego_s0[kx], ty - bt.ego_s0[ky]);
+                    ws.batch.ego_s0[kx] = tx;
+                    ws.batch.ego_s0[ky] = ty;
+                }
+            }
+        }
+        // The masks, targets and clean senders of every step (from the batch alone).
+        let valid = bt.step_mask();
+        let near2 = lp.sight * lp.sight / (lp.map_size * lp.map_size);
+        let mut clean = vec![1f32; r];
+        let mut keep = vec![0f32; k * r];
+        let mut terms = Vec::with_capacity(k * r * ne); // (mask, tx, ty)
+        for t in 0..k {
+            for row in 0..r {
+                let rt = t * r + row;
+                let mut hit = false;
+                for en in 0..ne {
+                    let u = na + en;
+                    let (tx, ty, alive_e) = if t == 0 {
+                        let (tx, ty) = t0[row * ne + en];
+                        (tx, ty, present[row * ne + en])
+                    } else {
+                        let (ox, oy) = off[row * ne + en];
+                        let eg = &bt.ego[rt * e..(rt + 1) * e];
+                        let alive = f32::from(u8::from(eg[lp.health[u]] > 0.0));
+                        (
+                            eg[lp.dx[u]] + ox,
+                            eg[lp.dy[u]] + oy,
+                            alive * present[row * ne + en],
+                        )
+                    };
+                    let near = f32::from(u8::from(tx * tx + ty * ty < near2));
+                    let seen = bt.vis[rt * nu + u];
+                    let m = valid[rt] * (1.0 - seen) * alive_e * (1.0 - near) * clean[row];
+                    terms.push((m, tx, ty));
+                    hit |= seen + near * alive_e > 0.0;
+                }
+                if hit {
+                    clean[row] = 0.0;
+                }
+                keep[rt] = clean[row];
+            }
+        }
+        let tape = &mut ws.tape;
+        tape.cf_keep = keep;
+        tape.ds_extra.clear();
+        self.forward(p, &ws.batch, tape, None, None);
+        tape.cf_keep.clear();
+        // The loss and its gradient w.r.t. s'.
+        let hc = self.cols().hc;
+        reuse(&mut tape.ds_extra, k * r * e);
+        tape.ds_extra.fill(0.0);
+        let (mut num, mut cnt) = (0f64, 0f64);
+        for (i, &(m, tx, ty)) in terms.iter().enumerate() {
+            if m == 0.0 {
+                continue;
+            }
+            let (rt, u) = (i / ne, na + i % ne);
+            let (ex, ey) = (
+                tape.hc[rt * hc + lp.dx[u]] - tx,
+                tape.hc[rt * hc + lp.dy[u]] - ty,
+            );
+            num += (m * (ex * ex + ey * ey)) as f64;
+            cnt += m as f64;
+            tape.ds_extra[rt * e + lp.dx[u]] += 2.0 * m * ex;
+            tape.ds_extra[rt * e + lp.dy[u]] += 2.0 * m * ey;
+        }
+        let z = (2.0 * cnt).max(1.0);
+        let kw = self.w_s0_cf / z as f32;
+        for v in &mut tape.ds_extra {
+            *v *= kw;
+        }
+        // Its backward alone: no TD gradient, no auxiliary loss (zero step mask).
+        reuse(&mut ws.dq, k * r * a);
+        ws.dq.fill(0.0);
+        reuse(&mut ws.mask, k * r);
+        ws.mask.fill(0.0);
+        self.backward(p, lay, g, &ws.batch, tape, &ws.dq, &ws.mask);
+        tape.ds_extra.clear();
+        Some(self.w_s0_cf as f64 * num / z)
+    }
+
     /// Adds to `g` the gradients of `sum(dq * q) + aux losses` for the last forward (with the
     /// counterfactual-s0 loss where [`CopNet::counterfactual_s0`] ran after it).
     #[allow(clippy::too_many_arguments)]
@@ -1336,6 +1497,13 @@ impl CopNet {
             if local_on {
                 for (v, &l) in drs.iter_mut().zip(&tape.dloc[row * e..(row + 1) * e]) {
                     *v += l;
+                }
+            }
+        }
+        if !tape.ds_extra.is_empty() {
+            for (row, dx) in tape.ds_extra.chunks_exact(e).enumerate().take(tr) {
+                for (v, &x) in tape.dhc[row * c.hc..row * c.hc + e].iter_mut().zip(dx) {
+                    *v += x;
                 }
             }
         }

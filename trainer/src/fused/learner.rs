@@ -36,10 +36,15 @@ pub fn unsupported(cfg: &TrainConfig) -> Option<String> {
             FUSED_METHODS.join(", ")
         ));
     }
-    if cfg.method == "cop" && cfg.aux.w_s0_counterfactual > 0.0 && cfg.aux.s0_cf_horizon > 1 {
+    if cfg.method == "cop"
+        && cfg.aux.w_s0_counterfactual > 0.0
+        && cfg.aux.s0_cf_horizon > 1
+        && cfg.cop.message_dropout > 0.0
+    {
         return Some(format!(
-            "aux.s0_cf_horizon = {} (fused: the counterfactual-s0 loss of the first step only, 1)",
-            cfg.aux.s0_cf_horizon
+            "aux.s0_cf_horizon = {} with cop.message_dropout = {} (fused: the multi-step \
+             counterfactual-s0 unroll without message dropout)",
+            cfg.aux.s0_cf_horizon, cfg.cop.message_dropout
         ));
     }
     None
@@ -260,6 +265,8 @@ pub struct FusedLearner {
     batch: Batch,
     online: Workspace,
     target_ws: Workspace,
+    /// The multi-step counterfactual-s0 loss's unroll (`aux.s0_cf_horizon > 1`).
+    cf_unroll: super::cop::CfUnroll,
     threads: usize,
 }
 
@@ -321,6 +328,7 @@ impl FusedLearner {
             batch: Batch::default(),
             online: ws(),
             target_ws: ws(),
+            cf_unroll: Default::default(),
             threads: cfg.torch_threads.max(1),
             nets,
         })
@@ -503,6 +511,7 @@ impl FusedLearner {
         // The agent's backward with its large products split over the threads allowed.
         let grad = &mut self.grad;
         let online = &mut self.online.agent;
+        let cf_ws = &mut self.cf_unroll;
         super::linalg::with_threads(self.threads, || match (&nets.agent, online) {
             (AgentNet::Rnn(net), AgentTape::Rnn(tape)) => {
                 net.backward(vp, &nets.layout, grad, bt, tape, &dq)
@@ -515,12 +524,20 @@ impl FusedLearner {
                 if let Some(l) = local {
                     aux.push(("local".to_string(), l));
                 }
-                if let Some(pts) = &s0_cf_points {
+                let horizon = net.s0_cf_horizon();
+                if let (Some(pts), 1) = (&s0_cf_points, horizon) {
                     if let Some(l) = net.counterfactual_s0(vp, bt, tape, pts) {
                         aux.push(("s0_cf".to_string(), l));
                     }
                 }
                 net.backward(vp, &nets.layout, grad, bt, tape, &dq, &mask);
+                if let (Some(pts), true) = (&s0_cf_points, horizon > 1) {
+                    if let Some(l) =
+                        net.counterfactual_s0_unroll(vp, &nets.layout, grad, bt, pts, cf_ws)
+                    {
+                        aux.push(("s0_cf".to_string(), l));
+                    }
+                }
             }
             _ => unreachable!("a tape of another network"),
         });
