@@ -233,6 +233,11 @@ pub struct TrainOptions<'a> {
     pub out: PathBuf,
     /// Continue from `out/checkpoint`.
     pub resume: bool,
+    /// With `resume`: start from an empty replay buffer instead of the checkpoint's
+    /// `replay.bin` (for a checkpoint that carries none, such as a shipped model's). Parameters,
+    /// optimizer moments, counters and RNG streams are restored; learning pauses until
+    /// `batch_size` new episodes are in the buffer, as at the start of a run.
+    pub fresh_replay: bool,
     /// Show a progress bar.
     pub progress: bool,
     /// Map/laydown provenance for `run.json`.
@@ -399,8 +404,21 @@ pub fn train(cfg: &TrainConfig, opts: &TrainOptions<'_>) -> Result<TrainSummary,
             .map_err(|e| TrainError::Run(format!("{}: {e}", st.display())))?;
         learner.load_params(&ck.join("params.safetensors"))?;
         let rp = ck.join("replay.bin");
-        let f = fs::File::open(&rp).map_err(io_err(&rp))?;
-        let buffer = ReplayBuffer::read_from(&mut BufReader::with_capacity(1 << 20, f))?;
+        let buffer = if opts.fresh_replay {
+            eprintln!(
+                "--fresh-replay: {} not read; the replay buffer starts empty",
+                rp.display()
+            );
+            ReplayBuffer::new(dims, cfg.learner.buffer_size)
+        } else {
+            let f = fs::File::open(&rp).map_err(|e| {
+                TrainError::Run(format!(
+                    "{}: {e} (a checkpoint without its replay buffer resumes only with --fresh-replay)",
+                    rp.display()
+                ))
+            })?;
+            ReplayBuffer::read_from(&mut BufReader::with_capacity(1 << 20, f))?
+        };
         truncate_metrics(&metrics_path, progress.t_env)?;
         truncate_metrics(&track_path, progress.t_env)?;
         eprintln!(

@@ -37,6 +37,7 @@ fn every_baseline_learns_the_toy_game() {
         let opts = TrainOptions {
             out: dir.path().to_path_buf(),
             resume: false,
+            fresh_replay: false,
             progress: false,
             map: "toy".into(),
             make_env: &make,

@@ -90,6 +90,7 @@ fn tiny_budget_baseline_runs_on_the_real_map_stay_finite() {
         let opts = TrainOptions {
             out: dir.path().to_path_buf(),
             resume: false,
+            fresh_replay: false,
             progress: false,
             map: "1o_10b_vs_1r".into(),
             make_env: make.as_ref(),

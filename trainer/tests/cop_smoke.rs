@@ -43,6 +43,7 @@ fn tiny_budget_cop_run_stays_finite() {
     let opts = TrainOptions {
         out: dir.path().join("run"),
         resume: false,
+        fresh_replay: false,
         progress: false,
         map: cfg.map.clone(),
         make_env: make.as_ref(),

@@ -33,6 +33,7 @@ fn train_toy(cfg: &TrainConfig, out: &std::path::Path) -> Result<TrainSummary, T
     let opts = TrainOptions {
         out: out.to_path_buf(),
         resume: false,
+        fresh_replay: false,
         progress: false,
         map: "toy".into(),
         make_env: &make,
@@ -199,6 +200,7 @@ fn tiny_qmix_run_on_the_real_map_is_finite() {
     let opts = TrainOptions {
         out: dir.path().to_path_buf(),
         resume: false,
+        fresh_replay: false,
         progress: false,
         map: "1o_10b_vs_1r".into(),
         make_env: make.as_ref(),

@@ -219,3 +219,75 @@ fn eval_reports_every_laydown() {
         .unwrap();
     assert!(String::from_utf8_lossy(&md.stdout).contains("| laydown |"));
 }
+
+/// A checkpoint without its `replay.bin` (as shipped models carry) is refused by a plain
+/// `--resume` with an error naming the way out, and resumes with `--fresh-replay`: the budget is
+/// reached, the metrics rows before the checkpoint are kept, and training goes on past it.
+#[test]
+fn a_checkpoint_without_replay_resumes_only_with_fresh_replay() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("cfg.toml");
+    std::fs::write(&cfg, CONFIG).unwrap();
+    let out = tmp.path().join("run");
+    let mut args = start_args(&out, &cfg);
+    let i = args.iter().position(|a| a == STEPS).unwrap();
+    args[i] = "1000".into();
+    assert!(cop_train().args(&args).status().unwrap().success());
+    let ck = checkpoint_t_env(&out).unwrap();
+    // The rows a resume keeps: the header and those before the checkpoint.
+    let before: Vec<String> = rows(&out)
+        .into_iter()
+        .filter(|r| {
+            r.split(',')
+                .next()
+                .unwrap()
+                .parse::<f64>()
+                .map_or(true, |t| (t as u64) < ck)
+        })
+        .collect();
+    std::fs::remove_file(out.join("checkpoint/replay.bin")).unwrap();
+
+    let run = out.to_str().unwrap();
+    let o = cop_train()
+        .args(["train", "--resume", run, "--steps", "2000", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--fresh-replay"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+
+    let o = cop_train()
+        .args(["train", "--fresh-replay", "--steps", "2000"])
+        .output()
+        .unwrap();
+    assert!(
+        !o.status.success(),
+        "--fresh-replay without --resume was accepted"
+    );
+
+    let o = cop_train()
+        .args([
+            "train",
+            "--resume",
+            run,
+            "--fresh-replay",
+            "--steps",
+            "2000",
+            "--quiet",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(checkpoint_t_env(&out).unwrap() >= 2000 && ck < 2000);
+    let after = rows(&out);
+    assert!(after.len() > before.len(), "no rows after the resume");
+    assert_eq!(
+        after[..before.len()],
+        before[..],
+        "rows before the checkpoint changed"
+    );
+    assert!(out.join("checkpoint/replay.bin").is_file());
+}

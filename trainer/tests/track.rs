@@ -36,6 +36,7 @@ fn run(cfg: &TrainConfig, dir: &std::path::Path, resume: bool) {
     let opts = TrainOptions {
         out: dir.to_path_buf(),
         resume,
+        fresh_replay: false,
         progress: false,
         map: cfg.map.clone(),
         make_env: make.as_ref(),
@@ -91,6 +92,7 @@ fn an_unknown_tracked_laydown_fails_before_the_run_starts() {
     let opts = TrainOptions {
         out: dir.path().join("run"),
         resume: false,
+        fresh_replay: false,
         progress: false,
         map: c.map.clone(),
         make_env: make.as_ref(),

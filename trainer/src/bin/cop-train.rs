@@ -306,6 +306,11 @@ struct TrainArgs {
     /// raise the budget).
     #[arg(long, value_name = "DIR")]
     resume: Option<PathBuf>,
+    /// With --resume: start from an empty replay buffer when the checkpoint has no
+    /// `replay.bin` (a shipped model's checkpoint carries none). Weights, Adam moments, counters
+    /// and RNG streams are restored; learning waits for a batch of new episodes.
+    #[arg(long, requires = "resume")]
+    fresh_replay: bool,
     /// Worlds rolled out in parallel [default: 8].
     #[arg(long, value_name = "K")]
     envs: Option<usize>,
@@ -504,7 +509,7 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
             .collect();
             if !given.is_empty() {
                 return Err(cli_error::usage(format!(
-                    "--resume uses the run's saved config: only --steps, --threads, --backend, --device and --quiet may be given (not {})",
+                    "--resume uses the run's saved config: only --steps, --threads, --backend, --device, --fresh-replay and --quiet may be given (not {})",
                     given.join(", ")
                 )));
             }
@@ -587,6 +592,7 @@ fn cmd_train(a: TrainArgs) -> Result<()> {
     let opts = TrainOptions {
         out: out.clone(),
         resume,
+        fresh_replay: a.fresh_replay,
         progress: !a.quiet,
         map: cfg.map.clone(),
         make_env: make.as_ref(),
