@@ -76,7 +76,7 @@ fn bad_flags_and_command_lines_are_usage_errors() {
     assert_usage_error(
         &COP_TRAIN,
         &["train", "--resume", "unused", "--envs", "4", "--freeze-policy"],
-        "--resume uses the run's saved config: only --steps, --threads, --backend, --device and --quiet may be given (not --envs, --freeze-policy)\n",
+        "--resume uses the run's saved config: only --steps, --threads, --backend, --device, --fresh-replay and --quiet may be given (not --envs, --freeze-policy)\n",
     );
     assert_usage_error(
         &COP_TRAIN,
@@ -167,7 +167,7 @@ fn old_spellings_still_work() {
     assert_usage_error(
         &COP_TRAIN,
         &["train", "--resume", "unused", "--comm-range", "5"],
-        "--resume uses the run's saved config: only --steps, --threads, --backend, --device and --quiet may be given (not --range)\n",
+        "--resume uses the run's saved config: only --steps, --threads, --backend, --device, --fresh-replay and --quiet may be given (not --range)\n",
     );
     // `--laydown` on a list command: parsed (the failure is the missing run, status 1).
     let msg = assert_runtime_error(
