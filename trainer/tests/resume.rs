@@ -47,6 +47,18 @@ fn checkpoint_t_env(dir: &Path) -> Option<u64> {
     v["t_env"].as_u64()
 }
 
+/// Trains the toy run of `start_args` for `steps` env steps into `tmp/run` and returns its dir.
+fn train_toy(tmp: &Path, steps: &str) -> std::path::PathBuf {
+    let cfg = tmp.join("cfg.toml");
+    std::fs::write(&cfg, CONFIG).unwrap();
+    let out = tmp.join("run");
+    let mut args = start_args(&out, &cfg);
+    let i = args.iter().position(|a| a == STEPS).unwrap();
+    args[i] = steps.into();
+    assert!(cop_train().args(&args).status().unwrap().success());
+    out
+}
+
 #[test]
 fn killed_run_resumes_without_losing_or_repeating_data() {
     let tmp = tempfile::tempdir().unwrap();
@@ -173,13 +185,7 @@ fn bad_flags_and_files_give_clear_errors() {
 #[test]
 fn eval_reports_every_laydown() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = tmp.path().join("cfg.toml");
-    std::fs::write(&cfg, CONFIG).unwrap();
-    let out = tmp.path().join("run");
-    let mut args = start_args(&out, &cfg);
-    let i = args.iter().position(|a| a == STEPS).unwrap();
-    args[i] = "600".into();
-    assert!(cop_train().args(&args).status().unwrap().success());
+    let out = train_toy(tmp.path(), "600");
     let o = cop_train()
         .args([
             "eval",
@@ -226,13 +232,7 @@ fn eval_reports_every_laydown() {
 #[test]
 fn a_checkpoint_without_replay_resumes_only_with_fresh_replay() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = tmp.path().join("cfg.toml");
-    std::fs::write(&cfg, CONFIG).unwrap();
-    let out = tmp.path().join("run");
-    let mut args = start_args(&out, &cfg);
-    let i = args.iter().position(|a| a == STEPS).unwrap();
-    args[i] = "1000".into();
-    assert!(cop_train().args(&args).status().unwrap().success());
+    let out = train_toy(tmp.path(), "1000");
     let ck = checkpoint_t_env(&out).unwrap();
     // The rows a resume keeps: the header and those before the checkpoint.
     let before: Vec<String> = rows(&out)
