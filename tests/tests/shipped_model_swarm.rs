@@ -3,7 +3,7 @@
 //! emulator, play the same episodes for any thread count and win clearly more with messages
 //! than without (the paper's message-dropping test; `models/1o_10b_vs_1r/swarm.md` measures
 //! 74.4% vs 42.1% on 2,000 training episodes, `models/1o_2r_vs_4r/swarm.md` 89.3% vs 54.4%
-//! on 20,000).
+//! and `models/3s_vs_5z/swarm.md` 93.05% vs 11.8% on 20,000).
 
 use firmware_sim::laydown::Laydown;
 use firmware_sim::radio::{Profile, RadioConfig};
@@ -106,6 +106,21 @@ fn the_shipped_1o_2r_vs_4r_model_plays_deterministically_and_its_messages_matter
     );
     assert!(
         w_on >= w_off + EPISODES / 5,
+        "messages on {w_on} vs off {w_off} wins of {EPISODES}"
+    );
+}
+
+#[test]
+fn the_shipped_3s_vs_5z_model_plays_deterministically_and_its_messages_matter() {
+    let (w_on, w_off) = on_off(MapId::S3VsZ5);
+    // Measured 93.05% with and 11.8% without messages on 20,000 training episodes
+    // (models/3s_vs_5z/swarm.md).
+    assert!(
+        w_on * 10 >= EPISODES * 8,
+        "{w_on} wins of {EPISODES} with messages"
+    );
+    assert!(
+        w_on >= w_off + EPISODES / 2,
         "messages on {w_on} vs off {w_off} wins of {EPISODES}"
     );
 }

@@ -3,7 +3,7 @@
 //! parity episodes) reproduce each file byte for byte, and on recorded world episodes the
 //! quantized runtime agents pick the float agents' greedy action as often as each model's
 //! README measured (issue 4's 97% target on 1o_10b_vs_1r; the near-tied steps of the other
-//! maps keep theirs at 95.67% and 93.07%, with >= 99.7% of the decisive steps agreeing).
+//! maps keep theirs at 95.67% and 91.15%, with all of their decisive steps agreeing).
 
 use std::path::Path;
 use trainer::export::{export_run, ExportOptions, ExportReport};
@@ -68,6 +68,7 @@ fn shipped_1o_2r_vs_4r_model_is_reproducible_and_agrees_on_decisive_steps() {
 
 #[test]
 fn shipped_3s_vs_5z_model_is_reproducible_and_agrees_on_decisive_steps() {
-    // models/3s_vs_5z/export.log: 93.07% of 45,980 steps, 99.71% of the 4,548 decisive ones.
-    check_near_tied("3s_vs_5z", 0.92, 1_000);
+    // models/3s_vs_5z/export.log: 91.15% of 43,134 steps, all of the 2,212 decisive ones (the
+    // rest are near-ties, mean |dQ| 0.0034).
+    check_near_tied("3s_vs_5z", 0.91, 2_000);
 }
