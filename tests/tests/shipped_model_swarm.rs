@@ -80,47 +80,38 @@ fn on_off(map: MapId) -> (usize, usize) {
     (wins(&on), wins(&off))
 }
 
+/// `on_off(map)`, then at least `min_on` % wins with messages and at least `min_gap` points
+/// more than without (binomial noise at 120 episodes is about +-5 points).
+fn messages_matter(map: MapId, min_on: usize, min_gap: usize) {
+    let (w_on, w_off) = on_off(map);
+    assert!(
+        w_on * 100 >= EPISODES * min_on,
+        "{}: {w_on} wins of {EPISODES} with messages",
+        map.name()
+    );
+    assert!(
+        w_on * 100 >= (w_off * 100 + EPISODES * min_gap),
+        "{}: messages on {w_on} vs off {w_off} wins of {EPISODES}",
+        map.name()
+    );
+}
+
 #[test]
 fn the_shipped_model_plays_deterministically_and_its_messages_matter() {
-    let (w_on, w_off) = on_off(MapId::O1B10VsR1);
-    // A trained model: far above the untrained plumbing model, which wins nothing here.
-    assert!(
-        w_on * 4 >= EPISODES,
-        "{w_on} wins of {EPISODES} with messages"
-    );
-    // Binomial noise at 120 episodes is about +-5 points; the measured gap is 32
-    // (models/1o_10b_vs_1r/swarm.md).
-    assert!(
-        w_on >= w_off + EPISODES / 10,
-        "messages on {w_on} vs off {w_off} wins of {EPISODES}"
-    );
+    // A trained model, far above the untrained plumbing model (which wins nothing here);
+    // measured 74.4% with and 42.1% without messages (models/1o_10b_vs_1r/swarm.md).
+    messages_matter(MapId::O1B10VsR1, 25, 10);
 }
 
 #[test]
 fn the_shipped_1o_2r_vs_4r_model_plays_deterministically_and_its_messages_matter() {
-    let (w_on, w_off) = on_off(MapId::O1R2VsR4);
     // Measured 89.3% with and 54.4% without messages (models/1o_2r_vs_4r/swarm.md).
-    assert!(
-        w_on * 10 >= EPISODES * 7,
-        "{w_on} wins of {EPISODES} with messages"
-    );
-    assert!(
-        w_on >= w_off + EPISODES / 5,
-        "messages on {w_on} vs off {w_off} wins of {EPISODES}"
-    );
+    messages_matter(MapId::O1R2VsR4, 70, 20);
 }
 
 #[test]
 fn the_shipped_3s_vs_5z_model_plays_deterministically_and_its_messages_matter() {
-    let (w_on, w_off) = on_off(MapId::S3VsZ5);
     // Measured 93.05% with and 11.8% without messages on 20,000 training episodes
     // (models/3s_vs_5z/swarm.md).
-    assert!(
-        w_on * 10 >= EPISODES * 8,
-        "{w_on} wins of {EPISODES} with messages"
-    );
-    assert!(
-        w_on >= w_off + EPISODES / 2,
-        "messages on {w_on} vs off {w_off} wins of {EPISODES}"
-    );
+    messages_matter(MapId::S3VsZ5, 80, 50);
 }
