@@ -3,8 +3,9 @@
 
 usage: scripts/dropping_table.py [MODELS_DIR]      # default: models
 
-Reads MODELS_DIR/<map>/swarm/<laydown>-{on,off,loss30}.json (`cop-sim run --json`, written by
-docs/results/ship_map.sh) for the built-in laydowns train, test1, test2, test3 and prints, per
+Reads MODELS_DIR/<map>/swarm20k/<laydown>-{on,off,loss30}.json where a model has that folder
+(20,000 episodes per laydown), else MODELS_DIR/<map>/swarm/ (`cop-sim run --json`, written by
+docs/results/ship_map.sh), for the built-in laydowns train, test1, test2, test3, and prints, per
 map and laydown, the win rate with messages, with every inbox empty, their difference with its
 95% interval (normal approximation of two independent proportions), and under 30% loss.
 """
@@ -31,11 +32,13 @@ def pct(r):
 def main(argv):
     root = argv[0] if argv else "models"
     maps = sorted(d for d in os.listdir(root) if os.path.isdir(os.path.join(root, d, "swarm")))
+    folder = {m: "swarm20k" if os.path.isdir(os.path.join(root, m, "swarm20k")) else "swarm"
+              for m in maps}
     print("| map | laydown | episodes | messages on % | off % | on - off [95% CI] | 30% loss % |")
     print("|---|---|---:|---:|---:|---|---:|")
     for m in maps:
         for lay in LAYDOWNS:
-            on, off, loss = (load(os.path.join(root, m, "swarm", f"{lay}-{v}.json"))
+            on, off, loss = (load(os.path.join(root, m, folder[m], f"{lay}-{v}.json"))
                              for v in ("on", "off", "loss30"))
             if on is None:
                 continue
