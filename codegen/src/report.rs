@@ -418,5 +418,13 @@ mod tests {
             core::mem::size_of::<Agent<'static, 'static, 655, 392, 167>>()
         );
         assert!(sized_agent_bytes(&spec) < agent_state_bytes());
+        spec.quant = QuantScheme::Int8V3;
+        let s = ScratchSizes::of(&spec);
+        assert_eq!((s.f32s, s.i8s, s.i16s), (655, 96, 463));
+        assert_eq!(
+            sized_agent_bytes(&spec),
+            core::mem::size_of::<Agent<'static, 'static, 655, 96, 463>>()
+        );
+        assert!(sized_agent_bytes(&spec) < agent_state_bytes());
     }
 }

@@ -308,6 +308,7 @@ fn spec_const(o: &mut String, spec: &Spec) {
     let quant = match spec.quant {
         QuantScheme::Int8V1 => "Int8V1",
         QuantScheme::Int8V2 => "Int8V2",
+        QuantScheme::Int8V3 => "Int8V3",
     };
     let _ = writeln!(o, "        quant: QuantScheme::{quant},");
     let _ = writeln!(o, "        msg_clip: clip_table([");

@@ -8,14 +8,13 @@ use crate::kernels::{
     abs_max_bits, argmax_available, dense_dequant, dense_dequant_with, dense_f32,
     dense_hybrid_quantized, dense_hybrid_with, dense_requant, dense_requant_with, gru_update,
     quantize_act16_recip, quantize_act_recip, quantize_dynamic, quantize_dynamic_with_max, recip,
-    tanh, FoldedAttention, OnlineAttention, ZeroBias,
+    tanh, FoldedAttention, OnlineAttention, QuantInt, ZeroBias,
 };
 use crate::model::{DenseView, Model};
-use crate::quant::dequantize_i8;
 use crate::spec::{
-    ActPoint, Layer, QuantScheme, MAX_ACTIONS, MAX_AGENTS, MAX_COP_DIM, MAX_EGO, MAX_GRU_IN,
-    MAX_HIDDEN, MAX_LAYER_IN, MAX_LOP_HIDDEN, MAX_MSG_BYTES, MAX_MSG_ELEMS, MAX_OBS, MAX_Q_HIDDEN,
-    MAX_Q_IN, MAX_UNITS, MAX_Z_LOP, MERGE_NO_OBS,
+    ActPoint, Layer, MAX_ACTIONS, MAX_AGENTS, MAX_COP_DIM, MAX_EGO, MAX_GRU_IN, MAX_HIDDEN,
+    MAX_LAYER_IN, MAX_LOP_HIDDEN, MAX_MSG_BYTES, MAX_MSG_ELEMS, MAX_OBS, MAX_Q_HIDDEN, MAX_Q_IN,
+    MAX_UNITS, MAX_Z_LOP, MERGE_NO_OBS,
 };
 
 /// One received message: sender agent id, age in steps (informational: the model has no age
@@ -216,9 +215,10 @@ pub const MAX_I8_SCRATCH: usize =
     MAX_LAYER_IN + 2 * MAX_OBS + 2 * MAX_LOP_HIDDEN + MAX_Z_LOP + MAX_Q_IN + MAX_Q_HIDDEN;
 
 /// Length of the i16 scratch arena at the maximum capacities (the default `W` of [`Agent`]):
-/// the wide points of [`QuantScheme::Int8V2`], `z_lop` and the Q head input (an `Int8V1`
-/// model needs none).
-pub const MAX_I16_SCRATCH: usize = MAX_Z_LOP + MAX_Q_IN;
+/// the wide points of [`crate::spec::QuantScheme::Int8V3`]: the observation, the two LOP
+/// hidden layers, `o'`, `z_lop` and the Q head input (`Int8V2` needs only the last two, an
+/// `Int8V1` model none).
+pub const MAX_I16_SCRATCH: usize = 2 * MAX_OBS + 2 * MAX_LOP_HIDDEN + MAX_Z_LOP + MAX_Q_IN;
 
 /// The scratch one model needs: its buffers' used lengths, laid end to end in two arenas.
 /// An `Agent<'m, 'a, F, B>` with `F >= f32s` and `B >= i8s` runs the model; `cop-codegen`
@@ -250,7 +250,9 @@ struct Lens {
     z: u16,
     qin: u16,
     q1: u16,
-    // i16 arena (wide points of Int8V2).
+    // i16 arena (wide points of Int8V2 and Int8V3).
+    obs16: u16,
+    lop16: u16,
     z16: u16,
     qin16: u16,
 }
@@ -266,11 +268,27 @@ impl Lens {
         let gin = spec.gru_in();
         let qh = spec.q_hidden as usize;
         let n = |v: usize| v.min(usize::from(u16::MAX)) as u16;
-        let wide = spec.quant == QuantScheme::Int8V2;
-        // Int8V2: z_lop and the Q head input are int16, Q head 1's f32 output goes to the
-        // first GRU gate buffer (dead by then; widened if the Q head is wider than 3H).
-        let (narrow, wide16) = if wide { (0, 1) } else { (1, 0) };
-        let gates = if wide { (3 * hn).max(qh) } else { 3 * hn };
+        // Each point's buffer is in the i8 or the i16 arena, by the scheme (one factor is 1,
+        // the other 0). Int8V2 and Int8V3: Q head 1's f32 output goes to the first GRU gate
+        // buffer (dead by then; widened if the Q head is wider than 3H).
+        let q = spec.quant;
+        let split = |p: ActPoint| -> (usize, usize) {
+            if q.wide(p) {
+                (0, 1)
+            } else {
+                (1, 0)
+            }
+        };
+        let (narrow_o, wide_o) = split(ActPoint::Obs);
+        let (narrow_h, wide_h) = split(ActPoint::LopEnc1);
+        let (narrow, wide16) = split(ActPoint::ZLop);
+        let (narrow_q, wide_q) = split(ActPoint::QIn);
+        let narrow_q1 = usize::from(q.uses(ActPoint::Q1));
+        let gates = if q.uses(ActPoint::Q1) {
+            3 * hn
+        } else {
+            (3 * hn).max(qh)
+        };
         Lens {
             feat: n(l + hn),
             cop: n(d),
@@ -280,13 +298,15 @@ impl Lens {
             // The widest hybrid-layer input: Init (ego), AttQ and MsgEnc ([z, h]), AttK/AttV
             // (the message), GruIh, GruHh and StateDec (h).
             xq: n((l + hn).max(gin).max(hn).max(s_dim).max(m)),
-            obs: n(o),
-            lop: spec.lop_hidden,
+            obs: n(narrow_o * o),
+            lop: n(narrow_h * usize::from(spec.lop_hidden)),
             z: n(narrow * l),
-            qin: n(narrow * (s_dim + hn)),
-            q1: n(narrow * qh),
+            qin: n(narrow_q * (s_dim + hn)),
+            q1: n(narrow_q1 * qh),
+            obs16: n(wide_o * o),
+            lop16: n(wide_h * usize::from(spec.lop_hidden)),
             z16: n(wide16 * l),
-            qin16: n(wide16 * (s_dim + hn)),
+            qin16: n(wide_q * (s_dim + hn)),
         }
     }
 
@@ -300,7 +320,7 @@ impl Lens {
                 + u(self.z)
                 + u(self.qin)
                 + u(self.q1),
-            i16s: u(self.z16) + u(self.qin16),
+            i16s: 2 * u(self.obs16) + 2 * u(self.lop16) + u(self.z16) + u(self.qin16),
         }
     }
 }
@@ -340,7 +360,11 @@ struct FloatScratch<'x> {
 
 /// A step's i16 buffers, cut from the arena.
 struct WideScratch<'x> {
+    obs_q: &'x mut [i16],
+    e1: &'x mut [i16],
     z: &'x mut [i16],
+    d1: &'x mut [i16],
+    ohat_q: &'x mut [i16],
     qin: &'x mut [i16],
 }
 
@@ -372,7 +396,11 @@ impl Lens {
 
     fn wides<'x>(&self, mut w: &'x mut [i16]) -> WideScratch<'x> {
         WideScratch {
+            obs_q: take(&mut w, usize::from(self.obs16)),
+            e1: take(&mut w, usize::from(self.lop16)),
             z: take(&mut w, usize::from(self.z16)),
+            d1: take(&mut w, usize::from(self.lop16)),
+            ohat_q: take(&mut w, usize::from(self.obs16)),
             qin: take(&mut w, usize::from(self.qin16)),
         }
     }
@@ -601,6 +629,99 @@ fn requant_with<X: crate::kernels::QuantInt, Y: crate::kernels::QuantInt>(
     );
 }
 
+/// The decoded observation `o'` on its grid (int8, or int16 under `Int8V3`).
+enum Decoded<'x> {
+    Narrow(&'x [i8]),
+    Wide(&'x [i16]),
+}
+
+impl Decoded<'_> {
+    /// Element `i` as i32, `None` past the end (or past `MAX_OBS`).
+    #[inline(always)]
+    fn get(&self, i: usize) -> Option<i32> {
+        if i >= MAX_OBS {
+            return None;
+        }
+        match self {
+            Decoded::Narrow(v) => v.get(i).map(|&q| i32::from(q)),
+            Decoded::Wide(v) => v.get(i).map(|&q| i32::from(q)),
+        }
+    }
+}
+
+/// Step 1, the LOP autoencoder on the integer path with its points on any grids: `O` for the
+/// observation and `o'`, `H` for the two hidden layers, `Z` for `z_lop` (all int8 under
+/// `Int8V1`, `Z = i16` under `Int8V2`, all int16 under `Int8V3`). Writes `o'` on its grid and
+/// the dequantized `z_lop` into `feat`. The buffers are the checked scratch
+/// (`Agent::check_scratch`): long enough for the model's spec.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn lop_forward<O: QuantInt, H: QuantInt, Z: QuantInt>(
+    model: &Model<'_>,
+    obs: &[f32],
+    obs_q: &mut [O],
+    e1: &mut [H],
+    z: &mut [Z],
+    d1: &mut [H],
+    ohat: &mut [O],
+    feat: &mut [f32],
+) {
+    let spec = model.spec();
+    let (o, le, l) = (
+        spec.obs_dim as usize,
+        spec.lop_hidden as usize,
+        spec.z_lop as usize,
+    );
+    // One reciprocal per activation point, a multiply per element.
+    let aq = model.act(ActPoint::Obs);
+    let inv = recip(aq.scale);
+    for (q, &x) in obs_q.iter_mut().zip(obs) {
+        *q = O::quantize_recip(x, inv, aq.zero_point);
+    }
+    let zp = |p| model.act(p).zero_point;
+    let (obs_q, e1r, zr, d1r) = (
+        &obs_q[..o.min(obs_q.len())],
+        &mut e1[..],
+        &mut z[..],
+        &mut d1[..],
+    );
+    requant_with(
+        model.layer(Layer::LopEnc1),
+        obs_q,
+        zp(ActPoint::LopEnc1),
+        true,
+        e1r,
+    );
+    let e1r = &e1r[..le.min(e1r.len())];
+    requant_with(
+        model.layer(Layer::LopEnc2),
+        e1r,
+        zp(ActPoint::ZLop),
+        false,
+        zr,
+    );
+    let zr = &zr[..l.min(zr.len())];
+    requant_with(
+        model.layer(Layer::LopDec1),
+        zr,
+        zp(ActPoint::LopDec1),
+        true,
+        d1r,
+    );
+    let d1r = &d1r[..le.min(d1r.len())];
+    requant_with(
+        model.layer(Layer::LopDec2),
+        d1r,
+        zp(ActPoint::ObsHat),
+        false,
+        ohat,
+    );
+    let zq = model.act(ActPoint::ZLop);
+    for (f, &q) in feat.iter_mut().zip(zr) {
+        *f = (q.wide() - zq.zero_point) as f32 * zq.scale;
+    }
+}
+
 fn requant(view: &DenseView<'_>, x: &[i8], out_zp: i32, relu: bool, out: &mut [i8]) {
     let rows = view.rows.min(out.len());
     dense_requant(
@@ -771,72 +892,16 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
         let mut sf = self.lens.floats(&mut self.f);
         let mut sb = self.lens.bytes(&mut self.b);
         let sw = self.lens.wides(&mut self.w);
-        let wide = spec.quant == QuantScheme::Int8V2;
+        let scheme = spec.quant;
 
-        // 1. LOP autoencoder (integer path).
-        // One reciprocal per activation point, a multiply per element (`quantize_act_recip`).
-        let aq = model.act(ActPoint::Obs);
-        let inv = recip(aq.scale);
-        for (q, &x) in sb.obs_q.iter_mut().zip(obs) {
-            *q = quantize_act_recip(x, inv, aq.zero_point);
-        }
-        let zp = |p| model.act(p).zero_point;
-        requant(
-            model.layer(Layer::LopEnc1),
-            &sb.obs_q[..o],
-            zp(ActPoint::LopEnc1),
-            true,
-            sb.e1,
-        );
-        let le = spec.lop_hidden as usize;
-        if wide {
-            // Int8V2: z_lop on the int16 grid.
-            requant_with(
-                model.layer(Layer::LopEnc2),
-                &sb.e1[..le],
-                zp(ActPoint::ZLop),
-                false,
-                sw.z,
-            );
-            requant_with(
-                model.layer(Layer::LopDec1),
-                &sw.z[..l],
-                zp(ActPoint::LopDec1),
-                true,
-                sb.d1,
-            );
+        // 1. LOP autoencoder (integer path), its points in the i8 or i16 arena by the scheme.
+        let feat = &mut sf.feat[..l];
+        if scheme.wide(ActPoint::Obs) {
+            lop_forward(model, obs, sw.obs_q, sw.e1, sw.z, sw.d1, sw.ohat_q, feat);
+        } else if scheme.wide(ActPoint::ZLop) {
+            lop_forward(model, obs, sb.obs_q, sb.e1, sw.z, sb.d1, sb.ohat_q, feat);
         } else {
-            requant(
-                model.layer(Layer::LopEnc2),
-                &sb.e1[..le],
-                zp(ActPoint::ZLop),
-                false,
-                sb.z_q,
-            );
-            requant(
-                model.layer(Layer::LopDec1),
-                &sb.z_q[..l],
-                zp(ActPoint::LopDec1),
-                true,
-                sb.d1,
-            );
-        }
-        requant(
-            model.layer(Layer::LopDec2),
-            &sb.d1[..le],
-            zp(ActPoint::ObsHat),
-            false,
-            sb.ohat_q,
-        );
-        let zq = model.act(ActPoint::ZLop);
-        if wide {
-            for (f, &q) in sf.feat.iter_mut().zip(&sw.z[..l]) {
-                *f = (i32::from(q) - zq.zero_point) as f32 * zq.scale;
-            }
-        } else {
-            for (f, &q) in sf.feat.iter_mut().zip(&sb.z_q[..l]) {
-                *f = dequantize_i8(q, zq.scale, zq.zero_point);
-            }
+            lop_forward(model, obs, sb.obs_q, sb.e1, sb.z_q, sb.d1, sb.ohat_q, feat);
         }
 
         // 2. Attention over the inbox, query from [z_lop, h_{t-1}].
@@ -919,21 +984,25 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             };
         }
         let oq = model.act(ActPoint::ObsHat);
+        let ohat = if scheme.wide(ActPoint::ObsHat) {
+            Decoded::Wide(&*sw.ohat_q)
+        } else {
+            Decoded::Narrow(&*sb.ohat_q)
+        };
         let mt = &spec.merge;
         let entries = mt
             .units()
             .iter()
             .zip(mt.other_offsets().iter().zip(mt.own_offsets()))
             .zip(mt.scales().iter().zip(cop.values.iter_mut()));
-        let ohat = &sb.ohat_q[..sb.ohat_q.len().min(MAX_OBS)];
         for ((&u, (&other, &own)), (&scale, c)) in entries {
             let u = usize::from(u);
             let Some(&b) = base.get(u) else {
                 continue;
             };
             let off = if u == me { own } else { other };
-            if let Some(&q) = ohat.get(usize::from(b) + usize::from(off)) {
-                *c = scale * dequantize_i8(q, oq.scale, oq.zero_point);
+            if let Some(q) = ohat.get(usize::from(b) + usize::from(off)) {
+                *c = scale * ((q - oq.zero_point) as f32 * oq.scale);
             }
         }
 
@@ -943,8 +1012,8 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
         // costs a state check per element). The same values as one loop over the chain.
         let (cop_in, h_in) = (&cop.values[..s_dim], &h[..]);
         let qh = spec.q_hidden as usize;
-        if wide {
-            // Int8V2: int16 input, f32 hidden layer (ReLU in f32), f32 last layer.
+        if scheme.wide(ActPoint::QIn) {
+            // Int8V2 / Int8V3: int16 input, f32 hidden layer (ReLU in f32), f32 last layer.
             let inv = recip(qi.scale);
             let (qa, qb) = sw.qin.split_at_mut(s_dim.min(sw.qin.len()));
             for (q, &x) in qa.iter_mut().zip(cop_in) {
@@ -984,7 +1053,7 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             requant(
                 model.layer(Layer::Q1),
                 &sb.qin_q[..s_dim + hn],
-                zp(ActPoint::Q1),
+                model.act(ActPoint::Q1).zero_point,
                 true,
                 sb.q1,
             );

@@ -129,7 +129,7 @@ pub fn dense_requant(
 }
 
 /// The integer type of an integer-path activation: int8, or int16 for the wide points of
-/// [`crate::spec::QuantScheme::Int8V2`].
+/// [`crate::spec::QuantScheme::Int8V2`] and [`crate::spec::QuantScheme::Int8V3`].
 pub trait QuantInt: Lane {
     /// Smallest value.
     const MIN: i32;
@@ -139,6 +139,9 @@ pub trait QuantInt: Lane {
     fn narrow(v: i32) -> Self;
     /// The matrix-vector product with int8 weights for this input type.
     fn matvec(w: &[i8], cols: usize, x: &[Self], rows: usize, f: impl FnMut(usize, &[i32]));
+    /// `x` on this type's grid by a reciprocal scale ([`quantize_act_recip`] or
+    /// [`quantize_act16_recip`]).
+    fn quantize_recip(x: f32, inv_scale: f32, zero_point: i32) -> Self;
 }
 
 impl QuantInt for i8 {
@@ -152,6 +155,10 @@ impl QuantInt for i8 {
     fn matvec(w: &[i8], cols: usize, x: &[i8], rows: usize, f: impl FnMut(usize, &[i32])) {
         matvec_i8(w, cols, x, rows, f)
     }
+    #[inline(always)]
+    fn quantize_recip(x: f32, inv_scale: f32, zero_point: i32) -> Self {
+        quantize_act_recip(x, inv_scale, zero_point)
+    }
 }
 
 impl QuantInt for i16 {
@@ -164,6 +171,10 @@ impl QuantInt for i16 {
     #[inline(always)]
     fn matvec(w: &[i8], cols: usize, x: &[i16], rows: usize, f: impl FnMut(usize, &[i32])) {
         matvec_i16(w, cols, x, rows, f)
+    }
+    #[inline(always)]
+    fn quantize_recip(x: f32, inv_scale: f32, zero_point: i32) -> Self {
+        quantize_act16_recip(x, inv_scale, zero_point)
     }
 }
 

@@ -23,8 +23,8 @@ pub const ALIGN: usize = 16;
 pub const MAX_SPEC_LEN: usize = 4096;
 /// Number of tensors a [`QuantScheme::Int8V1`] model file holds (see [`tensor_count`]).
 pub const TENSOR_COUNT: usize = 45;
-/// Number of tensors a [`QuantScheme::Int8V2`] model file holds (Q head 1 has no
-/// multiplier and shift, Q head 2 no scale).
+/// Number of tensors a [`QuantScheme::Int8V2`] or [`QuantScheme::Int8V3`] model file holds
+/// (Q head 1 has no multiplier and shift, Q head 2 no scale).
 pub const TENSOR_COUNT_V2: usize = 43;
 /// The most tensors a model file of any scheme holds.
 pub const MAX_TENSOR_COUNT: usize = TENSOR_COUNT;
@@ -33,7 +33,7 @@ pub const MAX_TENSOR_COUNT: usize = TENSOR_COUNT;
 pub const fn tensor_count(spec: &Spec) -> usize {
     match spec.quant {
         QuantScheme::Int8V1 => TENSOR_COUNT,
-        QuantScheme::Int8V2 => TENSOR_COUNT_V2,
+        QuantScheme::Int8V2 | QuantScheme::Int8V3 => TENSOR_COUNT_V2,
     }
 }
 /// Layer code of the activation quantization table (it belongs to no dense layer).

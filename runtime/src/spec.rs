@@ -109,30 +109,40 @@ pub enum QuantScheme {
     /// point 0), and Q head 2 is a plain f32 layer (f32 weights and bias: 4 bytes per weight
     /// for its `actions x q_hidden` weights). The rest is as in `Int8V1`.
     Int8V2,
+    /// [`QuantScheme::Int8V2`] with the whole LOP autoencoder on the int16 grid: the points
+    /// [`ActPoint::Obs`], [`ActPoint::LopEnc1`], [`ActPoint::LopDec1`] and
+    /// [`ActPoint::ObsHat`] are int16 too (every LOP layer reads int16 against int8 weights
+    /// and requantizes to int16). Same tensors and layer paths as `Int8V2`; the i16 arena
+    /// grows by `2 (obs + lop_hidden)` elements and the i8 arena shrinks by as many.
+    Int8V3,
 }
 
 impl QuantScheme {
     /// The numeric path of `layer` under this scheme.
     pub const fn path(self, layer: Layer) -> LayerPath {
         match (self, layer) {
-            (QuantScheme::Int8V2, Layer::Q1) => LayerPath::Dequant,
-            (QuantScheme::Int8V2, Layer::Q2) => LayerPath::Float,
+            (QuantScheme::Int8V2 | QuantScheme::Int8V3, Layer::Q1) => LayerPath::Dequant,
+            (QuantScheme::Int8V2 | QuantScheme::Int8V3, Layer::Q2) => LayerPath::Float,
             _ => layer.path(),
         }
     }
 
     /// True when activation point `p` is int16 under this scheme (else int8).
     pub const fn wide(self, p: ActPoint) -> bool {
-        matches!(
-            (self, p),
-            (QuantScheme::Int8V2, ActPoint::ZLop | ActPoint::QIn)
-        )
+        match self {
+            QuantScheme::Int8V1 => false,
+            QuantScheme::Int8V2 => matches!(p, ActPoint::ZLop | ActPoint::QIn),
+            QuantScheme::Int8V3 => !matches!(p, ActPoint::Q1),
+        }
     }
 
-    /// True when activation point `p` is computed under this scheme (`Int8V2` has no `Q1`
-    /// point: Q head 1 outputs f32).
+    /// True when activation point `p` is computed under this scheme (`Int8V2` and `Int8V3`
+    /// have no `Q1` point: Q head 1 outputs f32).
     pub const fn uses(self, p: ActPoint) -> bool {
-        !matches!((self, p), (QuantScheme::Int8V2, ActPoint::Q1))
+        !matches!(
+            (self, p),
+            (QuantScheme::Int8V2 | QuantScheme::Int8V3, ActPoint::Q1)
+        )
     }
 
     /// The integer range of point `p`: `(-128, 127)` or, for a wide point, `(-32768, 32767)`.

@@ -11,13 +11,14 @@ use runtime::spec::{spec_1o_10b, MsgBits, QuantScheme, Spec};
 use runtime::testing::build_random_model;
 use runtime::testing::fuzz::{check_codec, repair_and_run, repair_model, STEPS};
 
-/// Random models of both quantization schemes (`Int8V1`, and `Int8V2` with its 16-bit points
-/// and f32 last Q layer).
+/// Random models of every quantization scheme (`Int8V1`; `Int8V2` with its 16-bit points and
+/// f32 last Q layer; `Int8V3` with the whole LOP autoencoder 16-bit too).
 fn models() -> Vec<Vec<u8>> {
     [
         (8, MsgBits::Eight, 1.0, QuantScheme::Int8V1),
         (4, MsgBits::Four, 2.5, QuantScheme::Int8V1),
         (8, MsgBits::Eight, 1.0, QuantScheme::Int8V2),
+        (8, MsgBits::Eight, 1.0, QuantScheme::Int8V3),
     ]
     .into_iter()
     .enumerate()

@@ -281,10 +281,37 @@ fn sizes_of_the_1o_10b_model() {
     assert_eq!(v2.weight_bytes(), 63_296 + 3 * 7 * 64);
     assert!(v2.weight_bytes() <= 64 * 1024);
     assert_eq!(model_v2.tensors().count(), runtime::model::TENSOR_COUNT_V2);
+    // Int8V3: the same tensors and weights; the LOP points move from the i8 arena to the
+    // i16 one (2 obs + 2 lop_hidden elements).
+    let v3 = runtime::spec::Spec {
+        quant: runtime::spec::QuantScheme::Int8V3,
+        ..v2.clone()
+    };
+    let (bytes_v3, _) = build_random_model(&v3, 1);
+    let model_v3 = Model::new_checked(&bytes_v3).unwrap();
+    let (s2, s3) = (
+        runtime::agent::ScratchSizes::of(&v2),
+        runtime::agent::ScratchSizes::of(&v3),
+    );
+    println!(
+        "1o_10b Int8V3: tensor bytes {} file bytes {} i8 scratch {} (Int8V2 {}) i16 scratch {} (Int8V2 {})",
+        model_v3.tensor_bytes(),
+        bytes_v3.len(),
+        s3.i8s,
+        s2.i8s,
+        s3.i16s,
+        s2.i16s
+    );
+    assert_eq!(v3.weight_bytes(), v2.weight_bytes());
+    assert_eq!(model_v3.tensor_bytes(), model_v2.tensor_bytes());
+    let lop = 2 * (v3.obs_dim as usize + v3.lop_hidden as usize);
+    assert_eq!(s3.i16s, s2.i16s + lop);
+    assert_eq!(s3.i8s + lop, s2.i8s);
+    assert_eq!(s3.f32s, s2.f32s);
 }
 
 #[cfg(target_pointer_width = "64")]
-const AGENT_SIZE_64BIT: usize = 6776;
+const AGENT_SIZE_64BIT: usize = 7552;
 #[cfg(not(target_pointer_width = "64"))]
 const AGENT_SIZE_64BIT: usize = core::mem::size_of::<Agent>();
 

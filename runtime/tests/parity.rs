@@ -160,6 +160,34 @@ fn agent_step_parity_int8v2_is_closer_than_int8v1() {
     );
 }
 
+/// The `Int8V3` pipeline (`Int8V2` with the whole LOP autoencoder on the int16 grid) on the
+/// same weights and inputs: within the same limits, and no further from the float reference
+/// than `Int8V2` (its 8-bit LOP points are what it removes).
+#[test]
+fn agent_step_parity_int8v3_is_at_least_as_close_as_int8v2() {
+    let v1 = spec_1o_10b(8, MsgBits::Eight, 2.0);
+    let v2 = Spec {
+        quant: QuantScheme::Int8V2,
+        ..v1.clone()
+    };
+    let v3 = Spec {
+        quant: QuantScheme::Int8V3,
+        ..v1
+    };
+    let (b, c) = (run(&v2, 7, 22, 10), run(&v3, 7, 22, 10));
+    report("1o_10b 8B/8bit Int8V2", &v2, &b);
+    report("1o_10b 8B/8bit Int8V3", &v3, &c);
+    assert_eq!(c.seen_equal, c.units);
+    assert!(c.agree as f64 / c.steps as f64 >= 0.95);
+    assert!(c.agree >= b.agree, "agreement {} vs {}", c.agree, b.agree);
+    assert!(
+        c.q_err_sum < b.q_err_sum,
+        "mean Q error Int8V3 {} vs Int8V2 {}",
+        c.q_err_sum,
+        b.q_err_sum
+    );
+}
+
 #[test]
 fn dense_kernels_match_float() {
     use runtime::kernels::{dense_dequant, dense_hybrid, dense_requant};
@@ -276,6 +304,7 @@ fn gru_kernel_matches_float() {
 fn fake_quant_emulation_tracks_the_quantized_agent() {
     emulation_tracks(QuantScheme::Int8V1);
     emulation_tracks(QuantScheme::Int8V2);
+    emulation_tracks(QuantScheme::Int8V3);
 }
 
 fn emulation_tracks(scheme: QuantScheme) {

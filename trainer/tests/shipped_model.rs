@@ -1,6 +1,6 @@
 //! The shipped models `models/<map>.cop` against the float networks they were exported from
 //! (`models/<map>/checkpoint`): `cop-train export`'s defaults (with the shipped export's 100
-//! parity episodes) reproduce each file byte for byte, and on recorded world episodes the
+//! parity episodes and the file's scheme) reproduce each file byte for byte, and on recorded world episodes the
 //! quantized runtime agents pick the float agents' greedy action as often as each model's
 //! README measured (issue 4's 97% target on 1o_10b_vs_1r; the near-tied steps of the other
 //! maps keep theirs at 95.67% and 91.15%, with all of their decisive steps agreeing).
@@ -14,9 +14,15 @@ fn reexport(map: &str) -> ExportReport {
     let shipped = std::fs::read(root.join(format!("models/{map}.cop"))).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("m.cop");
-    // The options of the shipped export (models/<map>/README.md).
+    // The options of the shipped export (models/<map>/README.md): the defaults, 100 parity
+    // episodes, and the file's own quantization scheme (`--scheme`).
+    let scheme = runtime::model::Model::new_checked(&shipped)
+        .expect("the shipped model file validates")
+        .spec()
+        .quant;
     let opts = ExportOptions {
         parity_episodes: 100,
+        scheme,
         ..ExportOptions::default()
     };
     let r = export_run(&run, &out, &opts).unwrap();

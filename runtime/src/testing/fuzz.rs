@@ -139,7 +139,7 @@ pub fn repair_model(data: &[u8]) -> (Vec<u8>, &[u8]) {
         (HEADER_LEN + spec_len).next_multiple_of(ALIGN) as u32,
     );
     // The tensor count follows the spec's quantization scheme when the spec decodes (so
-    // `Int8V2` files get past the table phase too), else the `Int8V1` count.
+    // `Int8V2` and `Int8V3` files get past the table phase too), else the `Int8V1` count.
     let count = b
         .get(HEADER_LEN..HEADER_LEN + spec_len)
         .and_then(|s| decode_spec(s).ok())

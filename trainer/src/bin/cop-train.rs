@@ -258,8 +258,9 @@ struct ExportArgs {
     #[arg(long, value_name = "ROUNDING", value_enum, default_value_t = RoundingArg::Gptq)]
     rounding: RoundingArg,
     /// Quantization scheme of the file: `v2` (int16 z_lop and Q head input, an f32 last Q
-    /// layer: the closest to the float policy) or `v1` (all-int8 integer path, the smallest
-    /// step; docs/RUNTIME.md and docs/FORMAT.md compare them).
+    /// layer), `v3` (`v2` with the whole LOP autoencoder on int16: the closest to the float
+    /// policy, 2 (obs + lop_hidden) more bytes of agent scratch) or `v1` (all-int8 integer
+    /// path, the smallest step; docs/RUNTIME.md and docs/FORMAT.md compare them).
     #[arg(long, value_name = "SCHEME", value_enum, default_value_t = SchemeArg::V2)]
     scheme: SchemeArg,
 }
@@ -269,6 +270,7 @@ struct ExportArgs {
 enum SchemeArg {
     V1,
     V2,
+    V3,
 }
 
 /// `--rounding` values.
@@ -731,6 +733,7 @@ fn cmd_export(a: ExportArgs) -> Result<()> {
         scheme: match a.scheme {
             SchemeArg::V1 => runtime::spec::QuantScheme::Int8V1,
             SchemeArg::V2 => runtime::spec::QuantScheme::Int8V2,
+            SchemeArg::V3 => runtime::spec::QuantScheme::Int8V3,
         },
     };
     let device = device_arg(&a.device);
