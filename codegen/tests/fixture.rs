@@ -1,8 +1,9 @@
 //! The checked-in fixtures: `tests/data/small.cop` (a random `Int8V1` model of
 //! `common::small_spec`) and `tests/data/small_model.rs`, the Rust source `cop-codegen rust`
 //! generates from it; `tests/data/small_v2.cop` / `small_model_v2.rs` the same for the `Int8V2`
-//! spec `common::small_spec_v2` (module `cop_model_v2`). Both are included and run by
-//! `tests/generated.rs`. Regenerate them with `COP_BLESS=1 cargo test -p codegen --test fixture`.
+//! spec `common::small_spec_v2` (module `cop_model_v2`), and `small_v3.cop` /
+//! `small_model_v3.rs` for the `Int8V3` spec `common::small_spec_v3` (module `cop_model_v3`).
+//! All three are included and run by `tests/generated.rs`. Regenerate them with `COP_BLESS=1 cargo test -p codegen --test fixture`.
 
 mod common;
 
@@ -52,5 +53,12 @@ fn fixture_source_is_what_codegen_generates() {
         "small_v2.cop",
         "small_model_v2.rs",
         common::SMALL_V2_MODULE,
+    );
+    check_fixture(
+        common::small_spec_v3(),
+        common::SMALL_V3_SEED,
+        "small_v3.cop",
+        "small_model_v3.rs",
+        common::SMALL_V3_MODULE,
     );
 }

@@ -11,9 +11,11 @@ use runtime::testing::build_random_model;
 
 include!("data/small_model.rs");
 include!("data/small_model_v2.rs");
+include!("data/small_model_v3.rs");
 
 const SMALL_COP: &[u8] = include_bytes!("data/small.cop");
 const SMALL_V2_COP: &[u8] = include_bytes!("data/small_v2.cop");
+const SMALL_V3_COP: &[u8] = include_bytes!("data/small_v3.cop");
 
 /// Every tensor view and activation point of a static model equals the parsed file's.
 fn assert_views_equal(st: &Model<'_>, parsed: &Model<'_>) {
@@ -100,6 +102,30 @@ fn static_agents_match_parsed_agents() {
         >(&cop_model_v2::MODEL, seed, 25);
         assert_eq!(a, b, "Int8V2 seed {seed}");
         assert_eq!(a, c, "Int8V2 seed {seed}, CopAgent");
+    }
+    // And the Int8V3 fixture: the LOP buffers in the i16 arena, fewer i8 entries.
+    let parsed_v3 = Model::new_checked(SMALL_V3_COP).unwrap();
+    assert_views_equal(&cop_model_v3::MODEL, &parsed_v3);
+    let need3 = runtime::agent::ScratchSizes::of(parsed_v3.spec());
+    assert!(need3.i16s > need.i16s && need3.i8s < need.i8s);
+    assert_eq!(
+        (
+            cop_model_v3::SCRATCH_F32,
+            cop_model_v3::SCRATCH_I8,
+            cop_model_v3::SCRATCH_I16
+        ),
+        (need3.f32s, need3.i8s, need3.i16s)
+    );
+    for seed in 0..4 {
+        let a = common::swarm(&parsed_v3, seed, 25);
+        let b = common::swarm(&cop_model_v3::MODEL, seed, 25);
+        let c = common::swarm_sized::<
+            { cop_model_v3::SCRATCH_F32 },
+            { cop_model_v3::SCRATCH_I8 },
+            { cop_model_v3::SCRATCH_I16 },
+        >(&cop_model_v3::MODEL, seed, 25);
+        assert_eq!(a, b, "Int8V3 seed {seed}");
+        assert_eq!(a, c, "Int8V3 seed {seed}, CopAgent");
     }
     assert!(
         core::mem::size_of::<cop_model::CopAgent<'static>>()

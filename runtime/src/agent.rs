@@ -629,22 +629,33 @@ fn requant_with<X: crate::kernels::QuantInt, Y: crate::kernels::QuantInt>(
     );
 }
 
-/// The decoded observation `o'` on its grid (int8, or int16 under `Int8V3`).
-enum Decoded<'x> {
-    Narrow(&'x [i8]),
-    Wide(&'x [i16]),
-}
-
-impl Decoded<'_> {
-    /// Element `i` as i32, `None` past the end (or past `MAX_OBS`).
-    #[inline(always)]
-    fn get(&self, i: usize) -> Option<i32> {
-        if i >= MAX_OBS {
-            return None;
-        }
-        match self {
-            Decoded::Narrow(v) => v.get(i).map(|&q| i32::from(q)),
-            Decoded::Wide(v) => v.get(i).map(|&q| i32::from(q)),
+/// Step 5: each merge-table entry of a unit seen this step (`base[u]`, its block start in this
+/// agent's observation, else `u8::MAX`) takes the decoded observation `o'` (on its int8 or int16
+/// grid, `x = (q - zero_point) scale`) times the entry's scale.
+#[inline(always)]
+fn merge_decoded<O: QuantInt>(
+    mt: &crate::spec::MergeTable,
+    me: usize,
+    base: &[u8; MAX_UNITS],
+    ohat: &[O],
+    zero_point: i32,
+    scale_o: f32,
+    values: &mut [f32],
+) {
+    let ohat = &ohat[..ohat.len().min(MAX_OBS)];
+    let entries = mt
+        .units()
+        .iter()
+        .zip(mt.other_offsets().iter().zip(mt.own_offsets()))
+        .zip(mt.scales().iter().zip(values.iter_mut()));
+    for ((&u, (&other, &own)), (&scale, c)) in entries {
+        let u = usize::from(u);
+        let Some(&b) = base.get(u) else {
+            continue;
+        };
+        let off = if u == me { own } else { other };
+        if let Some(&q) = ohat.get(usize::from(b) + usize::from(off)) {
+            *c = scale * ((q.wide() - zero_point) as f32 * scale_o);
         }
     }
 }
@@ -984,26 +995,12 @@ impl<'m, 'a, const F: usize, const B: usize, const W: usize> Agent<'m, 'a, F, B,
             };
         }
         let oq = model.act(ActPoint::ObsHat);
-        let ohat = if scheme.wide(ActPoint::ObsHat) {
-            Decoded::Wide(&*sw.ohat_q)
+        let (zp_o, s_o) = (oq.zero_point, oq.scale);
+        let values = &mut cop.values[..];
+        if scheme.wide(ActPoint::ObsHat) {
+            merge_decoded(&spec.merge, me, &base, &sw.ohat_q[..], zp_o, s_o, values);
         } else {
-            Decoded::Narrow(&*sb.ohat_q)
-        };
-        let mt = &spec.merge;
-        let entries = mt
-            .units()
-            .iter()
-            .zip(mt.other_offsets().iter().zip(mt.own_offsets()))
-            .zip(mt.scales().iter().zip(cop.values.iter_mut()));
-        for ((&u, (&other, &own)), (&scale, c)) in entries {
-            let u = usize::from(u);
-            let Some(&b) = base.get(u) else {
-                continue;
-            };
-            let off = if u == me { own } else { other };
-            if let Some(q) = ohat.get(usize::from(b) + usize::from(off)) {
-                *c = scale * ((q - oq.zero_point) as f32 * oq.scale);
-            }
+            merge_decoded(&spec.merge, me, &base, &sb.ohat_q[..], zp_o, s_o, values);
         }
 
         // 6. Q head on [cop, h_t] (integer path, f32 Q-values).

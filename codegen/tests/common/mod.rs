@@ -15,6 +15,20 @@ pub const SMALL_V2_SEED: u64 = 0x5A12;
 /// Module name of the `Int8V2` fixture's generated source (`tests/data/small_model_v2.rs`).
 pub const SMALL_V2_MODULE: &str = "cop_model_v2";
 
+/// Seed of the checked-in `Int8V3` fixture (`tests/data/small_v3.cop`).
+pub const SMALL_V3_SEED: u64 = 0x5A13;
+/// Module name of the `Int8V3` fixture's generated source (`tests/data/small_model_v3.rs`).
+pub const SMALL_V3_MODULE: &str = "cop_model_v3";
+
+/// [`small_spec`] under [`QuantScheme::Int8V3`] (every integer-path point 16-bit, f32 Q head
+/// layer 2): the fixture whose agents keep the whole LOP autoencoder in the i16 arena.
+pub fn small_spec_v3() -> Spec {
+    Spec {
+        quant: QuantScheme::Int8V3,
+        ..small_spec()
+    }
+}
+
 /// [`small_spec`] under [`QuantScheme::Int8V2`] (16-bit `z_lop` and Q head input, f32 Q head
 /// layer 2): the fixture that covers the generated `weight_f32` views and `SCRATCH_I16`.
 pub fn small_spec_v2() -> Spec {

@@ -5,8 +5,8 @@
 //!   full range including -128, some all-extreme cases) with `dot_i8_portable` results;
 //! - `bench.bin`: 64x64 int8 weights and a 64-element input for the kernel benchmark;
 //! - `model.cop`: a random quantized model of the 1o_10b_vs_1r size (8-byte 8-bit messages)
-//!   in the scheme `cop-train export` writes by default and the shipped model uses
-//!   (`QuantScheme::Int8V2`: the i16 kernels and the f32 last Q layer run on every target),
+//!   in the scheme `cop-train export` writes by default (`QuantScheme::Int8V3`: the i16
+//!   kernels of the whole integer path and the f32 last Q layer run on every target),
 //!   from `runtime::testing::build_random_model`;
 //! - `episode.bin`: a swarm of all 11 agents run on the host runtime for [`STEPS`] steps on
 //!   random observations and action masks, each payload delivered to each teammate at the next
@@ -129,7 +129,7 @@ fn agent_files(seed: u64, model_file: Option<Vec<u8>>) -> Result<(Vec<u8>, Vec<u
         Some(b) => b,
         None => {
             let spec = Spec {
-                quant: QuantScheme::Int8V2,
+                quant: QuantScheme::Int8V3,
                 ..spec_1o_10b(8, MsgBits::Eight, 1.0)
             };
             build_random_model(&spec, seed).0

@@ -257,11 +257,12 @@ struct ExportArgs {
     /// inputs; docs/TRAINER.md) or `nearest` (each weight to its nearest int8 step).
     #[arg(long, value_name = "ROUNDING", value_enum, default_value_t = RoundingArg::Gptq)]
     rounding: RoundingArg,
-    /// Quantization scheme of the file: `v2` (int16 z_lop and Q head input, an f32 last Q
-    /// layer), `v3` (`v2` with the whole LOP autoencoder on int16: the closest to the float
-    /// policy, 2 (obs + lop_hidden) more bytes of agent scratch) or `v1` (all-int8 integer
-    /// path, the smallest step; docs/RUNTIME.md and docs/FORMAT.md compare them).
-    #[arg(long, value_name = "SCHEME", value_enum, default_value_t = SchemeArg::V2)]
+    /// Quantization scheme of the file: `v3` (int16 activations on the whole integer path,
+    /// an f32 last Q layer: the closest to the float policy), `v2` (only z_lop and the Q head
+    /// input int16: 2 (obs + lop_hidden) bytes less agent scratch, a step 1-3% cheaper) or
+    /// `v1` (all-int8 integer path, the smallest; docs/RUNTIME.md and docs/FORMAT.md compare
+    /// them).
+    #[arg(long, value_name = "SCHEME", value_enum, default_value_t = SchemeArg::V3)]
     scheme: SchemeArg,
 }
 

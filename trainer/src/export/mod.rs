@@ -400,8 +400,9 @@ pub struct ExportOptions {
     pub attribute: bool,
     /// Weight rounding. Default [`Rounding::Gptq`].
     pub rounding: Rounding,
-    /// The model file's quantization scheme. Default [`QuantScheme::Int8V2`] (int16 `z_lop`
-    /// and Q head input, f32 Q head output layers; `Int8V1` is the all-int8 integer path).
+    /// The model file's quantization scheme. Default [`QuantScheme::Int8V3`] (every integer-path
+    /// activation int16, f32 Q head output layers; `Int8V2` keeps the LOP autoencoder's points
+    /// 8-bit, `Int8V1` is the all-int8 integer path).
     pub scheme: QuantScheme,
 }
 
@@ -423,7 +424,7 @@ impl Default for ExportOptions {
             seed: 7,
             attribute: false,
             rounding: Rounding::default(),
-            scheme: QuantScheme::Int8V2,
+            scheme: QuantScheme::Int8V3,
         }
     }
 }
