@@ -163,8 +163,8 @@ fn env_rejects_a_bad_start_jitter_override() {
 
 #[test]
 fn world_configs_serialized_before_issue_18_still_load() {
-    // The `world` of models/1o_10b_vs_1r/run.json (written before start_jitter existed, with
-    // the attack jitter off as it then was by default).
+    // The `world` of an earlier shipped models/1o_10b_vs_1r/run.json (commit b246499, written
+    // before start_jitter existed, with the attack jitter off as it then was by default).
     let old = r#"{
         "map": "1o_10b_vs_1r", "bane_damage": "16", "sight": 9.0, "shoot_range": 6.0,
         "obs_all_health": true, "obs_own_health": true, "reaper_cliff_jump": true,

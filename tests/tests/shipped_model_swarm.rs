@@ -2,7 +2,7 @@
 //! runtime, fits the world of `firmware_sim`, and its agents, talking only through the radio
 //! emulator, play the same episodes for any thread count and win clearly more with messages
 //! than without (the paper's message-dropping test; `models/1o_10b_vs_1r/swarm.md` measures
-//! 74.4% vs 42.1% on 2,000 training episodes, `models/1o_2r_vs_4r/swarm.md` 89.3% vs 54.4%
+//! 81.4% vs 43.6% on 2,000 training episodes, `models/1o_2r_vs_4r/swarm.md` 89.3% vs 54.4%
 //! and `models/3s_vs_5z/swarm.md` 93.05% vs 11.8% on 20,000).
 
 use firmware_sim::laydown::Laydown;
@@ -99,7 +99,7 @@ fn messages_matter(map: MapId, min_on: usize, min_gap: usize) {
 #[test]
 fn the_shipped_model_plays_deterministically_and_its_messages_matter() {
     // A trained model, far above the untrained plumbing model (which wins nothing here);
-    // measured 74.4% with and 42.1% without messages (models/1o_10b_vs_1r/swarm.md).
+    // measured 81.4% with and 43.6% without messages (models/1o_10b_vs_1r/swarm.md).
     messages_matter(MapId::O1B10VsR1, 25, 10);
 }
 

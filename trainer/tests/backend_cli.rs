@@ -257,8 +257,9 @@ fn device_cuda_without_a_gpu_is_a_clear_error() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("the fused learner runs on the CPU"));
 }
 
-/// The shipped model's run was trained by the tch learner: it evaluates with the networks this
-/// build has (fused without the feature `torch`) and its COP metrics are there.
+/// The shipped model's run was trained by the tch learner for its first 1.75M env steps (then
+/// by the fused one): it evaluates with the networks this build has (fused without the feature
+/// `torch`) and its COP metrics are there.
 #[test]
 fn a_tch_trained_cop_run_evaluates_and_diagnoses() {
     let run = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/1o_10b_vs_1r");

@@ -31,6 +31,7 @@ $BIN/cop-train export --run $M --out models/1o_10b_vs_1r.cop --parity-episodes 1
   --compare-episodes 1000 > $M/export.log 2>&1
 LAYS="train test1 test2 test3 $L/ood_pair_edges.toml $L/ood_roach_center.toml $L/ood_overlord_adjacent.toml $L/ood_overlord_opposite.toml"
 $BIN/cop-train eval --run $M --episodes 2000 --json --laydowns "$(echo $LAYS | tr ' ' ,)" > $M/eval_float.json
+scripts/eval_md.py $M/eval_float.json > $M/eval.md
 for lay in $LAYS; do
   name=$(basename "$lay" .toml)
   for v in on off loss10 loss30; do
