@@ -14,7 +14,8 @@ BIN=${COP_TRAIN:-target/release/cop-train}
 while true; do
   i=$(flock "$QUEUE.lock" sh -c 'set -- $(cat "$0"); [ $# -gt 0 ] || exit 1; echo "$1"; shift; echo "$@" > "$0"' "$QUEUE") || break
   echo "$(date +%T) start run $i"
-  "$BIN" sweep "$FILE" --run-index "$i" --quiet > "$QUEUE.$i.log" 2>&1
-  echo "$(date +%T) run $i exited with $?"
+  rc=0
+  "$BIN" sweep "$FILE" --run-index "$i" --quiet > "$QUEUE.$i.log" 2>&1 || rc=$?
+  echo "$(date +%T) run $i exited with $rc"
 done
 echo "$(date +%T) queue $QUEUE empty"

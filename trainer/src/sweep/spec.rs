@@ -246,8 +246,19 @@ impl Sweep {
         let base = normalize(&dir.join(&base_rel));
         let base_text = std::fs::read_to_string(&base)
             .map_err(|e| bad(format!("base {}: {e}", base.display())))?;
-        let base_cfg: TrainConfig =
+        let mut base_cfg: TrainConfig =
             toml::from_str(&base_text).map_err(|e| bad(format!("base {}: {e}", base.display())))?;
+        // The base's laydown files (`laydown`, `schedule.track_laydowns`) are relative to the
+        // base file, like every path of a sweep; each run's config gets them absolute.
+        let base_dir = base.parent().unwrap_or(Path::new("."));
+        let anchor = |l: &mut String| {
+            let p = Path::new(l.as_str());
+            if (l.contains('/') || l.ends_with(".toml")) && !p.is_absolute() {
+                *l = normalize(&base_dir.join(p)).display().to_string();
+            }
+        };
+        anchor(&mut base_cfg.laydown);
+        base_cfg.schedule.track_laydowns.iter_mut().for_each(anchor);
         let out = match out {
             Some(o) => normalize(&std::path::absolute(o).map_err(|source| SweepError::Io {
                 path: o.to_path_buf(),
@@ -441,6 +452,17 @@ impl Sweep {
         }
         for r in &runs {
             if let Some(map) = firmware_sim::world::MapId::from_name(&r.config.map) {
+                let train = std::iter::once(("laydown", &r.config.laydown));
+                let tracked = r.config.schedule.track_laydowns.iter();
+                for (what, l) in train.chain(tracked.map(|l| ("schedule.track_laydowns", l))) {
+                    firmware_sim::laydown::Laydown::resolve(map, l).map_err(|e| {
+                        bad(format!(
+                            "run {}: {what} {l} (map {}): {e}",
+                            r.name,
+                            map.name()
+                        ))
+                    })?;
+                }
                 for l in &eval.laydowns {
                     firmware_sim::laydown::Laydown::resolve(map, l).map_err(|e| {
                         bad(format!("[eval] laydown {l} (map {}): {e}", map.name()))
@@ -923,5 +945,37 @@ mod tests {
             "base = \"base.toml\"\n[set]\nmap = \"1o_10b_vs_1r\"\nmethod = \"qmix\"\n[eval]\nlaydowns = [\"train\", \"tset1\"]\n",
         );
         assert!(e.contains("[eval] laydown tset1"), "{e}");
+    }
+
+    /// A base config in another directory names its training and tracked laydown files
+    /// relative to itself; the runs get them as absolute paths, and a training laydown that
+    /// does not exist is an error before anything runs.
+    #[test]
+    fn base_laydown_files_are_relative_to_the_base_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let sub = dir.path().join("configs");
+        std::fs::create_dir_all(sub.join("lay")).unwrap();
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let spread = root.join("firmware_sim/laydowns/1o_10b_vs_1r/train_spread.toml");
+        std::fs::copy(&spread, sub.join("lay/spread.toml")).unwrap();
+        std::fs::write(
+            sub.join("base.toml"),
+            "laydown = \"lay/spread.toml\"\n[schedule]\ntrack_laydowns = [\"test3\", \"lay/spread.toml\"]\n",
+        )
+        .unwrap();
+        let text =
+            "base = \"configs/base.toml\"\n[set]\nmap = \"1o_10b_vs_1r\"\nmethod = \"qmix\"\n";
+        let s = Sweep::from_str(text, &dir.path().join("s.toml"), None).unwrap();
+        let want = normalize(&sub.join("lay/spread.toml"))
+            .display()
+            .to_string();
+        let cfg = &s.runs[0].config;
+        assert_eq!(cfg.laydown, want);
+        assert_eq!(cfg.schedule.track_laydowns, vec!["test3".to_string(), want]);
+        std::fs::write(sub.join("base.toml"), "laydown = \"lay/nowhere.toml\"\n").unwrap();
+        let e = Sweep::from_str(text, &dir.path().join("s.toml"), None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("laydown") && e.contains("nowhere.toml"), "{e}");
     }
 }
