@@ -55,78 +55,46 @@ fn static_model_equals_parsed_file_bit_for_bit() {
     assert_eq!(cop_model::GRU_IH_ROWS, 3 * 8);
 }
 
+/// The swarm checks of one checked-in fixture (`$m`: its generated module, `$cop`: its file
+/// bytes): static model views equal the parsed ones, and over 4 seeds x 25 steps the default
+/// and the sized generated agents match agents over the parsed file. Returns the model's
+/// scratch sizes, which the module's `SCRATCH_*` constants must equal.
+macro_rules! fixture_swarms {
+    ($m:ident, $cop:expr, $what:expr) => {{
+        let parsed = Model::new_checked($cop).unwrap();
+        assert_views_equal(&$m::MODEL, &parsed);
+        for seed in 0..4 {
+            let a = common::swarm(&parsed, seed, 25);
+            let b = common::swarm(&$m::MODEL, seed, 25);
+            assert_eq!(a.len(), 3 * 25);
+            assert_eq!(a, b, "{} seed {seed}", $what);
+            let c = common::swarm_sized::<
+                { $m::SCRATCH_F32 },
+                { $m::SCRATCH_I8 },
+                { $m::SCRATCH_I16 },
+            >(&$m::MODEL, seed, 25);
+            assert_eq!(a, c, "{} seed {seed}, CopAgent", $what);
+        }
+        let need = runtime::agent::ScratchSizes::of(parsed.spec());
+        assert_eq!(
+            ($m::SCRATCH_F32, $m::SCRATCH_I8, $m::SCRATCH_I16),
+            (need.f32s, need.i8s, need.i16s)
+        );
+        need
+    }};
+}
+
 #[test]
 fn static_agents_match_parsed_agents() {
-    let parsed = Model::new_checked(SMALL_COP).unwrap();
-    for seed in 0..4 {
-        let a = common::swarm(&parsed, seed, 25);
-        let b = common::swarm(&cop_model::MODEL, seed, 25);
-        assert_eq!(a.len(), 3 * 25);
-        assert_eq!(a, b, "seed {seed}");
-        // The agent type sized to the model runs the same steps.
-        let c = common::swarm_sized::<
-            { cop_model::SCRATCH_F32 },
-            { cop_model::SCRATCH_I8 },
-            { cop_model::SCRATCH_I16 },
-        >(&cop_model::MODEL, seed, 25);
-        assert_eq!(a, c, "seed {seed}, CopAgent");
-    }
-    let need = runtime::agent::ScratchSizes::of(parsed.spec());
-    assert_eq!(
-        (
-            cop_model::SCRATCH_F32,
-            cop_model::SCRATCH_I8,
-            cop_model::SCRATCH_I16
-        ),
-        (need.f32s, need.i8s, need.i16s)
-    );
-    // The same for the Int8V2 fixture, whose agent uses the i16 arena.
-    let parsed_v2 = Model::new_checked(SMALL_V2_COP).unwrap();
-    let need = runtime::agent::ScratchSizes::of(parsed_v2.spec());
-    assert!(need.i16s > 0);
-    assert_eq!(
-        (
-            cop_model_v2::SCRATCH_F32,
-            cop_model_v2::SCRATCH_I8,
-            cop_model_v2::SCRATCH_I16
-        ),
-        (need.f32s, need.i8s, need.i16s)
-    );
-    for seed in 0..4 {
-        let a = common::swarm(&parsed_v2, seed, 25);
-        let b = common::swarm(&cop_model_v2::MODEL, seed, 25);
-        let c = common::swarm_sized::<
-            { cop_model_v2::SCRATCH_F32 },
-            { cop_model_v2::SCRATCH_I8 },
-            { cop_model_v2::SCRATCH_I16 },
-        >(&cop_model_v2::MODEL, seed, 25);
-        assert_eq!(a, b, "Int8V2 seed {seed}");
-        assert_eq!(a, c, "Int8V2 seed {seed}, CopAgent");
-    }
-    // And the Int8V3 fixture: the LOP buffers in the i16 arena, fewer i8 entries.
-    let parsed_v3 = Model::new_checked(SMALL_V3_COP).unwrap();
-    assert_views_equal(&cop_model_v3::MODEL, &parsed_v3);
-    let need3 = runtime::agent::ScratchSizes::of(parsed_v3.spec());
-    assert!(need3.i16s > need.i16s && need3.i8s < need.i8s);
-    assert_eq!(
-        (
-            cop_model_v3::SCRATCH_F32,
-            cop_model_v3::SCRATCH_I8,
-            cop_model_v3::SCRATCH_I16
-        ),
-        (need3.f32s, need3.i8s, need3.i16s)
-    );
-    for seed in 0..4 {
-        let a = common::swarm(&parsed_v3, seed, 25);
-        let b = common::swarm(&cop_model_v3::MODEL, seed, 25);
-        let c = common::swarm_sized::<
-            { cop_model_v3::SCRATCH_F32 },
-            { cop_model_v3::SCRATCH_I8 },
-            { cop_model_v3::SCRATCH_I16 },
-        >(&cop_model_v3::MODEL, seed, 25);
-        assert_eq!(a, b, "Int8V3 seed {seed}");
-        assert_eq!(a, c, "Int8V3 seed {seed}, CopAgent");
-    }
+    // Per fixture: the generated agents (default and sized to the model) play the same swarm
+    // steps as agents over the parsed file, and the emitted scratch sizes are the model's.
+    let v1 = fixture_swarms!(cop_model, SMALL_COP, "Int8V1");
+    let v2 = fixture_swarms!(cop_model_v2, SMALL_V2_COP, "Int8V2");
+    let v3 = fixture_swarms!(cop_model_v3, SMALL_V3_COP, "Int8V3");
+    // Int8V2 uses the i16 arena; Int8V3 moves the LOP buffers there from the i8 one.
+    assert_eq!(v1.i16s, 0);
+    assert!(v2.i16s > 0);
+    assert!(v3.i16s > v2.i16s && v3.i8s < v2.i8s);
     assert!(
         core::mem::size_of::<cop_model::CopAgent<'static>>()
             < core::mem::size_of::<runtime::agent::Agent<'static, 'static>>()
