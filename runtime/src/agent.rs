@@ -690,45 +690,19 @@ fn lop_forward<O: QuantInt, H: QuantInt, Z: QuantInt>(
         *q = O::quantize_recip(x, inv, aq.zero_point);
     }
     let zp = |p| model.act(p).zero_point;
-    let (obs_q, e1r, zr, d1r) = (
-        &obs_q[..o.min(obs_q.len())],
-        &mut e1[..],
-        &mut z[..],
-        &mut d1[..],
-    );
-    requant_with(
-        model.layer(Layer::LopEnc1),
-        obs_q,
-        zp(ActPoint::LopEnc1),
-        true,
-        e1r,
-    );
-    let e1r = &e1r[..le.min(e1r.len())];
-    requant_with(
-        model.layer(Layer::LopEnc2),
-        e1r,
-        zp(ActPoint::ZLop),
-        false,
-        zr,
-    );
-    let zr = &zr[..l.min(zr.len())];
-    requant_with(
-        model.layer(Layer::LopDec1),
-        zr,
-        zp(ActPoint::LopDec1),
-        true,
-        d1r,
-    );
-    let d1r = &d1r[..le.min(d1r.len())];
-    requant_with(
-        model.layer(Layer::LopDec2),
-        d1r,
-        zp(ActPoint::ObsHat),
-        false,
-        ohat,
-    );
+    // Each layer reads the used prefix of the previous buffer (`..len.min(buffer)`: never
+    // past it, whatever the spec says).
+    let at = |p, n: usize, len: usize| (zp(p), n.min(len));
+    let (zp1, n) = at(ActPoint::LopEnc1, o, obs_q.len());
+    requant_with(model.layer(Layer::LopEnc1), &obs_q[..n], zp1, true, e1);
+    let (zp2, n) = at(ActPoint::ZLop, le, e1.len());
+    requant_with(model.layer(Layer::LopEnc2), &e1[..n], zp2, false, z);
+    let (zp3, n) = at(ActPoint::LopDec1, l, z.len());
+    requant_with(model.layer(Layer::LopDec1), &z[..n], zp3, true, d1);
+    let (zp4, n) = at(ActPoint::ObsHat, le, d1.len());
+    requant_with(model.layer(Layer::LopDec2), &d1[..n], zp4, false, ohat);
     let zq = model.act(ActPoint::ZLop);
-    for (f, &q) in feat.iter_mut().zip(zr) {
+    for (f, &q) in feat.iter_mut().zip(&z[..l.min(z.len())]) {
         *f = (q.wide() - zq.zero_point) as f32 * zq.scale;
     }
 }
