@@ -58,6 +58,32 @@ pub struct Episode {
 }
 
 impl Episode {
+    /// Ends this episode after `len` transitions (`1 <= len <= self.len`; the last one
+    /// terminal or not) and zero-pads the rest as the buffer stores padding: episodes cut short
+    /// for tests of the learners' masks.
+    pub fn truncate(&mut self, len: usize, terminal: bool, d: &EnvDims) {
+        assert!((1..=self.len).contains(&len), "truncate to {len} of {}", self.len);
+        let empty = Episode::empty(d);
+        let n = d.n_agents;
+        let cut = |v: &mut [f32], z: &[f32], per: usize| {
+            v[(len + 1) * per..].copy_from_slice(&z[(len + 1) * per..])
+        };
+        cut(&mut self.obs, &empty.obs, n * d.obs_dim);
+        cut(&mut self.state, &empty.state, d.state_dim);
+        cut(&mut self.ego, &empty.ego, n * d.ego_dim);
+        cut(&mut self.pos, &empty.pos, n * 2);
+        let cutu = |v: &mut [u8], per: usize| v[(len + 1) * per..].fill(0);
+        cutu(&mut self.avail, n * d.n_actions);
+        cutu(&mut self.alive, n);
+        cutu(&mut self.vis, n * d.n_units);
+        self.actions[len * n..].fill(0);
+        self.reward[len..].fill(0.0);
+        self.terminated.fill(0);
+        self.terminated[len - 1] = u8::from(terminal);
+        self.filled[len..].fill(0);
+        self.len = len;
+    }
+
     /// An all-zero (all padding) episode of these dims.
     pub fn empty(d: &EnvDims) -> Self {
         let t1 = d.episode_limit + 1;

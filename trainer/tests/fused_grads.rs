@@ -107,8 +107,8 @@ fn check(cfg: &TrainConfig, n_eps: usize, seed: u64) {
     // Random play on this map runs to the time limit: end two episodes early (one by a
     // terminal step, one not) so padding and terminals are in the batch.
     let mut eps = eps;
-    truncate(&mut eps[0], 17, true, &dims);
-    truncate(&mut eps[1], 30, false, &dims);
+    eps[0].truncate(17, true, &dims);
+    eps[1].truncate(30, false, &dims);
     let refs: Vec<&Episode> = eps.iter().collect();
     assert!(
         eps.iter().any(|e| e.len < dims.episode_limit),
@@ -188,30 +188,6 @@ fn check(cfg: &TrainConfig, n_eps: usize, seed: u64) {
         assert_eq!(n1, n2);
         assert!(rel(*v1, *v2) < 1e-4, "{n1}: {v1} vs {v2}");
     }
-}
-
-/// Ends `ep` after `len` transitions (the last one terminal or not) and zero-pads the rest
-/// as the replay buffer stores padding.
-fn truncate(ep: &mut Episode, len: usize, terminal: bool, d: &trainer::env::EnvDims) {
-    let empty = Episode::empty(d);
-    let n = d.n_agents;
-    let cut = |v: &mut [f32], z: &[f32], per: usize| {
-        v[(len + 1) * per..].copy_from_slice(&z[(len + 1) * per..])
-    };
-    cut(&mut ep.obs, &empty.obs, n * d.obs_dim);
-    cut(&mut ep.state, &empty.state, d.state_dim);
-    cut(&mut ep.ego, &empty.ego, n * d.ego_dim);
-    cut(&mut ep.pos, &empty.pos, n * 2);
-    let cutu = |v: &mut [u8], per: usize| v[(len + 1) * per..].fill(0);
-    cutu(&mut ep.avail, n * d.n_actions);
-    cutu(&mut ep.alive, n);
-    cutu(&mut ep.vis, n * d.n_units);
-    ep.actions[len * n..].fill(0);
-    ep.reward[len..].fill(0.0);
-    ep.terminated.fill(0);
-    ep.terminated[len - 1] = u8::from(terminal);
-    ep.filled[len..].fill(0);
-    ep.len = len;
 }
 
 fn eps_dims(cfg: &TrainConfig) -> trainer::env::EnvDims {

@@ -43,6 +43,38 @@ pub struct Batch {
     pub terminated: Vec<f32>,
     /// Real transitions `[T B]` (0/1).
     pub filled: Vec<f32>,
+    /// When this batch is one shard of a larger one (the fused learner's data-parallel update,
+    /// [`crate::fused::FusedLearner::set_threads`]): the larger batch's loss normalisers, which
+    /// every shard divides by so that the shards' gradients add up to the larger batch's.
+    /// `None`: this batch is the whole batch (each loss normalises by its own sums).
+    pub whole: Option<BatchSums>,
+}
+
+/// The sums over a batch that normalise the losses (each loss takes `max(1, sum)` or its
+/// own variant of it). Shards of one batch add theirs up ([`BatchSums::add`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BatchSums {
+    /// Real transitions (`filled`): the TD loss.
+    pub filled: f64,
+    /// The step mask ([`Batch::step_mask`]): COP's LOP and state losses.
+    pub mask: f64,
+    /// COP's local-consistency loss: the in-sight and the out-of-sight weights.
+    pub local_seen: f64,
+    /// See `local_seen`.
+    pub local_unseen: f64,
+    /// COP's counterfactual-s0 loss: the sum of its mask.
+    pub s0_cf: f64,
+}
+
+impl BatchSums {
+    /// Adds `o`'s sums to these.
+    pub fn add(&mut self, o: &BatchSums) {
+        self.filled += o.filled;
+        self.mask += o.mask;
+        self.local_seen += o.local_seen;
+        self.local_unseen += o.local_unseen;
+        self.s0_cf += o.s0_cf;
+    }
 }
 
 impl Batch {
@@ -70,6 +102,7 @@ impl Batch {
         self.n = n;
         self.t = t;
         self.dims = Some(dims);
+        self.whole = None;
         let resize = |v: &mut Vec<f32>, len: usize| {
             v.clear();
             v.resize(len, 0.0);
@@ -134,6 +167,7 @@ impl Batch {
         self.n = dims.n_agents;
         self.t = 0;
         self.dims = Some(dims);
+        self.whole = None;
         let copy = |dst: &mut Vec<f32>, src: &[f32]| {
             dst.clear();
             dst.extend_from_slice(src);
@@ -198,6 +232,7 @@ impl Batch {
         out.n = self.n;
         out.t = keep;
         out.dims = self.dims;
+        out.whole = None;
     }
 
     /// `[(T+1) B N]`: agent alive at a real step (step t is real iff `t <= len`: step 0 iff

@@ -44,7 +44,7 @@
 // zipped iterators here.
 #![allow(clippy::needless_range_loop)]
 
-use super::batch::Batch;
+use super::batch::{Batch, BatchSums};
 use super::kernels;
 use super::layers::{relu, relu_backward, reuse, sigmoid, sized, Gru, Lin};
 use super::linalg::{
@@ -329,6 +329,16 @@ pub struct CfUnroll {
     tape: Box<CopTape>,
     dq: Vec<f32>,
     mask: Vec<f32>,
+}
+
+/// The multi-step counterfactual-s0 loss's inputs from a batch alone (per (row, enemy):
+/// `t0` the first step's target, `present` the enemy at s0; per step row: `keep` the row's
+/// sender still clean; per (step row, enemy): `terms` (mask, tx, ty)).
+struct UnrollTerms {
+    t0: Vec<(f32, f32)>,
+    present: Vec<f32>,
+    keep: Vec<f32>,
+    terms: Vec<(f32, f32, f32)>,
 }
 
 /// The counterfactual-s0 loss's first step (rows `[B N]`): its `s0_cf`, `h_0`, the GRU's
@@ -938,7 +948,10 @@ impl CopNet {
     pub fn aux_losses(&self, bt: &Batch, tape: &mut CopTape, mask: &[f32]) -> CopAux {
         let (o, e) = (self.sz.o, self.sz.e);
         let hc = self.cols().hc;
-        let cnt: f64 = mask.iter().map(|&v| v as f64).sum::<f64>().max(1.0);
+        let cnt: f64 = bt
+            .whole
+            .map_or_else(|| mask.iter().map(|&v| v as f64).sum::<f64>(), |w| w.mask)
+            .max(1.0);
         let mut lop = 0f64;
         let mut cop = 0f64;
         for (row, &mk) in mask.iter().enumerate() {
@@ -974,24 +987,19 @@ impl CopNet {
         self.local.is_some() && self.merge.is_some() && self.w_local > 0.0
     }
 
-    fn local_loss(
-        &self,
+    /// The local-consistency loss's normalisers over `bt` (step mask `mask`): the sums of
+    /// its in-sight and out-of-sight weights.
+    fn local_dens(
+        lp: &LocalPlan,
+        mp: &MergePlan,
+        n: usize,
+        e: usize,
         bt: &Batch,
-        tape: &CopTape,
         mask: &[f32],
-        mut grad: Option<&mut [f32]>,
-    ) -> Option<f64> {
-        let (lp, mp) = match (&self.local, &self.merge) {
-            (Some(lp), Some(mp)) if self.w_local > 0.0 => (lp, mp),
-            _ => return None,
-        };
-        let (n, e, nu) = (self.sz.n, self.sz.e, lp.n_units);
-        let hc = self.cols().hc;
-        let rows = mask.len();
-        // Normalisers first.
+    ) -> (f64, f64) {
+        let nu = lp.n_units;
         let (mut den_seen, mut den_un) = (0f64, 0f64);
-        for row in 0..rows {
-            let m = mask[row];
+        for (row, &m) in mask.iter().enumerate() {
             if m == 0.0 {
                 continue;
             }
@@ -1008,6 +1016,56 @@ impl CopNet {
                 }
             }
         }
+        (den_seen, den_un)
+    }
+
+    /// The sums that normalise this network's losses over `bt` (`points`: the
+    /// counterfactual-s0 points of its episodes, when that loss is on), the TD loss's included:
+    /// the learner adds up those of the shards of a batch into each shard's [`Batch::whole`].
+    pub fn batch_sums(&self, bt: &Batch, points: Option<&[f32]>) -> BatchSums {
+        let mask = bt.step_mask();
+        let mut s = BatchSums {
+            filled: bt.filled.iter().map(|&v| v as f64).sum(),
+            mask: mask.iter().map(|&v| v as f64).sum(),
+            ..BatchSums::default()
+        };
+        if let (Some(lp), Some(mp), true) = (&self.local, &self.merge, self.local_loss_on()) {
+            (s.local_seen, s.local_unseen) =
+                Self::local_dens(lp, mp, self.sz.n, self.sz.e, bt, &mask);
+        }
+        if let (Some(pts), Some(_)) = (points, self.s0_cf_enemies()) {
+            let k = self.s0_cf_horizon.min(bt.steps());
+            s.s0_cf = if self.s0_cf_horizon <= 1 {
+                self.s0_cf_targets(bt, pts).iter().map(|t| t.0 as f64).sum()
+            } else if k >= 2 {
+                let terms = self.s0_cf_unroll_terms(bt, pts, k);
+                terms.terms.iter().map(|t| t.0 as f64).sum()
+            } else {
+                0.0
+            };
+        }
+        s
+    }
+
+    fn local_loss(
+        &self,
+        bt: &Batch,
+        tape: &CopTape,
+        mask: &[f32],
+        mut grad: Option<&mut [f32]>,
+    ) -> Option<f64> {
+        let (lp, mp) = match (&self.local, &self.merge) {
+            (Some(lp), Some(mp)) if self.w_local > 0.0 => (lp, mp),
+            _ => return None,
+        };
+        let (n, e, nu) = (self.sz.n, self.sz.e, lp.n_units);
+        let hc = self.cols().hc;
+        let rows = mask.len();
+        // Normalisers first (the whole batch's when this one is a shard of it).
+        let (den_seen, den_un) = match bt.whole {
+            Some(w) => (w.local_seen, w.local_unseen),
+            None => Self::local_dens(lp, mp, n, e, bt, mask),
+        };
         let (zs, zu) = (den_seen.max(1.0), den_un.max(1.0));
         let (mut seen, mut unseen) = (0f64, 0f64);
         let w = self.w_local;
@@ -1064,6 +1122,110 @@ impl CopNet {
         }
     }
 
+    /// The horizon-1 counterfactual-s0 loss's `(mask, tx, ty)` per (row, enemy) of `bt`
+    /// ([`CopNet::counterfactual_s0`]; empty when the loss is off).
+    fn s0_cf_targets(&self, bt: &Batch, points: &[f32]) -> Vec<(f32, f32, f32)> {
+        let (Some(ne), Some(lp)) = (self.s0_cf_enemies(), self.local.as_ref()) else {
+            return Vec::new();
+        };
+        let (n, e) = (self.sz.n, self.sz.e);
+        let r = bt.b * n;
+        let (na, nu) = (lp.n_agents, lp.n_units);
+        let mut targets = Vec::with_capacity(r * ne);
+        let sight2 = lp.sight * lp.sight;
+        for row in 0..r {
+            let bi = row / n;
+            let (x0, y0) = (bt.pos[row * 2], bt.pos[row * 2 + 1]);
+            for en in 0..ne {
+                let u = na + en;
+                let pt = &points[(bi * ne + en) * 2..][..2];
+                let (rx, ry) = (pt[0] - x0, pt[1] - y0);
+                let (tx, ty) = (rx / lp.map_size, ry / lp.map_size);
+                let present = bt.ego_s0[row * e + lp.health[u]] > 0.0;
+                let far = rx * rx + ry * ry >= sight2;
+                let m = if present && far {
+                    bt.alive[row] * (1.0 - bt.vis[row * nu + u])
+                } else {
+                    0.0
+                };
+                targets.push((m, tx, ty));
+            }
+        }
+        targets
+    }
+
+    /// The multi-step counterfactual-s0 loss's inputs over the first `k` steps of `bt`
+    /// ([`CopNet::counterfactual_s0_unroll`]; the loss must be on).
+    fn s0_cf_unroll_terms(&self, bt: &Batch, points: &[f32], k: usize) -> UnrollTerms {
+        let ne = self.s0_cf_enemies().expect("the counterfactual-s0 loss is on");
+        let lp = self.local.as_ref().expect("a world map");
+        let (n, e) = (self.sz.n, self.sz.e);
+        let r = bt.b * n;
+        let (na, nu) = (lp.n_agents, lp.n_units);
+        // The offsets and the first step's targets per (row, enemy).
+        let mut off = vec![(0f32, 0f32); r * ne];
+        let mut present = vec![0f32; r * ne];
+        let mut t0 = vec![(0f32, 0f32); r * ne];
+        for row in 0..r {
+            let bi = row / n;
+            let (x0, y0) = (bt.pos[row * 2], bt.pos[row * 2 + 1]);
+            for en in 0..ne {
+                let u = na + en;
+                let pt = &points[(bi * ne + en) * 2..][..2];
+                let (tx, ty) = ((pt[0] - x0) / lp.map_size, (pt[1] - y0) / lp.map_size);
+                t0[row * ne + en] = (tx, ty);
+                if bt.ego_s0[row * e + lp.health[u]] > 0.0 {
+                    present[row * ne + en] = 1.0;
+                    let (kx, ky) = (row * e + lp.dx[u], row * e + lp.dy[u]);
+                    off[row * ne + en] = (tx - bt.ego_s0[kx], ty - bt.ego_s0[ky]);
+                }
+            }
+        }
+        // The masks, targets and clean senders of every step (from the batch alone).
+        let valid = bt.step_mask();
+        let near2 = lp.sight * lp.sight / (lp.map_size * lp.map_size);
+        let mut clean = vec![1f32; r];
+        let mut keep = vec![0f32; k * r];
+        let mut terms = Vec::with_capacity(k * r * ne); // (mask, tx, ty)
+        for t in 0..k {
+            for row in 0..r {
+                let rt = t * r + row;
+                let mut hit = false;
+                for en in 0..ne {
+                    let u = na + en;
+                    let (tx, ty, alive_e) = if t == 0 {
+                        let (tx, ty) = t0[row * ne + en];
+                        (tx, ty, present[row * ne + en])
+                    } else {
+                        let (ox, oy) = off[row * ne + en];
+                        let eg = &bt.ego[rt * e..(rt + 1) * e];
+                        let alive = f32::from(u8::from(eg[lp.health[u]] > 0.0));
+                        (
+                            eg[lp.dx[u]] + ox,
+                            eg[lp.dy[u]] + oy,
+                            alive * present[row * ne + en],
+                        )
+                    };
+                    let near = f32::from(u8::from(tx * tx + ty * ty < near2));
+                    let seen = bt.vis[rt * nu + u];
+                    let m = valid[rt] * (1.0 - seen) * alive_e * (1.0 - near) * clean[row];
+                    terms.push((m, tx, ty));
+                    hit |= seen + near * alive_e > 0.0;
+                }
+                if hit {
+                    clean[row] = 0.0;
+                }
+                keep[rt] = clean[row];
+            }
+        }
+        UnrollTerms {
+            t0,
+            present,
+            keep,
+            terms,
+        }
+    }
+
     /// The counterfactual-s0 points of a batch of `b` episodes, `[B, E, 2]` (cells, the tch
     /// method's layout): coordinate after coordinate (episode, enemy, then x before y),
     /// `u * map_size` with `u = rng.random::<f32>()` uniform in `[0, 1)`. `None` when the loss
@@ -1099,34 +1261,21 @@ impl CopNet {
         let Sizes { n, e, h, .. } = self.sz;
         let c = self.cols();
         let r = bt.b * n;
-        let (na, nu) = (lp.n_agents, lp.n_units);
+        let na = lp.n_agents;
         assert_eq!(points.len(), bt.b * ne * 2, "points [B, E, 2]");
+        // The mask and the targets `(p - pos_i) / 32` per (row, enemy), and s0_cf.
+        let targets = self.s0_cf_targets(bt, points);
         let cf = &mut tape.cf;
-        // s0_cf, the mask and the targets `(p - pos_i) / 32` per (row, enemy).
         reuse(&mut cf.s0, r * e);
         cf.s0.copy_from_slice(&bt.ego_s0[..r * e]);
-        let mut targets = Vec::with_capacity(r * ne);
-        let sight2 = lp.sight * lp.sight;
         for row in 0..r {
-            let bi = row / n;
-            let (x0, y0) = (bt.pos[row * 2], bt.pos[row * 2 + 1]);
             for en in 0..ne {
                 let u = na + en;
-                let pt = &points[(bi * ne + en) * 2..][..2];
-                let (rx, ry) = (pt[0] - x0, pt[1] - y0);
-                let (tx, ty) = (rx / lp.map_size, ry / lp.map_size);
-                let present = bt.ego_s0[row * e + lp.health[u]] > 0.0;
-                if present {
+                if bt.ego_s0[row * e + lp.health[u]] > 0.0 {
+                    let (_, tx, ty) = targets[row * ne + en];
                     cf.s0[row * e + lp.dx[u]] = tx;
                     cf.s0[row * e + lp.dy[u]] = ty;
                 }
-                let far = rx * rx + ry * ry >= sight2;
-                let m = if present && far {
-                    bt.alive[row] * (1.0 - bt.vis[row * nu + u])
-                } else {
-                    0.0
-                };
-                targets.push((m, tx, ty));
             }
         }
         // h_0 = tanh(W_init s0_cf + b), then the first step as the forward runs it.
@@ -1181,7 +1330,7 @@ impl CopNet {
                 cf.ds[ky] += 2.0 * m * ey;
             }
         }
-        let z = (2.0 * cnt).max(1.0);
+        let z = (2.0 * bt.whole.map_or(cnt, |w| w.s0_cf)).max(1.0);
         let k = self.w_s0_cf / z as f32;
         for v in &mut cf.ds {
             *v *= k;
@@ -1293,65 +1442,24 @@ impl CopNet {
         }
         let Sizes { n, e, a, .. } = self.sz;
         let r = bt.b * n;
-        let (na, nu) = (lp.n_agents, lp.n_units);
+        let na = lp.n_agents;
         assert_eq!(points.len(), bt.b * ne * 2, "points [B, E, 2]");
         bt.head_into(k, &mut ws.batch);
-        // s0_cf, the offsets and the first step's targets per (row, enemy).
-        let mut off = vec![(0f32, 0f32); r * ne];
-        let mut present = vec![0f32; r * ne];
-        let mut t0 = vec![(0f32, 0f32); r * ne];
+        // s0_cf, and the masks, targets and clean senders of every step (from the batch alone).
+        let UnrollTerms {
+            t0,
+            present,
+            keep,
+            terms,
+        } = self.s0_cf_unroll_terms(bt, points, k);
         for row in 0..r {
-            let bi = row / n;
-            let (x0, y0) = (bt.pos[row * 2], bt.pos[row * 2 + 1]);
             for en in 0..ne {
-                let u = na + en;
-                let pt = &points[(bi * ne + en) * 2..][..2];
-                let (tx, ty) = ((pt[0] - x0) / lp.map_size, (pt[1] - y0) / lp.map_size);
-                t0[row * ne + en] = (tx, ty);
-                if bt.ego_s0[row * e + lp.health[u]] > 0.0 {
-                    present[row * ne + en] = 1.0;
-                    let (kx, ky) = (row * e + lp.dx[u], row * e + lp.dy[u]);
-                    off[row * ne + en] = (tx - bt.ego_s0[kx], ty - bt.ego_s0[ky]);
-                    ws.batch.ego_s0[kx] = tx;
-                    ws.batch.ego_s0[ky] = ty;
-                }
-            }
-        }
-        // The masks, targets and clean senders of every step (from the batch alone).
-        let valid = bt.step_mask();
-        let near2 = lp.sight * lp.sight / (lp.map_size * lp.map_size);
-        let mut clean = vec![1f32; r];
-        let mut keep = vec![0f32; k * r];
-        let mut terms = Vec::with_capacity(k * r * ne); // (mask, tx, ty)
-        for t in 0..k {
-            for row in 0..r {
-                let rt = t * r + row;
-                let mut hit = false;
-                for en in 0..ne {
+                if present[row * ne + en] > 0.0 {
                     let u = na + en;
-                    let (tx, ty, alive_e) = if t == 0 {
-                        let (tx, ty) = t0[row * ne + en];
-                        (tx, ty, present[row * ne + en])
-                    } else {
-                        let (ox, oy) = off[row * ne + en];
-                        let eg = &bt.ego[rt * e..(rt + 1) * e];
-                        let alive = f32::from(u8::from(eg[lp.health[u]] > 0.0));
-                        (
-                            eg[lp.dx[u]] + ox,
-                            eg[lp.dy[u]] + oy,
-                            alive * present[row * ne + en],
-                        )
-                    };
-                    let near = f32::from(u8::from(tx * tx + ty * ty < near2));
-                    let seen = bt.vis[rt * nu + u];
-                    let m = valid[rt] * (1.0 - seen) * alive_e * (1.0 - near) * clean[row];
-                    terms.push((m, tx, ty));
-                    hit |= seen + near * alive_e > 0.0;
+                    let (tx, ty) = t0[row * ne + en];
+                    ws.batch.ego_s0[row * e + lp.dx[u]] = tx;
+                    ws.batch.ego_s0[row * e + lp.dy[u]] = ty;
                 }
-                if hit {
-                    clean[row] = 0.0;
-                }
-                keep[rt] = clean[row];
             }
         }
         let tape = &mut ws.tape;
@@ -1378,7 +1486,7 @@ impl CopNet {
             tape.ds_extra[rt * e + lp.dx[u]] += 2.0 * m * ex;
             tape.ds_extra[rt * e + lp.dy[u]] += 2.0 * m * ey;
         }
-        let z = (2.0 * cnt).max(1.0);
+        let z = (2.0 * bt.whole.map_or(cnt, |w| w.s0_cf)).max(1.0);
         let kw = self.w_s0_cf / z as f32;
         for v in &mut tape.ds_extra {
             *v *= kw;
@@ -1463,7 +1571,11 @@ impl CopNet {
             }
         }
         // Auxiliary losses.
-        let cnt: f32 = mask.iter().sum::<f32>().max(1.0);
+        let cnt: f32 = match bt.whole {
+            Some(w) => w.mask as f32,
+            None => mask.iter().sum::<f32>(),
+        }
+        .max(1.0);
         let (ko, ke) = (
             2.0 * self.w_lop / (cnt * o as f32),
             2.0 * self.w_cop / (cnt * e as f32),

@@ -3,7 +3,7 @@
 //! the masked TD loss plus the method's auxiliary losses, global grad-norm clipping, PyTorch's
 //! Adam), on flat parameter buffers and hand-written backward passes.
 
-use super::batch::Batch;
+use super::batch::{Batch, BatchSums};
 use super::cop::{CopAux, CopNet, CopTape};
 use super::mixer::{MixerNet, MixerTape};
 use super::params::{Layout, View};
@@ -262,11 +262,8 @@ pub struct FusedLearner {
     /// draw (tests that compare with the tch learner's points); `None` in training.
     pub s0_cf_points: Option<Vec<f32>>,
     cfg: TrainConfig,
-    batch: Batch,
-    online: Workspace,
-    target_ws: Workspace,
-    /// The multi-step counterfactual-s0 loss's unroll (`aux.s0_cf_horizon > 1`).
-    cf_unroll: super::cop::CfUnroll,
+    /// The batch's shards (one per thread of an update; one when it runs on one thread).
+    shards: Vec<Shard>,
     threads: usize,
 }
 
@@ -309,10 +306,6 @@ impl FusedLearner {
         let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, "fused-init"));
         let params = nets.layout.init(&mut rng);
         let n = params.len();
-        let ws = || Workspace {
-            agent: nets.new_tape(),
-            mixer: MixerTape::default(),
-        };
         Ok(FusedLearner {
             target: params.clone(),
             params,
@@ -325,17 +318,16 @@ impl FusedLearner {
             last_timing: [0.0; 3],
             s0_cf_points: None,
             cfg: cfg.clone(),
-            batch: Batch::default(),
-            online: ws(),
-            target_ws: ws(),
-            cf_unroll: Default::default(),
+            shards: vec![Shard::new(&nets)],
             threads: cfg.torch_threads.max(1),
             nets,
         })
     }
 
-    /// Threads for one update (1: everything on the calling thread; 2+: the target unroll
-    /// runs beside the online one).
+    /// Threads for one update. 1: everything on the calling thread. `k > 1`: the batch is
+    /// split into `k` shards of consecutive episodes (as many as there are episodes at most),
+    /// each unrolled, differentiated and normalised by the whole batch's sums on its own
+    /// thread, and their gradients added up ([`FusedLearner::compute_gradients`]).
     pub fn set_threads(&mut self, threads: usize) {
         self.threads = threads.max(1);
     }
@@ -368,198 +360,132 @@ impl FusedLearner {
 
     /// Computes the loss and the gradient of `eps` into [`FusedLearner::grad`] (no clipping,
     /// no update). Returns the statistics with `grad_norm` the unclipped norm.
+    ///
+    /// With `threads > 1` ([`FusedLearner::set_threads`]) the batch is split into that many
+    /// shards of consecutive episodes, one per thread, each normalising its losses by the whole
+    /// batch's sums ([`BatchSums`]): the shards' gradients add up to the whole batch's (to float
+    /// rounding). Message dropout draws stream `s` of the update's generator in shard `s`.
     pub fn compute_gradients(&mut self, eps: &[&Episode]) -> TrainStats {
         let t0 = std::time::Instant::now();
         let dims = self.nets.dims;
-        self.batch.fill(dims, eps);
-        let (b, n, t, a) = (eps.len(), dims.n_agents, dims.episode_limit, dims.n_actions);
-        let bt = &self.batch;
+        let b = eps.len();
         let nets = &self.nets;
-        let mut rng = ChaCha8Rng::seed_from_u64(
-            stream_seed(self.cfg.seed, "fused-dropout") ^ self.train_steps,
-        );
         // The counterfactual-s0 loss's enemy points: the `fused-s0cf` stream of the run seed
-        // xor the training step (checkpointed, so a resumed run draws the same points).
-        let s0_cf_points = match &nets.agent {
-            AgentNet::Cop(net) if net.s0_cf_enemies().is_some() => {
+        // xor the training step (checkpointed, so a resumed run draws the same points), for
+        // the whole batch whatever the shards.
+        let (s0_cf_points, s0_cf_enemies) = match &nets.agent {
+            AgentNet::Cop(net) if net.s0_cf_enemies().is_some() => (
                 self.s0_cf_points.clone().or_else(|| {
                     let mut r = ChaCha8Rng::seed_from_u64(
                         stream_seed(self.cfg.seed, "fused-s0cf") ^ self.train_steps,
                     );
                     net.draw_s0_cf_points(b, &mut r)
-                })
-            }
-            _ => None,
+                }),
+                net.s0_cf_enemies().unwrap_or(0),
+            ),
+            _ => (None, 0),
         };
-        // Online and target unrolls (the target beside the online one when threads allow).
-        {
-            let (on, tg) = (&mut self.online, &mut self.target_ws);
-            let (pp, tp) = (&self.params, &self.target);
-            if self.threads > 1 {
-                std::thread::scope(|s| {
-                    s.spawn(|| nets.forward(tp, bt, &mut tg.agent, None));
-                    nets.forward(pp, bt, &mut on.agent, Some(&mut rng));
-                });
-            } else {
-                nets.forward(pp, bt, &mut on.agent, Some(&mut rng));
-                nets.forward(tp, bt, &mut tg.agent, None);
-            }
+        let n_shards = self.threads.min(b).max(1);
+        while self.shards.len() < n_shards {
+            self.shards.push(Shard::new(nets));
         }
-        let q_on = self.online.agent.q();
-        let q_tg = self.target_ws.agent.q();
-        // Chosen Q and target max per (t, b, i).
-        let tb = t * b;
-        let mut chosen = vec![0f32; tb * n];
-        let mut tmax = vec![0f32; tb * n];
-        for s in 0..t {
-            for bi in 0..b {
-                for i in 0..n {
-                    let row = (s * b + bi) * n + i;
-                    let act = bt.actions[row] as usize;
-                    chosen[row] = q_on[row * a + act];
-                    let next = ((s + 1) * b + bi) * n + i;
-                    let avail = &bt.avail[next * a..(next + 1) * a];
-                    let masked =
-                        |q: &[f32], k: usize| if avail[k] { q[next * a + k] } else { -1e9 };
-                    tmax[row] = if self.cfg.learner.double_q {
-                        let mut best = 0;
-                        for k in 1..a {
-                            if masked(q_on, k) > masked(q_on, best) {
-                                best = k;
-                            }
-                        }
-                        q_tg[next * a + best]
-                    } else {
-                        (0..a)
-                            .map(|k| masked(q_tg, k))
-                            .fold(f32::NEG_INFINITY, f32::max)
-                    };
-                }
-            }
-        }
-        let s_dim = dims.state_dim;
-        let vp = View {
-            layout: &nets.layout,
-            data: &self.params,
+        let ranges = shard_ranges(b, n_shards);
+        let pts_of = |rg: &std::ops::Range<usize>| {
+            s0_cf_points
+                .as_deref()
+                .map(|p| &p[rg.start * s0_cf_enemies * 2..rg.end * s0_cf_enemies * 2])
         };
-        let vt = View {
-            layout: &nets.layout,
-            data: &self.target,
+        let ctx = PassCtx {
+            nets,
+            cfg: &self.cfg,
+            params: &self.params,
+            target: &self.target,
+            train_steps: self.train_steps,
+            // One shard: its GEMMs and its target unroll may use the threads; several: one
+            // thread each.
+            threads: if n_shards == 1 { self.threads } else { 1 },
         };
-        nets.mixer
-            .forward(vp, &chosen, &bt.state[..tb * s_dim], &mut self.online.mixer);
-        nets.mixer
-            .forward(vt, &tmax, &bt.state[b * s_dim..], &mut self.target_ws.mixer);
-        let q_tot = &self.online.mixer.qtot;
-        let target_tot = &self.target_ws.mixer.qtot;
-        // Targets.
-        let mut next_filled = vec![0f32; tb];
-        next_filled[..(t - 1) * b].copy_from_slice(&bt.filled[b..]);
-        let not_done: Vec<f32> = (0..tb)
-            .map(|i| {
-                let term = if self.cfg.learner.bootstrap_timeouts {
-                    bt.terminated[i]
-                } else {
-                    (bt.filled[i] * (1.0 - next_filled[i])).max(bt.terminated[i])
-                };
-                1.0 - term
-            })
-            .collect();
-        let y = lambda_targets(
-            b,
-            t,
-            &bt.reward,
-            &not_done,
-            target_tot,
-            &next_filled,
-            self.cfg.learner.gamma as f32,
-            self.cfg.learner.td_lambda as f32,
-        );
-        let n_real = bt.filled.iter().sum::<f32>().max(1.0);
-        let mut td_loss = 0f32;
-        let mut q_sum = 0f32;
-        let mut y_sum = 0f32;
-        let mut dqtot = vec![0f32; tb];
-        for i in 0..tb {
-            let mk = bt.filled[i];
-            let td = (q_tot[i] - y[i]) * mk;
-            td_loss += td * td;
-            q_sum += q_tot[i] * mk;
-            y_sum += y[i] * mk;
-            dqtot[i] = 2.0 * td * mk / n_real;
-        }
-        let td_loss = td_loss / n_real;
-        // Backward.
-        let t1 = std::time::Instant::now();
-        self.grad.fill(0.0);
-        let mut dchosen = vec![0f32; tb * n];
-        nets.mixer.backward(
-            vp,
-            &nets.layout,
-            &mut self.grad,
-            &chosen,
-            &bt.state[..tb * s_dim],
-            &mut self.online.mixer,
-            &dqtot,
-            &mut dchosen,
-        );
-        let mut dq = vec![0f32; bt.steps() * b * n * a];
-        for (row, &dc) in dchosen.iter().enumerate() {
-            dq[row * a + bt.actions[row] as usize] = dc;
-        }
-        let mut aux = Vec::new();
-        // The agent's backward with its large products split over the threads allowed.
-        let grad = &mut self.grad;
-        let online = &mut self.online.agent;
-        let cf_ws = &mut self.cf_unroll;
-        super::linalg::with_threads(self.threads, || match (&nets.agent, online) {
-            (AgentNet::Rnn(net), AgentTape::Rnn(tape)) => {
-                net.backward(vp, &nets.layout, grad, bt, tape, &dq)
+        let shards = &mut self.shards[..n_shards];
+        let parts: Vec<PassStats> = if n_shards == 1 {
+            shards[0].batch.fill(dims, eps);
+            vec![ctx.pass(&mut shards[0], 0, pts_of(&ranges[0]))]
+        } else {
+            // Fill every shard and add up the loss normalisers, then the passes.
+            let fill = |sh: &mut Shard, rg: &std::ops::Range<usize>| {
+                sh.batch.fill(dims, &eps[rg.clone()]);
+                ctx.batch_sums(&sh.batch, pts_of(rg))
+            };
+            let sums: Vec<BatchSums> = std::thread::scope(|s| {
+                let (first, rest) = shards.split_first_mut().expect("a shard");
+                let handles: Vec<_> = rest
+                    .iter_mut()
+                    .zip(&ranges[1..])
+                    .map(|(sh, rg)| s.spawn(move || fill(sh, rg)))
+                    .collect();
+                let mut v = vec![fill(first, &ranges[0])];
+                v.extend(handles.into_iter().map(|h| h.join().expect("shard fill")));
+                v
+            });
+            let mut whole = BatchSums::default();
+            for x in &sums {
+                whole.add(x);
             }
-            (AgentNet::Cop(net), AgentTape::Cop(tape)) => {
-                let mask = bt.step_mask();
-                let CopAux { lop, cop, local } = net.aux_losses(bt, tape, &mask);
-                aux.push(("lop".to_string(), lop));
-                aux.push(("cop".to_string(), cop));
-                if let Some(l) = local {
-                    aux.push(("local".to_string(), l));
-                }
-                let horizon = net.s0_cf_horizon();
-                if let (Some(pts), 1) = (&s0_cf_points, horizon) {
-                    if let Some(l) = net.counterfactual_s0(vp, bt, tape, pts) {
-                        aux.push(("s0_cf".to_string(), l));
-                    }
-                }
-                net.backward(vp, &nets.layout, grad, bt, tape, &dq, &mask);
-                if let (Some(pts), true) = (&s0_cf_points, horizon > 1) {
-                    if let Some(l) =
-                        net.counterfactual_s0_unroll(vp, &nets.layout, grad, bt, pts, cf_ws)
-                    {
-                        aux.push(("s0_cf".to_string(), l));
-                    }
+            for sh in shards.iter_mut() {
+                sh.batch.whole = Some(whole);
+            }
+            let ctx = &ctx;
+            let parts = std::thread::scope(|s| {
+                let (first, rest) = shards.split_first_mut().expect("a shard");
+                let handles: Vec<_> = rest
+                    .iter_mut()
+                    .zip(&ranges[1..])
+                    .enumerate()
+                    .map(|(k, (sh, rg))| s.spawn(move || ctx.pass(sh, k + 1, pts_of(rg))))
+                    .collect();
+                let mut v = vec![ctx.pass(first, 0, pts_of(&ranges[0]))];
+                v.extend(handles.into_iter().map(|h| h.join().expect("shard pass")));
+                v
+            });
+            let (first, rest) = shards.split_first_mut().expect("a shard");
+            for sh in rest.iter() {
+                for (g, &x) in first.grad.iter_mut().zip(&sh.grad) {
+                    *g += x;
                 }
             }
-            _ => unreachable!("a tape of another network"),
-        });
+            parts
+        };
+        std::mem::swap(&mut self.grad, &mut self.shards[0].grad);
         let grad_norm = self
             .grad
             .iter()
             .map(|&g| (g as f64) * (g as f64))
             .sum::<f64>()
             .sqrt();
-        let loss = td_loss as f64 + aux.iter().map(|(_, v)| v).sum::<f64>();
-        self.last_timing[0] = (t1 - t0).as_secs_f64();
-        self.last_timing[1] = t1.elapsed().as_secs_f64();
+        let mut total = PassStats::default();
+        for p in &parts {
+            total.td_loss += p.td_loss;
+            total.q_mean += p.q_mean;
+            total.y_mean += p.y_mean;
+            for (name, v) in &p.aux {
+                match total.aux.iter_mut().find(|(n, _)| n == name) {
+                    Some((_, t)) => *t += v,
+                    None => total.aux.push((name.clone(), *v)),
+                }
+            }
+        }
+        let loss = total.td_loss + total.aux.iter().map(|(_, v)| v).sum::<f64>();
+        // The first shard's backward (the others ran beside it); everything before it.
+        self.last_timing[1] = parts[0].backward_s;
+        self.last_timing[0] = (t0.elapsed().as_secs_f64() - parts[0].backward_s).max(0.0);
         TrainStats {
             loss,
-            td_loss: td_loss as f64,
-            aux,
+            td_loss: total.td_loss,
+            aux: total.aux,
             grad_norm,
-            q_taken_mean: (q_sum / n_real) as f64,
-            target_mean: (y_sum / n_real) as f64,
+            q_taken_mean: total.q_mean,
+            target_mean: total.y_mean,
         }
     }
-
     /// Clips the gradient to the global norm `grad_norm_clip` (given its norm) and takes one
     /// Adam step (PyTorch's rule with bias correction).
     pub fn apply_gradients(&mut self, grad_norm: f64) {
@@ -598,6 +524,260 @@ impl FusedLearner {
         self.apply_gradients(stats.grad_norm);
         self.train_steps += 1;
         stats
+    }
+}
+
+/// One shard's batch, the activations of its unrolls and its gradient (the whole batch when an
+/// update runs on one thread), reused across updates.
+#[derive(Debug)]
+struct Shard {
+    batch: Batch,
+    online: Workspace,
+    target_ws: Workspace,
+    /// The multi-step counterfactual-s0 loss's unroll (`aux.s0_cf_horizon > 1`).
+    cf_unroll: super::cop::CfUnroll,
+    grad: Vec<f32>,
+}
+
+impl Shard {
+    fn new(nets: &Nets) -> Self {
+        let ws = || Workspace {
+            agent: nets.new_tape(),
+            mixer: MixerTape::default(),
+        };
+        Shard {
+            batch: Batch::default(),
+            online: ws(),
+            target_ws: ws(),
+            cf_unroll: Default::default(),
+            grad: vec![0.0; nets.layout.total()],
+        }
+    }
+}
+
+/// `b` episodes as `k` ranges of consecutive ones, sizes differing by at most one.
+fn shard_ranges(b: usize, k: usize) -> Vec<std::ops::Range<usize>> {
+    let k = k.clamp(1, b.max(1));
+    let (q, rem) = (b / k, b % k);
+    let mut at = 0;
+    (0..k)
+        .map(|i| {
+            let len = q + usize::from(i < rem);
+            let r = at..at + len;
+            at += len;
+            r
+        })
+        .collect()
+}
+
+/// The statistics of one shard's pass, each already divided by the whole batch's normaliser
+/// (so the shards' values add up).
+#[derive(Debug, Default)]
+struct PassStats {
+    td_loss: f64,
+    q_mean: f64,
+    y_mean: f64,
+    aux: Vec<(String, f64)>,
+    backward_s: f64,
+}
+
+/// What every shard's pass reads.
+struct PassCtx<'a> {
+    nets: &'a Nets,
+    cfg: &'a TrainConfig,
+    params: &'a [f32],
+    target: &'a [f32],
+    train_steps: u64,
+    threads: usize,
+}
+
+impl PassCtx<'_> {
+    /// The loss normalisers of `bt` (`points`: its counterfactual-s0 points).
+    fn batch_sums(&self, bt: &Batch, points: Option<&[f32]>) -> BatchSums {
+        match &self.nets.agent {
+            AgentNet::Cop(net) => net.batch_sums(bt, points),
+            AgentNet::Rnn(_) => BatchSums {
+                filled: bt.filled.iter().map(|&v| v as f64).sum(),
+                ..BatchSums::default()
+            },
+        }
+    }
+
+    /// Forward, loss and backward of the shard's filled batch into `shard.grad`; shard `index`
+    /// draws its message dropout from stream `index` of the update's dropout generator.
+    fn pass(&self, shard: &mut Shard, index: usize, s0_cf_points: Option<&[f32]>) -> PassStats {
+        let nets = self.nets;
+        let dims = nets.dims;
+        let bt = &shard.batch;
+        let (b, n, t, a) = (bt.b, dims.n_agents, dims.episode_limit, dims.n_actions);
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            stream_seed(self.cfg.seed, "fused-dropout") ^ self.train_steps,
+        );
+        if index > 0 {
+            rng.set_stream(index as u64);
+        }
+        // Online and target unrolls (the target beside the online one when threads allow).
+        {
+            let (on, tg) = (&mut shard.online, &mut shard.target_ws);
+            let (pp, tp) = (self.params, self.target);
+            if self.threads > 1 {
+                std::thread::scope(|s| {
+                    s.spawn(|| nets.forward(tp, bt, &mut tg.agent, None));
+                    nets.forward(pp, bt, &mut on.agent, Some(&mut rng));
+                });
+            } else {
+                nets.forward(pp, bt, &mut on.agent, Some(&mut rng));
+                nets.forward(tp, bt, &mut tg.agent, None);
+            }
+        }
+        let q_on = shard.online.agent.q();
+        let q_tg = shard.target_ws.agent.q();
+        // Chosen Q and target max per (t, b, i).
+        let tb = t * b;
+        let mut chosen = vec![0f32; tb * n];
+        let mut tmax = vec![0f32; tb * n];
+        for s in 0..t {
+            for bi in 0..b {
+                for i in 0..n {
+                    let row = (s * b + bi) * n + i;
+                    let act = bt.actions[row] as usize;
+                    chosen[row] = q_on[row * a + act];
+                    let next = ((s + 1) * b + bi) * n + i;
+                    let avail = &bt.avail[next * a..(next + 1) * a];
+                    let masked =
+                        |q: &[f32], k: usize| if avail[k] { q[next * a + k] } else { -1e9 };
+                    tmax[row] = if self.cfg.learner.double_q {
+                        let mut best = 0;
+                        for k in 1..a {
+                            if masked(q_on, k) > masked(q_on, best) {
+                                best = k;
+                            }
+                        }
+                        q_tg[next * a + best]
+                    } else {
+                        (0..a)
+                            .map(|k| masked(q_tg, k))
+                            .fold(f32::NEG_INFINITY, f32::max)
+                    };
+                }
+            }
+        }
+        let s_dim = dims.state_dim;
+        let vp = View {
+            layout: &nets.layout,
+            data: self.params,
+        };
+        let vt = View {
+            layout: &nets.layout,
+            data: self.target,
+        };
+        nets.mixer
+            .forward(vp, &chosen, &bt.state[..tb * s_dim], &mut shard.online.mixer);
+        nets.mixer
+            .forward(vt, &tmax, &bt.state[b * s_dim..], &mut shard.target_ws.mixer);
+        let q_tot = &shard.online.mixer.qtot;
+        let target_tot = &shard.target_ws.mixer.qtot;
+        // Targets.
+        let mut next_filled = vec![0f32; tb];
+        next_filled[..(t - 1) * b].copy_from_slice(&bt.filled[b..]);
+        let not_done: Vec<f32> = (0..tb)
+            .map(|i| {
+                let term = if self.cfg.learner.bootstrap_timeouts {
+                    bt.terminated[i]
+                } else {
+                    (bt.filled[i] * (1.0 - next_filled[i])).max(bt.terminated[i])
+                };
+                1.0 - term
+            })
+            .collect();
+        let y = lambda_targets(
+            b,
+            t,
+            &bt.reward,
+            &not_done,
+            target_tot,
+            &next_filled,
+            self.cfg.learner.gamma as f32,
+            self.cfg.learner.td_lambda as f32,
+        );
+        let n_real = match bt.whole {
+            Some(w) => w.filled as f32,
+            None => bt.filled.iter().sum::<f32>(),
+        }
+        .max(1.0);
+        let mut td_loss = 0f32;
+        let mut q_sum = 0f32;
+        let mut y_sum = 0f32;
+        let mut dqtot = vec![0f32; tb];
+        for i in 0..tb {
+            let mk = bt.filled[i];
+            let td = (q_tot[i] - y[i]) * mk;
+            td_loss += td * td;
+            q_sum += q_tot[i] * mk;
+            y_sum += y[i] * mk;
+            dqtot[i] = 2.0 * td * mk / n_real;
+        }
+        let td_loss = td_loss / n_real;
+        // Backward.
+        let t1 = std::time::Instant::now();
+        shard.grad.resize(nets.layout.total(), 0.0);
+        shard.grad.fill(0.0);
+        let mut dchosen = vec![0f32; tb * n];
+        nets.mixer.backward(
+            vp,
+            &nets.layout,
+            &mut shard.grad,
+            &chosen,
+            &bt.state[..tb * s_dim],
+            &mut shard.online.mixer,
+            &dqtot,
+            &mut dchosen,
+        );
+        let mut dq = vec![0f32; bt.steps() * b * n * a];
+        for (row, &dc) in dchosen.iter().enumerate() {
+            dq[row * a + bt.actions[row] as usize] = dc;
+        }
+        let mut aux = Vec::new();
+        // The agent's backward with its large products split over the threads allowed.
+        let grad = &mut shard.grad;
+        let online = &mut shard.online.agent;
+        let cf_ws = &mut shard.cf_unroll;
+        super::linalg::with_threads(self.threads, || match (&nets.agent, online) {
+            (AgentNet::Rnn(net), AgentTape::Rnn(tape)) => {
+                net.backward(vp, &nets.layout, grad, bt, tape, &dq)
+            }
+            (AgentNet::Cop(net), AgentTape::Cop(tape)) => {
+                let mask = bt.step_mask();
+                let CopAux { lop, cop, local } = net.aux_losses(bt, tape, &mask);
+                aux.push(("lop".to_string(), lop));
+                aux.push(("cop".to_string(), cop));
+                if let Some(l) = local {
+                    aux.push(("local".to_string(), l));
+                }
+                let horizon = net.s0_cf_horizon();
+                if let (Some(pts), 1) = (s0_cf_points, horizon) {
+                    if let Some(l) = net.counterfactual_s0(vp, bt, tape, pts) {
+                        aux.push(("s0_cf".to_string(), l));
+                    }
+                }
+                net.backward(vp, &nets.layout, grad, bt, tape, &dq, &mask);
+                if let (Some(pts), true) = (s0_cf_points, horizon > 1) {
+                    if let Some(l) =
+                        net.counterfactual_s0_unroll(vp, &nets.layout, grad, bt, pts, cf_ws)
+                    {
+                        aux.push(("s0_cf".to_string(), l));
+                    }
+                }
+            }
+            _ => unreachable!("a tape of another network"),
+        });
+        PassStats {
+            td_loss: td_loss as f64,
+            q_mean: (q_sum / n_real) as f64,
+            y_mean: (y_sum / n_real) as f64,
+            aux,
+            backward_s: t1.elapsed().as_secs_f64(),
+        }
     }
 }
 
