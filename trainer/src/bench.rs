@@ -40,7 +40,8 @@ pub struct LearnerBench {
     pub method: String,
     /// Episodes per update.
     pub batch: usize,
-    /// Threads (fused: 2 runs the target unroll beside the online one; tch: torch threads).
+    /// Threads (fused: the batch split into that many shards, one per thread; tch: torch
+    /// threads).
     pub threads: usize,
     /// Timed updates.
     pub updates: usize,

@@ -62,7 +62,11 @@ impl Episode {
     /// terminal or not) and zero-pads the rest as the buffer stores padding: episodes cut short
     /// for tests of the learners' masks.
     pub fn truncate(&mut self, len: usize, terminal: bool, d: &EnvDims) {
-        assert!((1..=self.len).contains(&len), "truncate to {len} of {}", self.len);
+        assert!(
+            (1..=self.len).contains(&len),
+            "truncate to {len} of {}",
+            self.len
+        );
         let empty = Episode::empty(d);
         let n = d.n_agents;
         let cut = |v: &mut [f32], z: &[f32], per: usize| {

@@ -105,12 +105,18 @@ fn check(name: &str, cfg: TrainConfig) {
             ("q_taken_mean", s1.q_taken_mean, sk.q_taken_mean),
             ("target_mean", s1.target_mean, sk.target_mean),
         ] {
-            assert!(rel(a, b) <= 1e-5, "{name}, {threads} threads: {what} {a} vs {b}");
+            assert!(
+                rel(a, b) <= 1e-5,
+                "{name}, {threads} threads: {what} {a} vs {b}"
+            );
         }
         assert_eq!(s1.aux.len(), sk.aux.len(), "{name}: aux losses");
         for ((n1, a), (nk, b)) in s1.aux.iter().zip(&sk.aux) {
             assert_eq!(n1, nk);
-            assert!(rel(*a, *b) <= 1e-5, "{name}, {threads} threads: {n1} {a} vs {b}");
+            assert!(
+                rel(*a, *b) <= 1e-5,
+                "{name}, {threads} threads: {n1} {a} vs {b}"
+            );
         }
     }
 }

@@ -127,8 +127,8 @@ struct BenchLearnerArgs {
     /// Untimed updates first.
     #[arg(long, value_name = "N", default_value_t = 2)]
     warmup: usize,
-    /// Compute threads of the learner (fused: 2 or more runs the target unroll beside the
-    /// online one; tch: torch threads); 0: all cores.
+    /// Compute threads of the learner (fused: the batch split into that many shards of
+    /// episodes, one per thread; tch: torch threads); 0: all cores.
     #[arg(long, value_name = "N", default_value_t = 1)]
     threads: usize,
     /// Backends to run, comma-separated [default: those built in: fused, and tch with the
@@ -318,7 +318,8 @@ struct TrainArgs {
     #[arg(long, value_name = "K")]
     envs: Option<usize>,
     /// Compute threads of the learner: torch threads of the tch learner; the fused learner
-    /// runs its target unroll beside the online one at 2 or more; 0: all cores [default: 1].
+    /// splits each update's batch into that many shards of episodes, one per thread (results
+    /// differ from one thread's by float rounding only); 0: all cores [default: 1].
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
     /// Learner backend: `auto` (fused where it implements the method, else tch), `fused`, or

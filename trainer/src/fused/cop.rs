@@ -1157,7 +1157,9 @@ impl CopNet {
     /// The multi-step counterfactual-s0 loss's inputs over the first `k` steps of `bt`
     /// ([`CopNet::counterfactual_s0_unroll`]; the loss must be on).
     fn s0_cf_unroll_terms(&self, bt: &Batch, points: &[f32], k: usize) -> UnrollTerms {
-        let ne = self.s0_cf_enemies().expect("the counterfactual-s0 loss is on");
+        let ne = self
+            .s0_cf_enemies()
+            .expect("the counterfactual-s0 loss is on");
         let lp = self.local.as_ref().expect("a world map");
         let (n, e) = (self.sz.n, self.sz.e);
         let r = bt.b * n;

@@ -671,10 +671,18 @@ impl PassCtx<'_> {
             layout: &nets.layout,
             data: self.target,
         };
-        nets.mixer
-            .forward(vp, &chosen, &bt.state[..tb * s_dim], &mut shard.online.mixer);
-        nets.mixer
-            .forward(vt, &tmax, &bt.state[b * s_dim..], &mut shard.target_ws.mixer);
+        nets.mixer.forward(
+            vp,
+            &chosen,
+            &bt.state[..tb * s_dim],
+            &mut shard.online.mixer,
+        );
+        nets.mixer.forward(
+            vt,
+            &tmax,
+            &bt.state[b * s_dim..],
+            &mut shard.target_ws.mixer,
+        );
         let q_tot = &shard.online.mixer.qtot;
         let target_tot = &shard.target_ws.mixer.qtot;
         // Targets.
