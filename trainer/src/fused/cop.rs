@@ -1164,18 +1164,19 @@ impl CopNet {
         let (n, e) = (self.sz.n, self.sz.e);
         let r = bt.b * n;
         let (na, nu) = (lp.n_agents, lp.n_units);
-        // The offsets and the first step's targets per (row, enemy).
+        // The first step's targets per (row, enemy) (those of the one-step loss), and the
+        // offsets of the present enemies.
+        let t0: Vec<(f32, f32)> = self
+            .s0_cf_targets(bt, points)
+            .into_iter()
+            .map(|(_, tx, ty)| (tx, ty))
+            .collect();
         let mut off = vec![(0f32, 0f32); r * ne];
         let mut present = vec![0f32; r * ne];
-        let mut t0 = vec![(0f32, 0f32); r * ne];
         for row in 0..r {
-            let bi = row / n;
-            let (x0, y0) = (bt.pos[row * 2], bt.pos[row * 2 + 1]);
             for en in 0..ne {
                 let u = na + en;
-                let pt = &points[(bi * ne + en) * 2..][..2];
-                let (tx, ty) = ((pt[0] - x0) / lp.map_size, (pt[1] - y0) / lp.map_size);
-                t0[row * ne + en] = (tx, ty);
+                let (tx, ty) = t0[row * ne + en];
                 if bt.ego_s0[row * e + lp.health[u]] > 0.0 {
                     present[row * ne + en] = 1.0;
                     let (kx, ky) = (row * e + lp.dx[u], row * e + lp.dy[u]);
